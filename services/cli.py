@@ -1,0 +1,76 @@
+"""The `vtt` console entry point.
+
+Subcommands are discovered, not listed: every module in `services.commands` and `bench`
+that defines
+
+    COMMAND = ("group", "name")   # or ("name",) for a top-level command
+    HELP = "one line"
+    def add_arguments(parser: argparse.ArgumentParser) -> None: ...
+    def run(args: argparse.Namespace) -> int: ...
+
+becomes `vtt group name` (or `vtt name`). Command modules keep their module-level imports
+light (no torch, pybullet or zenoh at import time) so that `vtt --help` stays fast; heavy
+imports go inside `run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from types import ModuleType
+
+COMMAND_PACKAGES = ("services.commands", "bench")
+
+
+def discover() -> list[ModuleType]:
+    """Import every command module of COMMAND_PACKAGES, in a stable order."""
+    modules = []
+    for package_name in COMMAND_PACKAGES:
+        package = importlib.import_module(package_name)
+        for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda i: i.name):
+            if info.name.startswith("_"):
+                continue
+            module = importlib.import_module(f"{package_name}.{info.name}")
+            if hasattr(module, "COMMAND"):
+                modules.append(module)
+    return modules
+
+
+def build_parser(modules: list[ModuleType]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vtt", description="Visuo-tactile transformers trained with SLAC, as a service."
+    )
+    top = parser.add_subparsers(dest="command", metavar="COMMAND")
+    top.required = True
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for module in sorted(modules, key=lambda m: m.COMMAND):
+        path = tuple(module.COMMAND)
+        if len(path) == 1:
+            sub = top.add_parser(path[0], help=module.HELP, description=module.HELP)
+        else:
+            group, name = path
+            if group not in groups:
+                group_parser = top.add_parser(group, help=f"{group} commands")
+                groups[group] = group_parser.add_subparsers(dest=f"{group}_command", metavar="NAME")
+                groups[group].required = True
+            sub = groups[group].add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(sub)
+        sub.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser(discover())
+    args = parser.parse_args(argv)
+    try:
+        code = args._run(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Command-line subcommands of `vtt`, one module each (see `services.cli`)."""

@@ -1,0 +1,141 @@
+"""Dataclass configs and named presets for the fusion models and the SLAC agent.
+
+Every field has a default that works; a preset is a function of overrides:
+
+    cfg = preset("cpu", fusion={"name": "concat"}, sac={"batch_size": 64})
+
+`preset(name, **overrides)` accepts nested dicts (or dataclass instances) per section and
+plain values for top-level fields; unknown keys raise `ValueError` naming the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+FUSIONS = ("vtt", "concat", "poe", "mult")
+
+
+@dataclass
+class FusionConfig:
+    """The visuo-tactile encoder: image (3x84x84 uint8) + wrench (6) -> feature."""
+
+    name: str = "vtt"  # one of FUSIONS
+    image_size: int = 84  # square RGB input, pixels
+    patch_size: int = 14  # Conv2d patching kernel = stride: 84/14 = 6x6 = 36 image tokens
+    embed_dim: int = 384  # token width d
+    depth: int = 6  # N transformer blocks
+    num_heads: int = 8  # h attention heads
+    mlp_ratio: float = 4.0  # hidden width of each block's MLP, as a multiple of d
+    compression: int = 12  # c: per-token compression d -> d/c before the feature MLP
+    feature_dim: int = 288  # size of the latent feature the SLAC model consumes
+    wrench_scale: float = 50.0  # wrench is divided by this before the tactile Linear
+    dropout: float = 0.0
+    cnn_channels: int = 32  # concat / poe image CNN width
+
+
+@dataclass
+class LatentConfig:
+    """The SLAC sequential latent variable model."""
+
+    z1_dim: int = 32
+    z2_dim: int = 256
+    hidden: int = 256  # width of the 2-layer MLP Gaussians
+    decoder_channels: int = 256  # width of the transposed-conv image decoder's first layer
+    image_std: float = 0.316227766  # fixed decoder std, sqrt(0.1)
+    lr: float = 1e-4
+    batch_size: int = 32
+
+
+@dataclass
+class SACConfig:
+    """Soft actor-critic on the latent state."""
+
+    hidden: int = 256
+    lr: float = 3e-4
+    batch_size: int = 256
+    gamma: float = 0.99
+    tau: float = 0.005
+    init_alpha: float = 0.1
+    critic_grad_to_encoder: bool = False  # the paper says yes, the reference code says no
+
+
+@dataclass
+class AgentConfig:
+    """Everything the learner and the actor-side policy need to build the agent."""
+
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    latent: LatentConfig = field(default_factory=LatentConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+    action_dim: int = 3
+    seq_len: int = 8  # S: frames of history; windows hold S+1 frames
+    contact_loss: bool = True  # ablation: BCE on the contact token
+    alignment_loss: bool = True  # ablation: BCE on the alignment token (and the misaligned step)
+    device: str = "auto"  # "auto" picks CUDA when present, else "cpu"
+    bf16: bool = False  # autocast the fusion encoder in bfloat16; losses stay fp32
+    seed: int = 0
+
+
+def _paper() -> AgentConfig:
+    return AgentConfig()
+
+
+def _real() -> AgentConfig:
+    cfg = AgentConfig()
+    cfg.fusion.embed_dim = 128
+    cfg.fusion.compression = 4
+    return cfg
+
+
+def _cpu() -> AgentConfig:
+    cfg = AgentConfig()
+    cfg.fusion.embed_dim = 64
+    cfg.fusion.depth = 2
+    cfg.fusion.num_heads = 4
+    cfg.fusion.compression = 4
+    cfg.fusion.feature_dim = 64
+    cfg.fusion.cnn_channels = 16
+    cfg.latent.z2_dim = 64
+    cfg.latent.hidden = 128
+    cfg.latent.decoder_channels = 64
+    cfg.sac.hidden = 128
+    cfg.sac.batch_size = 64
+    return cfg
+
+
+PRESETS = {"paper": _paper, "real": _real, "cpu": _cpu}
+
+
+def _apply(obj: Any, overrides: dict[str, Any], where: str) -> Any:
+    names = {f.name: f for f in dataclasses.fields(obj)}
+    for key, value in overrides.items():
+        if key not in names:
+            raise ValueError(f"unknown config field {where}{key!r}; known: {sorted(names)}")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            _apply(current, value, f"{where}{key}.")
+        else:
+            setattr(obj, key, value)
+    return obj
+
+
+def preset(name: str = "cpu", **overrides: Any) -> AgentConfig:
+    """Return a fresh AgentConfig of the named preset with `overrides` applied."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    cfg = PRESETS[name]()
+    _apply(cfg, overrides, "")
+    if cfg.fusion.name not in FUSIONS:
+        raise ValueError(f"unknown fusion {cfg.fusion.name!r}; choose one of {FUSIONS}")
+    return cfg
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A plain, JSON/msgpack-serialisable dict of a config."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict[str, Any]) -> AgentConfig:
+    """Inverse of `to_dict` for AgentConfig (unknown keys raise)."""
+    return _apply(AgentConfig(), data, "")
