@@ -30,9 +30,10 @@ class FusionConfig:
     mlp_ratio: float = 4.0  # hidden width of each block's MLP, as a multiple of d
     compression: int = 12  # c: per-token compression d -> d/c before the feature MLP
     feature_dim: int = 288  # size of the latent feature the SLAC model consumes
+    compress_hidden: int = 640  # hidden width of the MLP from compressed tokens to the feature
     wrench_scale: float = 50.0  # wrench is divided by this before the tactile Linear
     dropout: float = 0.0
-    cnn_channels: int = 32  # concat / poe image CNN width
+    cnn_channels: int = 16  # concat / poe image CNN base width (reference: 16 -> 256-d image)
 
 
 @dataclass
@@ -95,7 +96,8 @@ def _cpu() -> AgentConfig:
     cfg.fusion.num_heads = 4
     cfg.fusion.compression = 4
     cfg.fusion.feature_dim = 64
-    cfg.fusion.cnn_channels = 16
+    cfg.fusion.compress_hidden = 128
+    cfg.fusion.cnn_channels = 8
     cfg.latent.z2_dim = 64
     cfg.latent.hidden = 128
     cfg.latent.decoder_channels = 64

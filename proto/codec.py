@@ -1,0 +1,261 @@
+"""msgpack encoding of messages and arrays, and the strict field reader decoders use.
+
+A message is a msgpack map. An array is the map `{"dtype": str, "shape": [int, ...],
+"data": bin}` holding the C-order, little-endian bytes of the array. Decoding builds it with
+`numpy.frombuffer` over the `bytes` object msgpack produced: no copy beyond msgpack's own,
+and the result is a READ-ONLY view (writing to it raises); call `.copy()` to own a writable
+array. Encoding passes arrays to msgpack as memoryviews (no intermediate `tobytes`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from proto.errors import ProtocolError
+from proto.keys import valid_id
+from proto.limits import Limits
+
+SCHEMA_VERSION = 1
+DTYPES = (
+    "bool",
+    "uint8",
+    "int8",
+    "uint16",
+    "int16",
+    "uint32",
+    "int32",
+    "uint64",
+    "int64",
+    "float16",
+    "float32",
+    "float64",
+)
+FLOAT_DTYPES = ("float16", "float32", "float64")
+_MAX_DIM = 1 << 31
+
+
+def wire_dtype(name: str) -> np.dtype:
+    """The little-endian numpy dtype of a wire dtype name."""
+    return np.dtype(name).newbyteorder("<")
+
+
+def array_to_wire(value: Any) -> dict[str, Any]:
+    a = np.asarray(value)
+    if a.dtype.name not in DTYPES:
+        raise ValueError(f"dtype {a.dtype} cannot travel on the wire; allowed: {DTYPES}")
+    a = np.ascontiguousarray(a, dtype=wire_dtype(a.dtype.name))
+    return {"dtype": a.dtype.name, "shape": list(a.shape), "data": _raw(a)}
+
+
+def _raw(a: np.ndarray) -> memoryview | bytes:
+    """The bytes of a contiguous array without copying them (bytes for empty arrays)."""
+    if a.size == 0:
+        return b""
+    return memoryview(a.reshape(-1).view(np.uint8))
+
+
+def array_from_wire(obj: Any, name: str) -> np.ndarray:
+    """Decode an array map (any allowed dtype/shape); raise ProtocolError on any defect."""
+    if not isinstance(obj, dict):
+        raise ProtocolError(
+            "bad_field_type", f"{name}: an array must be a map, got {type(obj).__name__}"
+        )
+    if set(obj) != {"dtype", "shape", "data"}:
+        missing = {"dtype", "shape", "data"} - set(obj)
+        if missing:
+            raise ProtocolError("missing_field", f"{name}: array map lacks {sorted(missing)}")
+        raise ProtocolError(
+            "extra_field", f"{name}: array map has {sorted(set(obj) - {'dtype', 'shape', 'data'})}"
+        )
+    dtype, shape, data = obj["dtype"], obj["shape"], obj["data"]
+    if not isinstance(dtype, str) or dtype not in DTYPES:
+        raise ProtocolError("bad_dtype", f"{name}: dtype {dtype!r:.40} not one of {DTYPES}")
+    shape = shape_from_wire(shape, name)
+    if not isinstance(data, bytes):
+        raise ProtocolError(
+            "bad_field_type", f"{name}: data must be bin, got {type(data).__name__}"
+        )
+    dt = wire_dtype(dtype)
+    expected = math.prod(shape) * dt.itemsize
+    if len(data) != expected:
+        raise ProtocolError(
+            "bad_shape",
+            f"{name}: {len(data)} bytes for shape {shape} {dtype} (expected {expected})",
+        )
+    return np.frombuffer(data, dtype=dt).reshape(shape)
+
+
+def shape_from_wire(shape: Any, name: str) -> tuple[int, ...]:
+    if not isinstance(shape, list) or len(shape) > 8:
+        raise ProtocolError("bad_shape", f"{name}: shape must be a list of at most 8 ints")
+    for d in shape:
+        if type(d) is not int or not 0 <= d < _MAX_DIM:
+            raise ProtocolError("bad_shape", f"{name}: bad dimension {d!r:.40} in shape")
+    return tuple(shape)
+
+
+def pack(message: dict[str, Any]) -> bytes:
+    return msgpack.packb(message, use_bin_type=True)
+
+
+def unpack(data: bytes | bytearray | memoryview, max_bytes: int) -> dict[str, Any]:
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ProtocolError("malformed", f"payload must be bytes, got {type(data).__name__}")
+    n = memoryview(data).nbytes
+    if n > max_bytes:
+        raise ProtocolError("oversized", f"payload of {n} bytes over the limit of {max_bytes}")
+    try:
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises several types (ExtraData, ValueError, ...)
+        raise ProtocolError("malformed", f"not a msgpack message: {type(exc).__name__}") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(
+            "malformed", f"a message must be a msgpack map, got {type(obj).__name__}"
+        )
+    return obj
+
+
+class Reader:
+    """Take the fields of one decoded map, checking each; `finish()` refuses leftovers.
+
+    Array shapes are patterns of ints and symbols; a symbol (e.g. "K") binds on first use,
+    must agree everywhere after, and is bounded by `bounds[symbol]` (else "over_limit").
+    """
+
+    def __init__(self, obj: dict[str, Any], msg_type: str, limits: Limits, bounds: dict[str, int]):
+        self.obj = obj
+        self.limits = limits
+        self.bounds = bounds
+        self.dims: dict[str, int] = {}
+        self.taken: set[str] = set()
+        if "schema" not in obj:
+            raise ProtocolError("unknown_schema", "message has no schema field")
+        if obj["schema"] != SCHEMA_VERSION or type(obj["schema"]) is not int:
+            raise ProtocolError(
+                "unknown_schema", f"schema {obj['schema']!r:.40}; this side speaks {SCHEMA_VERSION}"
+            )
+        if obj.get("type") != msg_type:
+            raise ProtocolError(
+                "wrong_message", f"expected a {msg_type!r}, got type {obj.get('type')!r:.40}"
+            )
+        self.taken.update(("schema", "type"))
+
+    def _get(self, name: str, optional: bool) -> Any:
+        self.taken.add(name)
+        if name not in self.obj or (optional and self.obj[name] is None):
+            if optional:
+                return None
+            raise ProtocolError("missing_field", f"field {name!r} is required")
+        return self.obj[name]
+
+    def ident(self, name: str, optional: bool = False) -> str | None:
+        v = self._get(name, optional)
+        if v is None:
+            return None
+        if not isinstance(v, str):
+            raise ProtocolError(
+                "bad_field_type", f"{name} must be a string, got {type(v).__name__}"
+            )
+        if not valid_id(v, self.limits.max_id_len):
+            raise ProtocolError(
+                "bad_id",
+                f"{name} must be 1..{self.limits.max_id_len} chars of [A-Za-z0-9_-]: {v!r:.80}",
+            )
+        return v
+
+    def text(self, name: str, max_len: int | None = None) -> str:
+        v = self._get(name, False)
+        if not isinstance(v, str):
+            raise ProtocolError(
+                "bad_field_type", f"{name} must be a string, got {type(v).__name__}"
+            )
+        limit = self.limits.max_text_len if max_len is None else max_len
+        if len(v) > limit:
+            raise ProtocolError("over_limit", f"{name} longer than {limit} characters")
+        return v
+
+    def integer(self, name: str, lo: int, hi: int) -> int:
+        v = self._get(name, False)
+        if type(v) is not int:
+            raise ProtocolError("bad_field_type", f"{name} must be an int, got {type(v).__name__}")
+        if not lo <= v <= hi:
+            raise ProtocolError("bad_value", f"{name}={v} outside [{lo}, {hi}]")
+        return v
+
+    def number(self, name: str, lo: float, hi: float) -> float:
+        v = self._get(name, False)
+        if type(v) not in (int, float):
+            raise ProtocolError(
+                "bad_field_type", f"{name} must be a number, got {type(v).__name__}"
+            )
+        if not math.isfinite(v):
+            raise ProtocolError("non_finite", f"{name} is {v}")
+        if not lo <= v <= hi:
+            raise ProtocolError("bad_value", f"{name}={v} outside [{lo}, {hi}]")
+        return float(v)
+
+    def boolean(self, name: str, optional: bool = False) -> bool | None:
+        v = self._get(name, optional)
+        if v is None:
+            return None
+        if type(v) is not bool:
+            raise ProtocolError("bad_field_type", f"{name} must be a bool, got {type(v).__name__}")
+        return v
+
+    def choice(self, name: str, allowed: tuple[str, ...]) -> str:
+        v = self._get(name, False)
+        if not isinstance(v, str):
+            raise ProtocolError(
+                "bad_field_type", f"{name} must be a string, got {type(v).__name__}"
+            )
+        if v not in allowed:
+            raise ProtocolError("bad_value", f"{name}={v!r:.40} not one of {allowed}")
+        return v
+
+    def raw(self, name: str, optional: bool = False) -> Any:
+        return self._get(name, optional)
+
+    def array(self, name: str, dtype: str, pattern: tuple[int | str, ...], optional: bool = False):
+        v = self._get(name, optional)
+        if v is None:
+            return None
+        a = array_from_wire(v, name)
+        if a.dtype.name != dtype:
+            raise ProtocolError("bad_dtype", f"{name} must be {dtype}, got {a.dtype.name}")
+        self.bind_shape(name, a.shape, pattern)
+        if dtype in FLOAT_DTYPES and a.size and not np.isfinite(a).all():
+            raise ProtocolError("non_finite", f"{name} holds NaN or inf")
+        return a
+
+    def bind_shape(self, name: str, shape: tuple[int, ...], pattern: tuple[int | str, ...]) -> None:
+        if len(shape) != len(pattern):
+            raise ProtocolError("bad_shape", f"{name} has shape {shape}, expected {pattern}")
+        for d, p in zip(shape, pattern, strict=True):
+            if isinstance(p, int):
+                if d != p:
+                    raise ProtocolError(
+                        "bad_shape", f"{name} has shape {shape}, expected {pattern}"
+                    )
+            elif p in self.dims:
+                if d != self.dims[p]:
+                    raise ProtocolError(
+                        "bad_shape", f"{name} has {p}={d}, other fields say {self.dims[p]}"
+                    )
+            else:
+                lo, hi = 1, self.bounds[p]
+                if d > hi:
+                    raise ProtocolError("over_limit", f"{name}: {p}={d} over the limit {hi}")
+                if d < lo:
+                    raise ProtocolError("bad_shape", f"{name}: {p}={d} must be at least {lo}")
+                self.dims[p] = d
+
+    def finish(self) -> None:
+        extra = set(self.obj) - self.taken
+        if extra:
+            raise ProtocolError(
+                "extra_field", f"fields not in the schema: {sorted(map(str, extra))[:8]}"
+            )

@@ -1,0 +1,92 @@
+"""The actor's outbox: encoded chunks kept until the replay acknowledges them.
+
+Invariant: every chunk handed to `put` is either acknowledged (`ack`) or still held here;
+nothing is dropped. `put` blocks while the outbox holds `capacity` chunks, which pauses the
+env loop (backpressure) instead of losing data. `due` returns the chunks whose last send is
+older than `resend_after_s`, so a replay restart or a network cut is covered by resends; the
+replay drops the duplicates this may cause by (actor_id, chunk_seq).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+
+@dataclass
+class _Entry:
+    payload: bytes
+    sent_at: float
+    sends: int
+
+
+class Outbox:
+    """Bounded, thread-safe store of unacknowledged chunks keyed by chunk_seq."""
+
+    def __init__(self, capacity: int = 256, resend_after_s: float = 2.0):
+        if capacity < 1:
+            raise ValueError(f"outbox capacity must be >= 1, got {capacity}")
+        if resend_after_s <= 0:
+            raise ValueError(f"resend_after_s must be > 0, got {resend_after_s}")
+        self.capacity = capacity
+        self.resend_after_s = resend_after_s
+        self._entries: OrderedDict[int, _Entry] = OrderedDict()
+        self._cond = threading.Condition()
+        self.resends = 0  # chunks sent again after a timeout
+        self.acked = 0  # chunks acknowledged
+        self.blocked_s = 0.0  # seconds `put` waited for room (backpressure)
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._entries)
+
+    def put(self, seq: int, payload: bytes, stop: threading.Event | None = None) -> bool:
+        """Hold `payload` under `seq`, waiting while full; False only if `stop` was set."""
+        t0 = time.monotonic()
+        with self._cond:
+            while len(self._entries) >= self.capacity:
+                if stop is not None and stop.is_set():
+                    return False
+                self._cond.wait(0.05)
+            self._entries[seq] = _Entry(payload, time.monotonic(), 1)
+        self.blocked_s += time.monotonic() - t0
+        return True
+
+    def ack(self, seq: int) -> bool:
+        """Forget `seq`; True if it was held (a repeated ack is harmless)."""
+        with self._cond:
+            found = self._entries.pop(seq, None) is not None
+            if found:
+                self.acked += 1
+                self._cond.notify_all()
+            return found
+
+    def due(self, now: float | None = None) -> list[tuple[int, bytes]]:
+        """Chunks to send again now (oldest first); marks them as sent."""
+        now = time.monotonic() if now is None else now
+        out = []
+        with self._cond:
+            for seq, entry in self._entries.items():
+                if now - entry.sent_at >= self.resend_after_s:
+                    entry.sent_at = now
+                    entry.sends += 1
+                    out.append((seq, entry.payload))
+            self.resends += len(out)
+        return out
+
+    def pending(self) -> list[int]:
+        with self._cond:
+            return list(self._entries)
+
+    def wait_empty(self, timeout: float) -> bool:
+        """Wait until every chunk is acknowledged; False on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._entries:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, 0.05))
+            return True

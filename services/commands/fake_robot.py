@@ -1,0 +1,69 @@
+"""`vtt fake-robot`: the pushing sim behind the real robot's ROS 2 topics, over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+COMMAND = ("fake-robot",)
+HELP = "run the pushing sim as a fake ROS 2 robot over Zenoh (rehearse and test the robot path)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7450 (repeatable)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="Zenoh endpoint to connect to (repeatable)")
+    parser.add_argument("--mode", default="peer", choices=["peer", "client"])
+    parser.add_argument("--config", default=None,
+                        help="robot config JSON (topics, namespace, reset_key, goal); default: built-in")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first sim episode")
+    parser.add_argument("--image-size", type=int, default=84, help="rendered camera size, pixels")
+    parser.add_argument("--encoding", default="rgb8", choices=["rgb8", "bgr8"])
+    parser.add_argument("--rate", type=float, default=30.0, help="republish rate when idle, Hz")
+    parser.add_argument("--wrench-offset", default=None,
+                        help="6 comma-separated numbers added to the wrench (sensor bias)")
+    parser.add_argument("--drop", action="append", default=[], metavar="TOPIC",
+                        help="never publish this topic (fault injection; repeatable)")
+    parser.add_argument("--stall", action="append", default=[], metavar="TOPIC",
+                        help="stop publishing this topic after --stall-after steps (repeatable)")
+    parser.add_argument("--stall-after", type=int, default=3)
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+
+    from services.robot import load_robot_config
+    from services.robot.fake import DEFAULT_WRENCH_OFFSET, FakeRobot, FakeRobotOptions
+    from services.transport import ZenohConfig, open_session
+
+    cfg, zenoh_section = (load_robot_config(args.config) if args.config
+                          else load_robot_config({}))
+    offset = DEFAULT_WRENCH_OFFSET
+    if args.wrench_offset:
+        offset = tuple(float(v) for v in args.wrench_offset.split(","))
+        if len(offset) != 6:
+            raise SystemExit("--wrench-offset needs 6 comma-separated numbers")
+    opts = FakeRobotOptions(seed=args.seed, image_size=args.image_size, encoding=args.encoding,
+                            rate_hz=args.rate, wrench_offset=offset, drop=args.drop,
+                            stall=args.stall, stall_after=args.stall_after)
+    zcfg = ZenohConfig(**{**zenoh_section, "mode": args.mode})
+    if args.listen or args.connect:
+        zcfg.listen, zcfg.connect = list(args.listen), list(args.connect)
+    session = open_session(zcfg)
+    robot = FakeRobot(session, cfg, opts)
+    signal.signal(signal.SIGTERM, lambda *_: robot.stop())
+    signal.signal(signal.SIGINT, lambda *_: robot.stop())
+
+    class _Ready:
+        def set(self) -> None:
+            print(f"fake-robot ready: listen={zcfg.listen} connect={zcfg.connect} "
+                  f"namespace={cfg.namespace!r} reset_key={cfg.reset_key!r}", flush=True)
+
+    try:
+        robot.serve(ready=_Ready())
+    finally:
+        robot.close()
+        session.close()
+    print(f"fake-robot stopped after {robot.targets_received} targets", file=sys.stderr)
+    return 0

@@ -1,0 +1,148 @@
+"""`vtt replay`: run the replay service as its own process (until SIGTERM/SIGINT)."""
+
+from __future__ import annotations
+
+import argparse
+
+COMMAND = ("replay",)
+HELP = "run the replay service: ingest and ack chunks, persist them, serve batches"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", default="default", help="run id ([A-Za-z0-9_-], <= 64 chars)")
+    p.add_argument("--id", default="replay", help="this replay's id (liveliness, status key)")
+    p.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode")
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)"
+    )
+    p.add_argument(
+        "--zenoh-config",
+        default=None,
+        help="a zenoh JSON5 config file (the flags above override it)",
+    )
+    p.add_argument(
+        "--scouting", action="store_true", help="enable multicast/gossip scouting (off by default)"
+    )
+    p.add_argument(
+        "--capacity-steps",
+        type=int,
+        default=100_000,
+        help="steps kept in memory (FIFO eviction of whole episodes)",
+    )
+    p.add_argument(
+        "--action-dim",
+        type=int,
+        default=None,
+        help="action size; default: taken from the first chunk",
+    )
+    p.add_argument("--seq-len", type=int, default=8, help="S: windows hold S+1 frames")
+    p.add_argument(
+        "--data-dir",
+        default=None,
+        help="persist chunks in append-only segment files here; reload on start",
+    )
+    p.add_argument("--segment-mb", type=float, default=64.0, help="segment file size (MiB)")
+    p.add_argument(
+        "--max-disk-mb",
+        type=float,
+        default=None,
+        help="disk bound of the segment log (MiB); default 2x capacity",
+    )
+    p.add_argument("--no-fsync", action="store_true", help="ack after the write, without fsync")
+    p.add_argument(
+        "--min-size", type=int, default=1, help="steps inserted before any sample is served"
+    )
+    p.add_argument(
+        "--samples-per-insert",
+        type=float,
+        default=0.0,
+        help="windows sampled per step inserted (0: no ratio limit)",
+    )
+    p.add_argument(
+        "--error-buffer", type=float, default=None, help="rate limiter tolerance, in windows"
+    )
+    p.add_argument("--sample-threads", type=int, default=2)
+    p.add_argument(
+        "--metrics-port",
+        type=int,
+        default=None,
+        help="serve Prometheus /metrics on this port (0: any free port)",
+    )
+    p.add_argument("--metrics-addr", default="127.0.0.1")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many seconds (default: run until signalled)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import signal
+    import sys
+    import threading
+
+    from services.metrics import MetricsServer, ServiceMetrics
+    from services.replay.server import MiB, ReplayConfig, ReplayServer
+    from services.transport import ZenohConfig, open_session
+
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    cfg = ReplayConfig(
+        run=args.run,
+        replay_id=args.id,
+        capacity_steps=args.capacity_steps,
+        action_dim=args.action_dim,
+        seq_len=args.seq_len,
+        data_dir=args.data_dir,
+        segment_bytes=int(args.segment_mb * MiB),
+        max_disk_bytes=None if args.max_disk_mb is None else int(args.max_disk_mb * MiB),
+        fsync=not args.no_fsync,
+        min_size=args.min_size,
+        samples_per_insert=args.samples_per_insert,
+        error_buffer=args.error_buffer,
+        sample_threads=args.sample_threads,
+        seed=args.seed,
+    )
+    zcfg = ZenohConfig(
+        mode=args.mode,
+        listen=args.listen,
+        connect=args.connect,
+        scouting=args.scouting,
+        config_file=args.zenoh_config,
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(zcfg)
+    metrics = ServiceMetrics("replay")
+    server = ReplayServer(session, cfg, metrics)
+    http = None
+    try:
+        server.start()
+        if args.metrics_port is not None:
+            http = MetricsServer(args.metrics_port, [metrics.registry], addr=args.metrics_addr)
+        print(
+            f"replay ready run={cfg.run} id={cfg.replay_id} steps={server.status_fields()['steps']}"
+            + (f" metrics={http.url}" if http else ""),
+            file=sys.stderr,
+            flush=True,
+        )
+        stop.wait(args.duration)
+    finally:
+        server.close()
+        if http is not None:
+            http.close()
+        session.close()
+    return 0

@@ -1,0 +1,1 @@
+"""The replay service (ReplayServer) and its client (ReplayClient); see proto/README.md."""

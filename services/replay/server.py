@@ -1,0 +1,570 @@
+"""The replay service: ingest StepChunks, ack them, persist them, serve training batches.
+
+    server = ReplayServer(session, ReplayConfig(run="r1", capacity_steps=100_000))
+    server.start()     # reloads the segment log (if data_dir), then subscribes and serves
+    ...
+    server.close()
+
+Works on any zenoh.Session: its own process (`vtt replay`) or inside local mode's one
+in-process session. Threads: Zenoh callbacks only enqueue; one ingest thread decodes,
+dedupes, stores, logs and acks (in small groups sharing one fsync); `sample_threads` threads
+answer sample queries (the rate-limiter wait and the gather are serialised, the encoding and
+the transfer are not).
+
+Chunk outcomes (see proto/README.md): stored -> Ack "stored" (after the fsync when
+persistence is on); already stored -> Ack "duplicate" (nothing stored); first_step beyond
+the episode's stored length -> no ack (the actor resends in order); anything else the
+replay refuses -> Ack "rejected" with the reason, when actor id and chunk_seq can be read.
+Every refusal is counted in `vtt_replay_rejected_total{reason}`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from proto import keys
+from proto.errors import ProtocolError
+from proto.limits import DEFAULT_LIMITS, Limits
+from proto.messages import Ack, Batch, ErrorReply, SampleRequest, Status, StepChunk
+from services.metrics import ServiceMetrics
+from services.replay.dedupe import SeenChunks
+from vtt.replay import (
+    NotEnoughData,
+    RateLimiter,
+    SegmentLog,
+    SequenceStore,
+    UnknownEpisode,
+    WindowSampler,
+)
+
+log = logging.getLogger(__name__)
+
+MiB = 1 << 20
+STEP_BYTES = 3 * 84 * 84 + 64  # a rough encoded size of one step, for the default disk bound
+_SKIP_NACK = ("malformed", "oversized", "unknown_schema", "wrong_message", "key_mismatch")
+
+
+@dataclass
+class ReplayConfig:
+    run: str = "default"
+    replay_id: str = "replay"
+    capacity_steps: int = 100_000  # memory bound: FIFO eviction of whole oldest episodes
+    action_dim: int | None = None  # None: taken from the first chunk
+    seq_len: int = 8  # S: windows of S+1 frames
+    data_dir: str | None = None  # persistence (segment log) when set
+    segment_bytes: int = 64 * MiB
+    max_disk_bytes: int | None = None  # default: twice the bytes of capacity_steps steps
+    fsync: bool = True  # ack only after fsync (when persisting)
+    min_size: int = 1  # steps inserted before any sample is served
+    samples_per_insert: float = 0.0  # windows sampled per step inserted; 0 = no ratio limit
+    error_buffer: float | None = None  # default: large enough that neither side deadlocks
+    insert_wait_s: float = 0.25  # one bounded wait slice while inserts are rate limited
+    ingest_queue: int = 1024  # chunks received, not yet processed (then Zenoh blocks)
+    ingest_group: int = 64  # chunks processed per fsync
+    sample_queue: int = 32  # sample queries waiting (then "busy")
+    sample_threads: int = 2
+    seed: int = 0
+    limits: Limits = field(default_factory=lambda: DEFAULT_LIMITS)
+
+    def __post_init__(self) -> None:
+        keys.check_id(self.run, "run")
+        keys.check_id(self.replay_id, "replay_id")
+        for name in (
+            "capacity_steps",
+            "seq_len",
+            "min_size",
+            "ingest_queue",
+            "ingest_group",
+            "sample_queue",
+            "sample_threads",
+            "segment_bytes",
+        ):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ReplayConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+
+class ReplayServer:
+    def __init__(
+        self, session: zenoh.Session, config: ReplayConfig, metrics: ServiceMetrics | None = None
+    ):
+        self.session = session
+        self.cfg = config
+        self.run = config.run
+        self.limits = config.limits
+        self.metrics = metrics or ServiceMetrics("replay")
+        self._make_metrics()
+        self.store: SequenceStore | None = None
+        self.sampler: WindowSampler | None = None
+        spi = config.samples_per_insert or 0.0
+        eb = config.error_buffer
+        if spi > 0 and eb is None:
+            eb = max(
+                1.0, spi, (spi * self.limits.max_chunk_steps + self.limits.max_batch_size) / 2 + 1
+            )
+        self.limiter = RateLimiter(config.min_size, spi or None, eb)
+        self.seen = SeenChunks()
+        self.segment_log: SegmentLog | None = None
+        if config.data_dir:
+            max_disk = config.max_disk_bytes or max(
+                2 * config.capacity_steps * STEP_BYTES, 2 * config.segment_bytes
+            )
+            self.segment_log = SegmentLog(config.data_dir, config.segment_bytes, max_disk)
+        self._ingest_q: queue.Queue = queue.Queue(maxsize=config.ingest_queue)
+        self._sample_q: queue.Queue = queue.Queue(maxsize=config.sample_queue)
+        self._sample_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._entities: list[Any] = []
+        self._ack_pubs: dict[str, zenoh.Publisher] = {}
+        self._actors_alive: set[str] = set()
+        self._alive_lock = threading.Lock()
+        self.counts = {
+            "stored": 0,
+            "duplicate": 0,
+            "rejected": 0,
+            "reloaded": 0,
+            "reload_skipped": 0,
+        }
+        self.started = False
+
+    # ------------------------------------------------------------------ metrics
+    def _make_metrics(self) -> None:
+        m = self.metrics
+        self.m_steps = m.counter("steps_inserted", "steps stored in the replay")
+        self.m_chunks = m.counter("chunks_inserted", "chunks stored in the replay")
+        self.m_dedup = m.counter(
+            "chunks_deduplicated", "chunks received again and re-acked, not stored"
+        )
+        self.m_rejected = m.counter("rejected", "chunks or requests refused, by reason", ["reason"])
+        self.m_samples = m.counter("samples_served", "batches served, by kind", ["kind"])
+        self.m_windows = m.counter("windows_served", "windows served in batches")
+        self.m_reloaded = m.counter(
+            "chunks_reloaded", "chunks restored from the segment log at start"
+        )
+        self.m_limiter_wait = m.histogram(
+            "limiter_wait", "seconds", "time spent waiting on the rate limiter", ["op"]
+        )
+        self.m_ingest = m.histogram("ingest_latency", "seconds", "chunk received -> ack published")
+        self.m_sample = m.histogram(
+            "sample_latency", "seconds", "query received -> batch replied", ["kind"]
+        )
+        m.gauge("size", "steps", "steps resident").set_function(
+            lambda: self.store.num_steps if self.store else 0
+        )
+        m.gauge("size", "episodes", "episodes resident").set_function(
+            lambda: self.store.num_episodes if self.store else 0
+        )
+        m.gauge("size", "windows", "windows available to sample").set_function(
+            lambda: self.store.num_windows if self.store else 0
+        )
+        m.gauge("memory", "bytes", "bytes of the store's arrays").set_function(
+            lambda: self.store.nbytes if self.store else 0
+        )
+        m.gauge("disk", "bytes", "bytes of the segment log on disk").set_function(
+            lambda: self.segment_log.nbytes_on_disk if self.segment_log else 0
+        )
+        m.gauge("actors_alive", "actors", "actors with a liveliness token").set_function(
+            lambda: len(self._actors_alive)
+        )
+
+    def _reject(self, reason: str) -> None:
+        self.counts["rejected"] += 1
+        self.m_rejected.labels(reason=reason).inc()
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> ReplayServer:
+        if self.started:
+            return self
+        if self.segment_log is not None:
+            self._reload()
+        s, run, rid = self.session, self.run, self.cfg.replay_id
+        self._entities.append(s.declare_subscriber(keys.chunks_all(run), self._on_chunk))
+        self._entities.append(s.declare_queryable(keys.sample(run), self._on_sample_query))
+        self._entities.append(
+            s.declare_queryable(keys.status(run, "replay", rid), self._on_status_query)
+        )
+        self._entities.append(
+            s.liveliness().declare_subscriber(
+                keys.alive_all(run, "actor"), self._on_alive, history=True
+            )
+        )
+        self._entities.append(s.liveliness().declare_token(keys.alive(run, "replay", rid)))
+        self._threads.append(
+            threading.Thread(target=self._ingest_loop, name="replay-ingest", daemon=True)
+        )
+        for i in range(self.cfg.sample_threads):
+            self._threads.append(
+                threading.Thread(target=self._sample_loop, name=f"replay-sample-{i}", daemon=True)
+            )
+        for t in self._threads:
+            t.start()
+        self.started = True
+        log.info(
+            "replay %s/%s serving (%d steps reloaded)",
+            run,
+            rid,
+            self.store.num_steps if self.store else 0,
+        )
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self.limiter.close()
+        for e in reversed(self._entities):
+            with contextlib.suppress(Exception):  # the session may already be closed
+                e.undeclare()
+        self._entities.clear()
+        for t in self._threads:
+            t.join(timeout=5.0)
+        self._threads.clear()
+        for p in self._ack_pubs.values():
+            with contextlib.suppress(Exception):
+                p.undeclare()
+        self._ack_pubs.clear()
+        if self.segment_log is not None:
+            self.segment_log.close()
+        self.started = False
+
+    def __enter__(self) -> ReplayServer:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ zenoh callbacks
+    def _on_chunk(self, sample: zenoh.Sample) -> None:
+        item = (str(sample.key_expr), sample.payload.to_bytes(), time.perf_counter())
+        while not self._stop.is_set():  # a full queue blocks Zenoh: backpressure to the actor
+            try:
+                self._ingest_q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def _on_sample_query(self, query: zenoh.Query) -> None:
+        try:
+            self._sample_q.put_nowait((query, time.perf_counter()))
+        except queue.Full:
+            self._reject("busy")
+            self._reply_err(
+                query, "busy", f"{self.cfg.sample_queue} sample requests already queued"
+            )
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        st = Status(self.run, "replay", self.cfg.replay_id, time.time(), self.status_fields())
+        query.reply(keys.status(self.run, "replay", self.cfg.replay_id), st.encode())
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._alive_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._actors_alive.add(key)
+            else:
+                self._actors_alive.discard(key)
+
+    def status_fields(self) -> dict[str, int | float | str | bool]:
+        st = self.store
+        lim = self.limiter.state()
+        return {
+            "steps": st.num_steps if st else 0,
+            "episodes": st.num_episodes if st else 0,
+            "windows": st.num_windows if st else 0,
+            "steps_inserted": st.steps_inserted if st else 0,
+            "chunks_stored": self.counts["stored"],
+            "chunks_duplicate": self.counts["duplicate"],
+            "chunks_rejected": self.counts["rejected"],
+            "chunks_reloaded": self.counts["reloaded"],
+            "reload_skipped": self.counts["reload_skipped"],
+            "actors_alive": len(self._actors_alive),
+            "memory_bytes": st.nbytes if st else 0,
+            "disk_bytes": self.segment_log.nbytes_on_disk if self.segment_log else 0,
+            "limiter_inserts": int(lim["inserts"]),
+            "limiter_samples": int(lim["samples"]),
+        }
+
+    @property
+    def actors_alive(self) -> int:
+        return len(self._actors_alive)
+
+    # ------------------------------------------------------------------ ingest
+    def _ingest_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                first = self._ingest_q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            group = [first]
+            while len(group) < self.cfg.ingest_group:
+                try:
+                    group.append(self._ingest_q.get_nowait())
+                except queue.Empty:
+                    break
+            try:
+                self._ingest_group(group)
+            except Exception:  # never let one bad group stop the service
+                log.exception("replay ingest failed on a group of %d chunks", len(group))
+
+    def _ingest_group(self, group: list[tuple[str, bytes, float]]) -> None:
+        pending: list[tuple[Ack, float]] = []
+        logged = False
+        for key, payload, t0 in group:
+            ack, wrote = self._ingest_one(key, payload, pending)
+            logged |= wrote
+            if ack is not None:
+                pending.append((ack, t0))
+        self._commit(pending, logged)
+
+    def _commit(self, pending: list[tuple[Ack, float]], logged: bool) -> None:
+        """Make what was logged durable, then publish the acks (in arrival order)."""
+        if logged and self.segment_log is not None:
+            self.segment_log.flush(sync=self.cfg.fsync)
+        for ack, t0 in pending:
+            self._publish_ack(ack)
+            self.m_ingest.observe(time.perf_counter() - t0)
+        pending.clear()
+
+    def _publish_ack(self, ack: Ack) -> None:
+        pub = self._ack_pubs.get(ack.actor_id)
+        if pub is None:
+            if len(self._ack_pubs) >= 4096:
+                self._ack_pubs.pop(next(iter(self._ack_pubs))).undeclare()
+            pub = self.session.declare_publisher(
+                keys.acks(self.run, ack.actor_id),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
+            self._ack_pubs[ack.actor_id] = pub
+        pub.put(ack.encode())
+
+    def _nack(self, actor_id: str, seq: int, reason: str) -> Ack:
+        return Ack(self.run, actor_id, seq, "rejected", reason, self.cfg.replay_id)
+
+    def _decode_chunk(self, key: str | None, payload: bytes) -> StepChunk:
+        chunk = StepChunk.decode(payload, self.limits, run=self.run)
+        if key is not None:
+            pk = keys.parse(key)
+            if pk.kind != "chunks" or pk.id != chunk.actor_id:
+                raise ProtocolError(
+                    "key_mismatch", f"chunk of {chunk.actor_id!r} published on {key!r}"
+                )
+        return chunk
+
+    def _salvage_ids(self, key: str | None, payload: bytes) -> tuple[str, int] | None:
+        """(actor_id, chunk_seq) of an invalid chunk when they can be trusted, for a nack."""
+        if key is None:
+            return None
+        try:
+            import msgpack
+
+            obj = msgpack.unpackb(payload, raw=False)
+            pk = keys.parse(key)
+            actor, seq = obj.get("actor_id"), obj.get("chunk_seq")
+            if (
+                pk.kind == "chunks"
+                and actor == pk.id
+                and type(seq) is int
+                and 0 <= seq <= self.limits.max_chunk_seq
+            ):
+                return actor, seq
+        except Exception:
+            return None
+        return None
+
+    def _ingest_one(
+        self, key: str | None, payload: bytes, pending: list
+    ) -> tuple[Ack | None, bool]:
+        """Take one chunk; returns (ack to send or None, whether it was written to the log).
+
+        `key` None means a reload from the segment log: no ack, no log write, no limiter wait.
+        """
+        reloading = key is None
+        try:
+            chunk = self._decode_chunk(key, payload)
+        except ProtocolError as e:
+            self._reject(e.reason)
+            ids = None if e.reason in _SKIP_NACK else self._salvage_ids(key, payload)
+            return (self._nack(*ids, e.reason) if ids else None), False
+        actor, seq, k = chunk.actor_id, chunk.chunk_seq, chunk.num_steps
+        if (actor, seq) in self.seen:
+            return self._duplicate(chunk), False
+        store = self._ensure_store(int(chunk.action.shape[1]))
+        if store is None:
+            self._reject("store_error")
+            return self._nack(actor, seq, "store_error"), False
+        ep = (actor, chunk.episode_id)
+        length = store.episode_length(ep)
+        if length is None:
+            if chunk.first_step != 0:
+                self._reject("unknown_episode")
+                if reloading:
+                    self.seen.add(actor, seq)
+                    return None, False
+                return self._nack(actor, seq, "unknown_episode"), False
+        elif chunk.first_step > length:
+            self._reject("out_of_order")  # a gap: the actor resends the missing chunk first
+            return None, False
+        elif chunk.first_step + k <= length:
+            return self._duplicate(chunk), False
+        elif chunk.first_step < length or store.episode_finished(ep):
+            self._reject("overlap")
+            return self._nack(actor, seq, "overlap"), False
+
+        if not reloading:
+            self._wait_insert(k, pending)
+        wrote = False
+        if self.segment_log is not None and not reloading:
+            try:
+                self.segment_log.append(payload, sync=False)
+                wrote = True
+            except (OSError, ValueError) as e:
+                log.error("replay log write failed: %s", e)
+                self._reject("disk_error")
+                return None, False
+        try:
+            with store.lock:
+                if length is None:
+                    store.begin_episode(ep, chunk.rgb0, chunk.wrench0, chunk.contact0)
+                store.append(
+                    ep,
+                    chunk.rgb,
+                    chunk.wrench,
+                    chunk.contact,
+                    chunk.action,
+                    chunk.reward,
+                    chunk.terminated,
+                    chunk.truncated,
+                )
+        except (UnknownEpisode, ValueError) as e:
+            log.warning("store refused chunk %s/%d: %s", actor, seq, e)
+            self._reject("store_error")
+            return (None if reloading else self._nack(actor, seq, "store_error")), wrote
+        if reloading:
+            self.limiter.insert(k)
+        self.seen.add(actor, seq)
+        self.counts["stored"] += 1
+        self.m_chunks.inc()
+        self.m_steps.inc(k)
+        return (
+            None if reloading else Ack(self.run, actor, seq, "stored", "", self.cfg.replay_id)
+        ), wrote
+
+    def _duplicate(self, chunk: StepChunk) -> Ack:
+        self.seen.add(chunk.actor_id, chunk.chunk_seq)
+        self.counts["duplicate"] += 1
+        self.m_dedup.inc()
+        return Ack(self.run, chunk.actor_id, chunk.chunk_seq, "duplicate", "", self.cfg.replay_id)
+
+    def _wait_insert(self, k: int, pending: list) -> None:
+        """Record k inserted steps, waiting (in bounded slices) while the limiter says no."""
+        if self.limiter.try_insert(k, 0.0):
+            return
+        self._commit(pending, self.segment_log is not None)  # do not hold acks while blocked
+        t0 = time.perf_counter()
+        while not self._stop.is_set() and not self.limiter.try_insert(k, self.cfg.insert_wait_s):
+            pass
+        if self._stop.is_set():
+            self.limiter.insert(k)
+        self.m_limiter_wait.labels(op="insert").observe(time.perf_counter() - t0)
+
+    def _ensure_store(self, action_dim: int) -> SequenceStore | None:
+        if self.store is None:
+            a = self.cfg.action_dim or action_dim
+            self.store = SequenceStore(
+                self.cfg.capacity_steps, a, self.cfg.seq_len, tuple(self.limits.image_shape)
+            )
+            self.sampler = WindowSampler(self.store, self.cfg.seq_len, self.cfg.seed)
+        return self.store if self.store.action_dim == action_dim else None
+
+    def _reload(self) -> None:
+        t0 = time.perf_counter()
+        n = 0
+        for record in self.segment_log.records():
+            before = self.counts["stored"]
+            self._ingest_one(None, record, [])
+            n += 1
+            if self.counts["stored"] > before:
+                self.counts["reloaded"] += 1
+                self.m_reloaded.inc()
+            else:
+                self.counts["reload_skipped"] += 1
+        log.info(
+            "replay reloaded %d of %d logged chunks in %.2fs",
+            self.counts["reloaded"],
+            n,
+            time.perf_counter() - t0,
+        )
+
+    # ------------------------------------------------------------------ sampling
+    def _sample_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                query, t0 = self._sample_q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with query:  # leaving the block finalises the query (its last reply is sent)
+                try:
+                    self._serve(query, t0)
+                except Exception:
+                    log.exception("replay sample request failed")
+                    self._reply_err(query, "store_error", "internal error while sampling")
+
+    def _reply_err(self, query: zenoh.Query, reason: str, detail: str) -> None:
+        with contextlib.suppress(Exception):  # the querier may be gone
+            query.reply_err(
+                ErrorReply(self.run, reason, detail[: self.limits.max_text_len]).encode()
+            )
+
+    def _serve(self, query: zenoh.Query, t0: float) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            req = SampleRequest.decode(payload, self.limits, run=self.run)
+        except ProtocolError as e:
+            self._reject(e.reason)
+            self._reply_err(query, e.reason, e.detail)
+            return
+        arrays = self.sample_arrays(req.kind, req.batch_size, req.timeout)
+        if isinstance(arrays, ErrorReply):
+            self._reject(arrays.reason)
+            self._reply_err(query, arrays.reason, arrays.detail)
+            return
+        batch = Batch.from_arrays(self.run, req.kind, arrays, req.request_id)
+        query.reply(keys.sample(self.run), batch.encode())
+        self.m_samples.labels(kind=req.kind).inc()
+        self.m_windows.inc(req.batch_size)
+        self.m_sample.labels(kind=req.kind).observe(time.perf_counter() - t0)
+
+    def sample_arrays(
+        self, kind: str, batch_size: int, timeout: float
+    ) -> dict[str, np.ndarray] | ErrorReply:
+        """A batch honouring the rate limiter, or an ErrorReply saying why not."""
+        deadline = time.perf_counter() + timeout
+        with self._sample_lock:
+            t0 = time.perf_counter()
+            ok = self.limiter.wait_can_sample(batch_size, max(0.0, deadline - t0))
+            self.m_limiter_wait.labels(op="sample").observe(time.perf_counter() - t0)
+            if not ok:
+                return ErrorReply(
+                    self.run,
+                    "rate_limited",
+                    f"limiter did not allow {batch_size} samples in {timeout}s",
+                )
+            if self.sampler is None:
+                return ErrorReply(self.run, "insufficient_data", "no chunk stored yet")
+            try:
+                if kind == "misaligned":
+                    arrays = self.sampler.sample_misaligned(batch_size)
+                else:
+                    arrays = self.sampler.sample(batch_size)
+            except NotEnoughData as e:
+                return ErrorReply(self.run, "insufficient_data", str(e))
+            self.limiter.sample(batch_size)
+            return arrays

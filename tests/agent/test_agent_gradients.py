@@ -1,0 +1,90 @@
+"""Which parameters each update step trains: gradients reach exactly the ones that should learn."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from vtt.agent import SlacAgent
+
+
+def snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def unchanged(module: torch.nn.Module, before: dict[str, torch.Tensor]) -> bool:
+    return all(torch.equal(v, before[k]) for k, v in module.state_dict().items())
+
+
+def no_grads(module: torch.nn.Module) -> bool:
+    return all(p.grad is None for p in module.parameters())
+
+
+def missing_grads(module: torch.nn.Module) -> list[str]:
+    return [n for n, p in module.named_parameters() if p.grad is None or not p.grad.any()]
+
+
+@pytest.mark.parametrize("fusion", ["vtt", "concat"])
+def test_model_step_trains_encoder_and_latent_only(make_cfg, make_batch, fusion):
+    cfg = make_cfg(fusion)
+    agent = SlacAgent(cfg)
+    batch = make_batch(4, cfg.seq_len, cfg.action_dim)
+    actor, critic = snapshot(agent.actor), snapshot(agent.critic)
+    encoder = snapshot(agent.encoder)
+    losses = agent.update_model(batch)
+    assert {"kld", "image", "reward", "align", "contact", "total"} <= set(losses)
+    assert missing_grads(agent.latent) == []
+    assert missing_grads(agent.encoder) == []
+    assert not unchanged(agent.encoder, encoder)
+    assert no_grads(agent.actor) and no_grads(agent.critic)
+    assert unchanged(agent.actor, actor) and unchanged(agent.critic, critic)
+
+
+def test_model_step_without_contact_loss_leaves_contact_head(make_cfg, make_batch):
+    cfg = make_cfg("concat", contact_loss=False, alignment_loss=False)
+    agent = SlacAgent(cfg)
+    losses = agent.update_model(make_batch(4, cfg.seq_len, cfg.action_dim))
+    assert "contact" not in losses and "align" not in losses
+    assert agent.encoder.contact_head.weight.grad is None
+    assert agent.encoder.align_head.weight.grad is None
+    assert agent.update_alignment(make_batch(4, cfg.seq_len, cfg.action_dim)) == {}
+
+
+def test_sac_step_without_critic_grad_leaves_encoder_and_latent(make_cfg, make_batch):
+    cfg = make_cfg(sac={"critic_grad_to_encoder": False})
+    agent = SlacAgent(cfg)
+    encoder, latent = snapshot(agent.encoder), snapshot(agent.latent)
+    target = snapshot(agent.critic_target)
+    alpha = agent.log_alpha.item()
+    losses = agent.update_sac(make_batch(8, cfg.seq_len, cfg.action_dim))
+    assert {"critic", "actor", "alpha_loss", "entropy", "alpha"} <= set(losses)
+    assert no_grads(agent.encoder) and no_grads(agent.latent)
+    assert unchanged(agent.encoder, encoder) and unchanged(agent.latent, latent)
+    assert missing_grads(agent.actor) == []
+    assert missing_grads(agent.critic) == []
+    assert agent.log_alpha.item() != alpha
+    assert not unchanged(agent.critic_target, target)  # soft update moved it
+    assert all(not p.requires_grad for p in agent.critic_target.parameters())
+
+
+def test_sac_step_with_critic_grad_trains_encoder(make_cfg, make_batch):
+    cfg = make_cfg(sac={"critic_grad_to_encoder": True})
+    agent = SlacAgent(cfg)
+    encoder, latent = snapshot(agent.encoder), snapshot(agent.latent)
+    agent.update_sac(make_batch(8, cfg.seq_len, cfg.action_dim))
+    assert not unchanged(agent.encoder, encoder)
+    # The posterior carries the gradient but the critic optimiser does not step it.
+    assert unchanged(agent.latent, latent) and no_grads(agent.latent)
+
+
+def test_alignment_step_touches_encoder_only(make_cfg, make_batch):
+    cfg = make_cfg()
+    agent = SlacAgent(cfg)
+    before = {name: snapshot(net) for name, net in agent.networks.items()}
+    losses = agent.update_alignment(make_batch(4, cfg.seq_len, cfg.action_dim, seed=3))
+    assert set(losses) == {"align"}
+    assert not unchanged(agent.encoder, before["encoder"])
+    for name in ("latent", "actor", "critic", "critic_target"):
+        net = agent.networks[name]
+        assert unchanged(net, before[name]), name
+        assert no_grads(net), name

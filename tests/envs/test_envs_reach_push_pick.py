@@ -1,0 +1,139 @@
+"""Reach, pushing, picking: solved states are detected, scripted controllers succeed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vtt import envs
+
+MY_TASKS = ("reach", "pushing", "picking")
+
+
+def run_expert(env, seed):
+    obs, info = env.reset(seed=seed)
+    total = 0.0
+    for t in range(env.max_episode_steps):
+        a = env.expert_action()
+        assert a.shape == env.action_space.shape and env.action_space.contains(a)
+        obs, r, terminated, truncated, info = env.step(a)
+        total += r
+        if terminated or truncated:
+            return info["success"], t + 1, total, terminated
+    raise AssertionError("episode did not end within max_episode_steps")
+
+
+@pytest.mark.parametrize("task", MY_TASKS)
+def test_scripted_controller_succeeds_on_a_few_seeds(task):
+    env = envs.make(task)
+    try:
+        results = [run_expert(env, seed) for seed in range(3)]
+    finally:
+        env.close()
+    assert sum(r[0] for r in results) >= 2, results
+    for success, _, total, terminated in results:
+        assert terminated == success
+        if success:
+            assert total > 25.0 - 200  # the +25 bonus arrived
+
+
+def test_reach_touch_is_success():
+    env = envs.make("reach", seed=0)
+    try:
+        env.reset()
+        ee = env.ee_pos()
+        h = env.cfg.block_half
+        # move the (static) block up under the fingertips so that they touch
+        env.p.resetBasePositionAndOrientation(env.block, (ee[0], ee[1], ee[2] - h - 0.002),
+                                              (0, 0, 0, 1))
+        _, reward, terminated, _, info = env.step(np.array([0, 0, -0.3], np.float32))
+        assert info["success"] and info["contact"] and terminated
+        assert reward > 20.0
+    finally:
+        env.close()
+
+
+def test_pushing_block_on_target_is_success_and_away_is_not():
+    env = envs.make("pushing", seed=0)
+    try:
+        _, info = env.reset()
+        assert not info["success"] and info["block_target_distance"] > 0.077
+        h = env.cfg.block_half
+        t = env.target_pos()
+        env.p.resetBasePositionAndOrientation(env.block, (t[0] + 0.05, t[1], h), (0, 0, 0, 1))
+        _, reward, terminated, _, info = env.step(np.array([0, 0, 1], np.float32))
+        assert info["success"] and terminated and reward == pytest.approx(25.0)
+        env.reset(seed=1)
+        t = env.target_pos()
+        env.p.resetBasePositionAndOrientation(env.block, (t[0] + 0.09, t[1], h), (0, 0, 0, 1))
+        _, reward, terminated, _, info = env.step(np.array([0, 0, 1], np.float32))
+        assert not info["success"] and not terminated and reward == 0.0
+    finally:
+        env.close()
+
+
+def test_pushing_shaped_reward_option():
+    env = envs.make("pushing", seed=0, shaped_reward=True)
+    try:
+        env.reset()
+        _, reward, _, _, info = env.step(np.zeros(3, np.float32))
+        expected = -info["block_target_distance"] - 0.5 * info["hand_block_distance"]
+        assert reward == pytest.approx(expected)
+    finally:
+        env.close()
+
+
+def test_picking_lifted_block_is_success_and_randomises_size():
+    env = envs.make("picking", seed=0)
+    try:
+        _, info0 = env.reset()
+        assert not info0["success"] and info0["lift"] < 0.01
+        half = env.half
+        env.p.resetBasePositionAndOrientation(env.block, (0.5, 0.0, half + 0.15), (0, 0, 0, 1))
+        _, reward, terminated, _, info = env.step(np.array([0, 0, 0, -1], np.float32))
+        assert info["success"] and terminated and reward > 20.0
+        halves = set()
+        for seed in range(3):
+            env.reset(seed=seed)
+            halves.add(round(env.half, 5))
+        assert len(halves) == 3
+        # the rebuilt block does not break seeding
+        env.reset(seed=7)
+        a = env.step(np.array([0.3, 0.2, -1, 1], np.float32))[0]
+        env.reset(seed=8)
+        env.reset(seed=7)
+        b = env.step(np.array([0.3, 0.2, -1, 1], np.float32))[0]
+        np.testing.assert_array_equal(a["rgb"], b["rgb"])
+        np.testing.assert_array_equal(a["wrench"], b["wrench"])
+    finally:
+        env.close()
+
+
+def test_picking_grasp_gives_downward_wrench_and_bonus():
+    env = envs.make("picking", seed=2)
+    try:
+        env.reset()
+        rewards, wz = [], []
+        for _ in range(env.max_episode_steps):
+            obs, r, terminated, truncated, info = env.step(env.expert_action())
+            if info["grasping"]:
+                rewards.append(r + env.cfg.distance_weight * info["xy_distance"])
+                wz.append(float(obs["wrench"][2]))  # the held weight reads as -Fz
+            if terminated or truncated:
+                break
+        assert info["success"]
+        assert rewards and all(r >= 1.0 - 1e-6 for r in rewards[:-1])
+        assert np.mean(wz) < -0.5 * env.block_mass * 9.81  # the held block pulls the hand down
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task,rate", [("reach", 0.8), ("pushing", 0.8), ("picking", 0.6)])
+def test_scripted_controller_success_rate_20_seeds(task, rate):
+    env = envs.make(task)
+    try:
+        wins = sum(run_expert(env, seed)[0] for seed in range(20))
+    finally:
+        env.close()
+    assert wins / 20 >= rate

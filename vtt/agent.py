@@ -1,0 +1,382 @@
+"""SLAC with a visuo-tactile fusion encoder: the learner's update steps.
+
+`SlacAgent(cfg)` owns the fusion encoder, the latent model, the actor, the twin critic (and its
+target), the temperature and the optimisers; one method per update, as slac.pytorch's algo.py:
+
+    agent.update_model(batch)            KL + image NLL + reward NLL + l_VTT, one Adam step on
+                                         the encoder and the latent model (lr 1e-4)
+    agent.update_sac(batch)              critic, actor and temperature steps on the latent state
+    agent.update_alignment(misaligned)   BCE(align logit, 0) on misaligned pairs; steps the
+                                         encoder only (through the model optimiser, as the
+                                         reference does)
+    agent.iteration(model_batch, sac_batch, misaligned_batch)   the three above, in that order
+
+Batches are the numpy dicts of the shared contract (rgb uint8 (B, S+1, 3, 84, 84), wrench
+(B, S+1, 6), contact (B, S+1), action (B, S, A), reward (B, S), done (B, S)); each array goes
+to the device in one copy (pinned and non-blocking on CUDA). Every update returns a dict of
+float losses.
+
+Where the critic's gradient goes is `cfg.sac.critic_grad_to_encoder`: False (the default, as
+the reference code) encodes the SAC batch once under no_grad, so the critic and actor train on
+fixed features; True (as the paper says) lets the critic loss flow through the latent posterior
+into the fusion encoder, and the critic optimiser then also steps the encoder. The actor never
+sends gradient into the encoder.
+
+`cfg.bf16` autocasts the fusion encoder and the image decoder to bfloat16 (CPU and CUDA); every
+loss is computed in float32.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from vtt import models
+from vtt.config import AgentConfig
+from vtt.models.latent import LatentModel
+from vtt.models.sac import TanhGaussianActor, TwinQ, actor_inputs_of_window, soft_update
+
+BATCH_KEYS = ("rgb", "wrench", "contact", "action", "reward", "done")
+IMAGE_SHAPE = (3, 84, 84)
+
+
+def resolve_device(name: str) -> torch.device:
+    """'auto' -> CUDA when present, else CPU; anything else must be a usable torch device."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError as exc:
+        raise ValueError(f"unknown device {name!r}; use 'auto', 'cpu' or 'cuda[:N]'") from exc
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} asked for, but CUDA is not available here")
+    return device
+
+
+def check_batch(batch: Mapping[str, np.ndarray], seq_len: int, action_dim: int) -> int:
+    """Check a batch against the shared contract; return B. ValueError says what is wrong."""
+    missing = [k for k in BATCH_KEYS if k not in batch]
+    if missing:
+        raise ValueError(f"batch lacks {missing}; a batch holds {list(BATCH_KEYS)}")
+    rgb = batch["rgb"]
+    if rgb.ndim != 5 or tuple(rgb.shape[1:]) != (seq_len + 1, *IMAGE_SHAPE):
+        raise ValueError(
+            f"batch rgb must be (B, {seq_len + 1}, 3, 84, 84), got {tuple(rgb.shape)}"
+        )
+    b = rgb.shape[0]
+    expected = {
+        "rgb": ((b, seq_len + 1, *IMAGE_SHAPE), np.uint8),
+        "wrench": ((b, seq_len + 1, 6), np.float32),
+        "contact": ((b, seq_len + 1), np.float32),
+        "action": ((b, seq_len, action_dim), np.float32),
+        "reward": ((b, seq_len), np.float32),
+        "done": ((b, seq_len), np.float32),
+    }
+    for key, (shape, dtype) in expected.items():
+        arr = batch[key]
+        if tuple(arr.shape) != shape or arr.dtype != dtype:
+            raise ValueError(
+                f"batch {key} must be {np.dtype(dtype).name} {shape}, "
+                f"got {arr.dtype} {tuple(arr.shape)}"
+            )
+    return b
+
+
+class SlacAgent:
+    """The learner side of VTT-SLAC; see the module docstring."""
+
+    def __init__(self, cfg: AgentConfig) -> None:
+        self.cfg = cfg
+        self.device = resolve_device(cfg.device)
+        s, a = cfg.seq_len, cfg.action_dim
+        if s < 1 or a < 1:
+            raise ValueError(f"seq_len and action_dim must be >= 1, got {s} and {a}")
+
+        # Build on the CPU from the seed without touching the global RNG, then move.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.encoder = models.make_encoder(cfg.fusion)
+            f = self.encoder.feature_dim
+            lat = cfg.latent
+            self.latent = LatentModel(
+                f, a, lat.z1_dim, lat.z2_dim, lat.hidden, lat.decoder_channels, lat.image_std
+            )
+            self.actor = TanhGaussianActor(s * f + (s - 1) * a, a, cfg.sac.hidden)
+            self.critic = TwinQ(self.latent.z_dim, a, cfg.sac.hidden)
+            self.critic_target = TwinQ(self.latent.z_dim, a, cfg.sac.hidden)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        for net in self.networks.values():
+            net.to(self.device)
+
+        self.log_alpha = torch.tensor(
+            [math.log(cfg.sac.init_alpha)], device=self.device, requires_grad=True
+        )
+        self.target_entropy = -float(a)
+
+        # Fused Adam: the same update as the reference's Adam, in one kernel over all
+        # parameters (the per-tensor loop costs ~0.8 s a step at paper size on 2 CPU cores).
+        def adam(params, lr: float) -> torch.optim.Adam:
+            return torch.optim.Adam(params, lr=lr, fused=True)
+
+        enc_params = list(self.encoder.parameters())
+        self.optim_model = adam(enc_params + list(self.latent.parameters()), cfg.latent.lr)
+        critic_params = list(self.critic.parameters())
+        if cfg.sac.critic_grad_to_encoder:
+            critic_params += enc_params
+        self.optim_critic = adam(critic_params, cfg.sac.lr)
+        self.optim_actor = adam(self.actor.parameters(), cfg.sac.lr)
+        self.optim_alpha = adam([self.log_alpha], cfg.sac.lr)
+
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(cfg.seed)
+        self.steps = {"model": 0, "sac": 0, "alignment": 0}
+
+    # -- plumbing ---------------------------------------------------------------------------
+
+    @property
+    def networks(self) -> dict[str, nn.Module]:
+        return {
+            "encoder": self.encoder,
+            "latent": self.latent,
+            "actor": self.actor,
+            "critic": self.critic,
+            "critic_target": self.critic_target,
+        }
+
+    @property
+    def optimisers(self) -> dict[str, torch.optim.Optimizer]:
+        return {
+            "optim_model": self.optim_model,
+            "optim_critic": self.optim_critic,
+            "optim_actor": self.optim_actor,
+            "optim_alpha": self.optim_alpha,
+        }
+
+    @property
+    def alpha(self) -> Tensor:
+        return self.log_alpha.detach().exp()
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        """bfloat16 autocast for the heavy parts when `cfg.bf16`, else a no-op."""
+        if not self.cfg.bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+
+    def to_device(self, batch: Mapping[str, np.ndarray]) -> dict[str, Tensor]:
+        """Check a host batch and move it: one (pinned, non-blocking on CUDA) copy per array."""
+        check_batch(batch, self.cfg.seq_len, self.cfg.action_dim)
+        cuda = self.device.type == "cuda"
+        out = {}
+        for key in BATCH_KEYS:
+            t = torch.from_numpy(np.ascontiguousarray(batch[key]))
+            out[key] = t.pin_memory().to(self.device, non_blocking=True) if cuda else t
+        return out
+
+    def _sync(self) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    @staticmethod
+    def _floats(losses: dict[str, Tensor]) -> dict[str, float]:
+        """Detach a dict of scalar tensors to floats with one device-to-host copy."""
+        if not losses:
+            return {}
+        values = torch.stack([v.detach().float().reshape(()) for v in losses.values()]).tolist()
+        return dict(zip(losses, values, strict=True))
+
+    # -- the model step -----------------------------------------------------------------------
+
+    def update_model(self, batch: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """One Adam step on encoder + latent model: KL + image + reward + l_VTT."""
+        b = self.to_device(batch)
+        images = b["rgb"].float().mul_(1.0 / 255.0)  # (B, S+1, 3, 84, 84), the NLL target too
+        with self.autocast():
+            out, aux = self.encoder.forward_with_aux(images, b["wrench"])  # B*(S+1) frames once
+        losses = self.latent.calculate_loss(
+            out.feature,
+            images,
+            b["action"],
+            b["reward"],
+            b["done"],
+            generator=self.generator,
+            decoder_autocast=self.autocast() if self.cfg.bf16 else None,
+        )
+        # l_VTT: every frame of a window is aligned (label 1); contact from the batch label.
+        if self.cfg.alignment_loss:
+            losses["align"] = F.binary_cross_entropy_with_logits(
+                out.align_logit, torch.ones_like(out.align_logit)
+            )
+        if self.cfg.contact_loss:
+            losses["contact"] = F.binary_cross_entropy_with_logits(
+                out.contact_logit, b["contact"]
+            )
+        total = sum(losses.values())
+        self.optim_model.zero_grad(set_to_none=True)
+        total.backward()
+        self.optim_model.step()
+        self.steps["model"] += 1
+        losses["total"] = total
+        for key, value in aux.items():  # extra encoder diagnostics (PoE's KL), not optimised
+            losses[f"aux_{key}"] = value.mean()
+        return self._floats(losses)
+
+    # -- the SAC step -------------------------------------------------------------------------
+
+    def _latent_states(self, b: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Features (B, S+1, F) of every frame, encoded once, and z_t, z_{t+1} of each window.
+
+        With the critic's gradient stopped, all of it runs under no_grad; otherwise z_t keeps
+        the graph into the encoder (features are detached for the actor either way).
+        """
+        grad = self.cfg.sac.critic_grad_to_encoder
+        with torch.set_grad_enabled(grad):
+            with self.autocast():
+                features = self.encoder(b["rgb"], b["wrench"]).feature
+            _, _, z1, z2 = self.latent.sample_posterior(features, b["action"], self.generator)
+        z = torch.cat([z1, z2], dim=-1)
+        return features.detach(), z[:, -2], z[:, -1].detach()
+
+    def update_critic(
+        self, z: Tensor, next_z: Tensor, action: Tensor, next_x: Tensor, reward: Tensor,
+        done: Tensor,
+    ) -> dict[str, Tensor]:
+        """Soft Bellman residual of both Q heads against the target critic."""
+        q1, q2 = self.critic(z, action)
+        with torch.no_grad():
+            next_action, next_log_pi = self.actor.sample(next_x, self.generator)
+            nq1, nq2 = self.critic_target(next_z, next_action)
+            next_q = torch.min(nq1, nq2) - self.alpha * next_log_pi
+            target_q = reward + (1.0 - done) * self.cfg.sac.gamma * next_q
+        loss = (q1 - target_q).pow(2).mean() + (q2 - target_q).pow(2).mean()
+        self.optim_critic.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim_critic.step()
+        return {"critic": loss, "q": q1.detach().mean()}
+
+    def update_actor(self, z: Tensor, x: Tensor) -> dict[str, Tensor]:
+        """Actor: min_pi E[alpha log pi - min Q]; then the temperature toward -|A| entropy."""
+        action, log_pi = self.actor.sample(x, self.generator)
+        self.critic.requires_grad_(False)  # the actor loss must not leave gradients on Q
+        try:
+            q1, q2 = self.critic(z.detach(), action)
+        finally:
+            self.critic.requires_grad_(True)
+        loss_actor = (self.alpha * log_pi - torch.min(q1, q2)).mean()
+        self.optim_actor.zero_grad(set_to_none=True)
+        loss_actor.backward()
+        self.optim_actor.step()
+
+        entropy = -log_pi.detach().mean()
+        loss_alpha = -(self.log_alpha * (self.target_entropy - entropy)).sum()
+        self.optim_alpha.zero_grad(set_to_none=True)
+        loss_alpha.backward()
+        self.optim_alpha.step()
+        return {"actor": loss_actor, "alpha_loss": loss_alpha, "entropy": entropy,
+                "alpha": self.alpha[0]}
+
+    def update_sac(self, batch: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """Critic, actor and temperature steps on one SAC batch, then the target update."""
+        b = self.to_device(batch)
+        features, z, next_z = self._latent_states(b)
+        x, next_x = actor_inputs_of_window(features, b["action"])
+        action = b["action"][:, -1]
+        reward = b["reward"][:, -1:]
+        done = b["done"][:, -1:]
+        losses = self.update_critic(z, next_z, action, next_x, reward, done)
+        if self.cfg.sac.critic_grad_to_encoder:
+            self.latent.zero_grad(set_to_none=True)  # posterior grads are not the critic's to use
+        losses |= self.update_actor(z, x)
+        soft_update(self.critic_target, self.critic, self.cfg.sac.tau)
+        self.steps["sac"] += 1
+        return self._floats(losses)
+
+    # -- the alignment step ----------------------------------------------------------------
+
+    def update_alignment(self, misaligned: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """BCE(align logit, 0) on misaligned pairs; only the encoder receives gradient."""
+        if not self.cfg.alignment_loss:
+            return {}
+        b = self.to_device(misaligned)
+        with self.autocast():
+            out = self.encoder(b["rgb"], b["wrench"])
+        loss = F.binary_cross_entropy_with_logits(
+            out.align_logit, torch.zeros_like(out.align_logit)
+        )
+        # The model optimiser holds the encoder; parameters without a gradient are skipped.
+        self.optim_model.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim_model.step()
+        self.steps["alignment"] += 1
+        return self._floats({"align": loss})
+
+    # -- one SLAC iteration -----------------------------------------------------------------
+
+    def iteration(
+        self,
+        model_batch: Mapping[str, np.ndarray],
+        sac_batch: Mapping[str, np.ndarray],
+        misaligned_batch: Mapping[str, np.ndarray] | None = None,
+    ) -> dict[str, float]:
+        """Model, SAC and alignment steps; losses as 'model/...', 'sac/...', 'alignment/...'
+        and the seconds each part took as 'time/...'."""
+        out: dict[str, float] = {}
+        parts = [("model", self.update_model, model_batch), ("sac", self.update_sac, sac_batch)]
+        if misaligned_batch is not None and self.cfg.alignment_loss:
+            parts.append(("alignment", self.update_alignment, misaligned_batch))
+        for name, update, batch in parts:
+            start = time.perf_counter()
+            losses = update(batch)
+            self._sync()
+            out[f"time/{name}_s"] = time.perf_counter() - start
+            out |= {f"{name}/{k}": v for k, v in losses.items()}
+        return out
+
+    # -- checkpoints and weights ------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a checkpoint needs; tensors, ints and floats only (weights_only-safe)."""
+        state: dict[str, Any] = {name: net.state_dict() for name, net in self.networks.items()}
+        state |= {name: opt.state_dict() for name, opt in self.optimisers.items()}
+        state["log_alpha"] = self.log_alpha.detach().clone()
+        state["steps"] = dict(self.steps)
+        state["generator"] = self.generator.get_state()
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Inverse of `state_dict`; raises ValueError when a part is missing."""
+        needed = [*self.networks, *self.optimisers, "log_alpha", "steps", "generator"]
+        missing = [k for k in needed if k not in state]
+        if missing:
+            raise ValueError(f"agent state lacks {missing}")
+        for name, net in self.networks.items():
+            net.load_state_dict(state[name])
+        for name, opt in self.optimisers.items():
+            opt.load_state_dict(state[name])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"].to(self.device))
+        self.steps = {k: int(v) for k, v in state["steps"].items()}
+        self.generator.set_state(state["generator"].cpu())
+
+    def actor_weights(self) -> dict[str, Tensor]:
+        """What actors need, as 'encoder.*' and 'actor.*' fp32 CPU tensors (Policy.load_weights)."""
+        weights = {}
+        for prefix, net in (("encoder", self.encoder), ("actor", self.actor)):
+            for name, t in net.state_dict().items():
+                weights[f"{prefix}.{name}"] = t.detach().to("cpu", copy=True).contiguous()
+        return weights
+
+    def parameter_counts(self) -> dict[str, int]:
+        """Trainable parameters per network (the target critic counted apart)."""
+        counts = {name: sum(p.numel() for p in net.parameters())
+                  for name, net in self.networks.items()}
+        counts["total_trained"] = sum(v for k, v in counts.items() if k != "critic_target")
+        return counts

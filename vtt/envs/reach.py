@@ -1,0 +1,64 @@
+"""Reach: touch a randomly placed block with the hand (a quick sanity task).
+
+Actions (3): dx, dy, dz of the hand, fingers half closed. The block (static, 5 cm cube)
+is placed uniformly in the reachable part of the table each episode.
+Reward: -(distance from the grasp point to the block's top centre) each step, +25 when the
+hand or fingers touch the block, which is success and ends the episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vtt.envs.base import EnvConfig, PandaEnv
+
+
+@dataclass
+class ReachConfig(EnvConfig):
+    block_half: float = 0.025  # half edge of the cube, m
+    block_low: tuple[float, float] = (0.40, -0.20)  # xy box the block is placed in, m
+    block_high: tuple[float, float] = (0.65, 0.20)
+
+
+class ReachEnv(PandaEnv):
+    task = "reach"
+    action_dim = 3
+    config_cls = ReachConfig
+
+    def _build_scene(self) -> None:
+        h = self.cfg.block_half
+        self.block = self.spawn_box((h, h, h), mass=0.0, rgba=(0.85, 0.15, 0.1, 1),
+                                    pos=(0.55, 0.0, h))
+
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        cfg = self.cfg
+        if cfg.randomize:
+            xy = rng.uniform(cfg.block_low, cfg.block_high)
+            yaw = rng.uniform(-np.pi / 4, np.pi / 4)
+        else:
+            xy, yaw = np.array([0.55, 0.0]), 0.0
+        orn = self.p.getQuaternionFromEuler((0, 0, yaw))
+        self.p.resetBasePositionAndOrientation(self.block, (xy[0], xy[1], cfg.block_half), orn)
+        self.gripper_target = 0.02
+
+    def _goal(self) -> np.ndarray:
+        pos = np.asarray(self.p.getBasePositionAndOrientation(self.block)[0])
+        return pos + np.array([0.0, 0.0, self.cfg.block_half])
+
+    def _task_info(self) -> dict[str, Any]:
+        goal = self._goal()
+        return {
+            "success": self.in_hand_contact(self.block),
+            "block_pos": goal - np.array([0.0, 0.0, self.cfg.block_half]),
+            "distance": float(np.linalg.norm(self.ee_pos() - goal)),
+        }
+
+    def _reward(self, info: dict[str, Any]) -> float:
+        return -info["distance"]
+
+    def expert_action(self) -> np.ndarray:
+        delta = self._goal() - self.ee_pos() - np.array([0.0, 0.0, 0.01])
+        return np.clip(delta / self.cfg.action_scale, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,153 @@
+"""The actor-side policy: fusion encoder + actor head over E envs, with a per-env frame history.
+
+The SLAC actor sees the features of the last S frames and the S-1 actions between them. The
+policy keeps that history per env as cached per-frame features, so each step encodes only the
+newest frame of every env, in one batch; a new episode's history is padded as SLAC does (the
+first feature repeated S times, zero actions).
+
+    policy = Policy(cfg, num_envs=E)
+    policy.load_weights(agent.actor_weights())       # or the Weights message's tensors
+    policy.reset()                                   # every env starts an episode
+    while True:
+        actions = policy.act(obs_batch, explore=True)   # obs_batch: the current o_t of each env
+        # ... step env i with actions[i] (or with another action; then tell the policy:)
+        # policy.observe(executed_action, env_index=i)
+        # ... for an env whose episode ended: policy.reset(i); its next obs is its o_0
+
+`act(obs_batch, explore)` takes {"rgb": uint8 (E, 3, 84, 84), "wrench": float32 (E, 6)} (or a
+list of E observation dicts), encodes the E frames in one batch, appends each to its env's
+history (the env's first frame after `reset` fills the whole history), and returns float32
+actions (E, A) in [-1, 1]: tanh of the mean (explore=False) or a sample (explore=True). The
+returned actions are recorded as each env's last action, which enters the history at the next
+`act`; `observe` overwrites that record when the env ran a different action (random warm-up,
+a scripted expert). CPU only, inference mode, fp32.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from vtt import models
+from vtt.config import AgentConfig
+from vtt.models.sac import TanhGaussianActor, actor_input
+
+PREFIXES = ("encoder", "actor")
+
+
+class Policy:
+    """Encoder + actor head with cached per-frame features for `num_envs` envs."""
+
+    def __init__(self, cfg: AgentConfig, num_envs: int = 1, seed: int = 0) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.cfg = cfg
+        self.num_envs = num_envs
+        s, a = cfg.seq_len, cfg.action_dim
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.encoder = models.make_encoder(cfg.fusion).eval()
+            f = self.encoder.feature_dim
+            self.actor = TanhGaussianActor(s * f + (s - 1) * a, a, cfg.sac.hidden).eval()
+        self.encoder.requires_grad_(False)
+        self.actor.requires_grad_(False)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.features = torch.zeros(num_envs, s, f)  # f_{t-S+1} .. f_t
+        self.actions = torch.zeros(num_envs, s - 1, a)  # a_{t-S+1} .. a_{t-1}
+        self.last_action = torch.zeros(num_envs, a)  # a_t, enters `actions` at the next act
+        self.fresh = torch.ones(num_envs, dtype=torch.bool)  # history starts at the next frame
+
+    # -- weights ---------------------------------------------------------------------------
+
+    def load_weights(self, weights: Mapping[str, Tensor | np.ndarray]) -> None:
+        """Load {'encoder.*', 'actor.*': tensor or array} as given by SlacAgent.actor_weights."""
+        parts: dict[str, dict[str, Tensor]] = {p: {} for p in PREFIXES}
+        for name, value in weights.items():
+            prefix, _, rest = name.partition(".")
+            if prefix not in parts or not rest:
+                raise ValueError(f"weight {name!r} is neither 'encoder.*' nor 'actor.*'")
+            if isinstance(value, np.ndarray):
+                value = torch.from_numpy(np.array(value, copy=True))
+            parts[prefix][rest] = value
+        for prefix, net in (("encoder", self.encoder), ("actor", self.actor)):
+            try:
+                net.load_state_dict(parts[prefix], strict=True)
+            except RuntimeError as exc:
+                raise ValueError(f"{prefix} weights do not fit this policy: {exc}") from exc
+
+    # -- episodes --------------------------------------------------------------------------
+
+    def reset(self, env_index: int | None = None) -> None:
+        """Start a new episode for env `env_index` (every env when None)."""
+        if env_index is None:
+            self.fresh[:] = True
+            self.last_action.zero_()
+            return
+        self._check_index(env_index)
+        self.fresh[env_index] = True
+        self.last_action[env_index] = 0.0
+
+    def observe(self, action: np.ndarray | Sequence[float], env_index: int | None = None) -> None:
+        """Record the action env `env_index` actually executed (all envs' (E, A) when None)."""
+        a = torch.as_tensor(np.asarray(action, dtype=np.float32))
+        if env_index is None:
+            if tuple(a.shape) != tuple(self.last_action.shape):
+                raise ValueError(f"actions must be {tuple(self.last_action.shape)}, got {tuple(a.shape)}")
+            self.last_action.copy_(a)
+            return
+        self._check_index(env_index)
+        if tuple(a.shape) != (self.cfg.action_dim,):
+            raise ValueError(f"action must be ({self.cfg.action_dim},), got {tuple(a.shape)}")
+        self.last_action[env_index] = a
+
+    # -- acting ----------------------------------------------------------------------------
+
+    @torch.inference_mode()
+    def act(self, obs_batch: Mapping[str, np.ndarray] | Sequence[Mapping[str, np.ndarray]],
+            explore: bool) -> np.ndarray:
+        """Push each env's newest frame into its history and return actions (E, A) float32."""
+        rgb, wrench = self._stack(obs_batch)
+        feature = self.encoder(rgb, wrench).feature  # (E, F): only the newest frames
+        fresh = self.fresh.view(-1, 1, 1)
+        shifted = torch.cat([self.features[:, 1:], feature[:, None]], dim=1)
+        padded = feature[:, None].expand_as(self.features)
+        self.features = torch.where(fresh, padded, shifted)
+        if self.actions.shape[1] > 0:
+            shifted_a = torch.cat([self.actions[:, 1:], self.last_action[:, None]], dim=1)
+            self.actions = torch.where(fresh, torch.zeros_like(shifted_a), shifted_a)
+        self.fresh[:] = False
+        x = self.actor_input()
+        if explore:
+            action = self.actor.sample(x, self.generator)[0]
+        else:
+            action = self.actor(x)
+        self.last_action = action.clone()
+        return action.numpy().astype(np.float32, copy=True)
+
+    def actor_input(self) -> Tensor:
+        """The actor's input (E, S*F + (S-1)*A) from the current histories."""
+        return actor_input(self.features, self.actions)
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def _check_index(self, env_index: int) -> None:
+        if not 0 <= env_index < self.num_envs:
+            raise ValueError(f"env_index must be in 0..{self.num_envs - 1}, got {env_index}")
+
+    def _stack(self, obs_batch) -> tuple[Tensor, Tensor]:
+        if not isinstance(obs_batch, Mapping):
+            obs_batch = {
+                "rgb": np.stack([o["rgb"] for o in obs_batch]),
+                "wrench": np.stack([o["wrench"] for o in obs_batch]),
+            }
+        rgb = np.asarray(obs_batch["rgb"])
+        wrench = np.asarray(obs_batch["wrench"], dtype=np.float32)
+        e = self.num_envs
+        if rgb.shape != (e, 3, 84, 84) or rgb.dtype != np.uint8:
+            raise ValueError(f"obs rgb must be uint8 ({e}, 3, 84, 84), got {rgb.dtype} {rgb.shape}")
+        if wrench.shape != (e, 6):
+            raise ValueError(f"obs wrench must be ({e}, 6), got {wrench.shape}")
+        return torch.from_numpy(np.ascontiguousarray(rgb)), torch.from_numpy(wrench)
