@@ -31,12 +31,14 @@ def _envs(door, peg):
 
 
 def run_expert(env, seed: int) -> tuple[bool, int, dict]:
-    obs, info = env.reset(seed=seed)
-    for t in range(env.max_episode_steps):
-        obs, reward, terminated, truncated, info = env.step(env.expert_action())
+    _, info = env.reset(seed=seed)
+    steps = 0
+    while steps < env.max_episode_steps:
+        _, _, terminated, truncated, info = env.step(env.expert_action())
+        steps += 1
         if terminated or truncated:
             break
-    return info["success"], t + 1, info
+    return info["success"], steps, info
 
 
 def rollout(env, seed: int, steps: int = 10) -> list[np.ndarray]:

@@ -12,7 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from conftest import Probe, free_port
+from replay_probe import Probe
 
 from services.replay.client import ReplayClient, ReplayUnavailable
 from services.replay.synthetic import ChunkMaker
@@ -56,8 +56,7 @@ def wait_status(client: ReplayClient, timeout: float = 30.0) -> dict:
     raise AssertionError("replay process did not come up")
 
 
-def test_acked_chunks_survive_kill9_and_torn_tail(tmp_path):
-    port = free_port()
+def test_acked_chunks_survive_kill9_and_torn_tail(tmp_path, port):
     session = open_session(ZenohConfig.loopback_listener(port))
     probe = Probe(session, "a1", RUN)
     client = ReplayClient(session, RUN, slack_s=5.0)

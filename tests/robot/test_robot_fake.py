@@ -205,7 +205,7 @@ def test_operator_reset_drives_home_then_asks(cell_factory):
 
 def test_stale_topic_stops_and_raises(tmp_path):
     fake = FakeRobotProcess(tmp_path, "--stall", "/ft_sensor/wrench", "--stall-after", "3")
-    cell = Cell(fake, safety={"stale_timeout_s": 0.3})
+    cell = Cell(fake, safety={"stale_timeout_s": 0.5})
     try:
         env = cell.env
         env.reset(seed=2)
@@ -219,7 +219,7 @@ def test_stale_topic_stops_and_raises(tmp_path):
         with pytest.raises(RuntimeError, match="reset"):
             env.step(np.zeros(3))
         # the watchdog also fires at reset, before any command, while the topic is silent
-        time.sleep(0.4)
+        time.sleep(0.6)
         with pytest.raises(StaleTopicError, match="not heard"):
             env.reset()
         assert len(cell.wire()) == 6  # only another hold

@@ -8,9 +8,10 @@ the closed panel; a hand pointing down pinches the post from above.
 
 Actions (5): dx, dy, dz of the hand; grasp (> 0 closes the fingers, <= 0 opens them);
 wrist roll (rate, `roll_scale` rad per step at |a| = 1, about the vertical).
-Each episode randomises the door and frame colours; with `curriculum=True` (training, the
-default) the door starts partly open, uniform in `initial_angle_range`; `curriculum=False`
-(evaluation) starts it closed.
+Each episode randomises the door and frame colours and jitters the hand's start (up to
+`hand_start_noise` per axis); with `curriculum=True` (training, the default) the door starts
+partly open, uniform in `initial_angle_range`; `curriculum=False` (evaluation) starts it
+closed.
 Reward: -reward_scale * (goal_angle - hinge_angle) each step until open; success is
 hinge angle > `success_angle` (0.58 rad): +25 and the episode ends.
 """
