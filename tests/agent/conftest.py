@@ -45,7 +45,7 @@ def random_batch(batch_size: int, seq_len: int, action_dim: int, seed: int = 0) 
 @pytest.fixture(autouse=True)
 def _two_threads():
     previous = torch.get_num_threads()
-    torch.set_num_threads(min(2, previous))
+    torch.set_num_threads(1)  # tiny models: one thread is fastest, also on a busy machine
     yield
     torch.set_num_threads(previous)
 

@@ -1,0 +1,243 @@
+"""The fusion encoders (VTT, concat, poe, mult): shapes, attention, gradients, seeding, bf16."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from vtt.config import FUSIONS, FusionConfig, preset
+from vtt.models import (
+    VTT,
+    AttentionNotAvailable,
+    FusionOutput,
+    count_parameters,
+    make_encoder,
+)
+from vtt.models.transformer import Attention
+
+ATTENTION_FUSIONS = ("vtt", "mult")
+
+
+def cpu_cfg(name: str, **overrides) -> FusionConfig:
+    return preset("cpu", fusion={"name": name, **overrides}).fusion
+
+
+def inputs(batch: int = 3, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.randint(0, 256, (batch, 3, 84, 84), dtype=torch.uint8, generator=g)
+    wrench = torch.randn(batch, 6, generator=g) * 20.0
+    return rgb, wrench
+
+
+@pytest.fixture(scope="module", params=FUSIONS)
+def cpu_encoder(request):
+    return make_encoder(cpu_cfg(request.param), seed=0)
+
+
+def test_cpu_preset_shapes_and_dtypes(cpu_encoder):
+    rgb, wrench = inputs(3)
+    out = cpu_encoder(rgb, wrench)
+    assert isinstance(out, FusionOutput)
+    f = cpu_encoder.feature_dim
+    assert out.feature.shape == (3, f) and out.align_logit.shape == (3,)
+    assert out.contact_logit.shape == (3,)
+    assert all(t.dtype == torch.float32 and torch.isfinite(t).all() for t in out)
+
+
+def test_leading_dims_match_flat_call(cpu_encoder):
+    cpu_encoder.eval()
+    rgb, wrench = inputs(6)
+    flat = cpu_encoder(rgb, wrench)
+    seq = cpu_encoder(rgb.view(2, 3, 3, 84, 84), wrench.view(2, 3, 6))
+    assert seq.feature.shape == (2, 3, cpu_encoder.feature_dim)
+    assert seq.align_logit.shape == (2, 3) and seq.contact_logit.shape == (2, 3)
+    torch.testing.assert_close(seq.feature.view(6, -1), flat.feature, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(seq.contact_logit.view(6), flat.contact_logit, rtol=1e-4, atol=1e-5)
+    cpu_encoder.train()
+
+
+def test_uint8_and_float_images_agree(cpu_encoder):
+    cpu_encoder.eval()
+    rgb, wrench = inputs(2)
+    a = cpu_encoder(rgb, wrench)
+    b = cpu_encoder(rgb.float() / 255.0, wrench)
+    torch.testing.assert_close(a.feature, b.feature)
+    cpu_encoder.train()
+
+
+def test_both_modalities_change_the_output(cpu_encoder):
+    cpu_encoder.eval()
+    rgb, wrench = inputs(2)
+    base = cpu_encoder(rgb, wrench).feature
+    other_rgb, other_wrench = inputs(2, seed=1)
+    assert not torch.allclose(cpu_encoder(other_rgb, wrench).feature, base, atol=1e-5)
+    assert not torch.allclose(cpu_encoder(rgb, other_wrench).feature, base, atol=1e-5)
+    cpu_encoder.train()
+
+
+@pytest.mark.parametrize("preset_name", ["paper", "real"])
+@pytest.mark.parametrize("name", FUSIONS)
+def test_large_presets_forward(preset_name, name):
+    cfg = preset(preset_name, fusion={"name": name}).fusion
+    enc = make_encoder(cfg, seed=0)
+    rgb, wrench = inputs(1)
+    with torch.no_grad():
+        out = enc(rgb, wrench)
+    assert out.feature.shape == (1, cfg.feature_dim) == (1, 288)
+    assert out.align_logit.shape == (1,) and out.contact_logit.shape == (1,)
+
+
+def test_paper_vtt_matches_reference_parameter_count():
+    enc = make_encoder(preset("paper").fusion, seed=0)
+    # The reference code's VTT has 11.93M parameters (the paper's table says 1.19M).
+    assert 11_900_000 < count_parameters(enc) < 11_970_000
+    assert enc.num_tokens == 40 and enc.token_names[:2] == ["align", "contact"]
+    assert enc.token_names[-2:] == ["force", "torque"]
+
+
+@pytest.mark.parametrize("name", ATTENTION_FUSIONS)
+def test_attention_rows_sum_to_one(name):
+    enc = make_encoder(cpu_cfg(name), seed=0)
+    rgb, wrench = inputs(2)
+    for layer in (0, -1):
+        weights = enc.attention(rgb, wrench, layer=layer)
+        assert weights.shape == (2, 40, 40)
+        assert (weights >= 0).all()
+        torch.testing.assert_close(weights.sum(-1), torch.ones(2, 40))
+    with pytest.raises(ValueError, match="layer"):
+        enc.attention(rgb, wrench, layer=len(enc.blocks))
+
+
+@pytest.mark.parametrize("name", sorted(set(FUSIONS) - set(ATTENTION_FUSIONS)))
+def test_attention_not_available(name):
+    enc = make_encoder(cpu_cfg(name), seed=0)
+    rgb, wrench = inputs(1)
+    with pytest.raises(AttentionNotAvailable, match="no attention"):
+        enc.attention(rgb, wrench)
+    assert issubclass(AttentionNotAvailable, NotImplementedError)
+
+
+def test_explicit_weights_are_the_fused_attention():
+    torch.manual_seed(0)
+    attn = Attention(32, 4)
+    x = torch.randn(2, 10, 32)
+    weights = attn.weights(x)  # (B, h, T, T)
+    v = attn.qkv(x)[..., 64:].view(2, 10, 4, 8).transpose(1, 2)
+    manual = attn.proj((weights @ v).transpose(1, 2).reshape(2, 10, 32))
+    torch.testing.assert_close(attn(x), manual, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", FUSIONS)
+def test_gradients_reach_every_parameter(name):
+    enc = make_encoder(cpu_cfg(name), seed=0).train()
+    rgb, wrench = inputs(4)
+    out, aux = enc.forward_with_aux(rgb, wrench)
+    loss = out.feature.square().mean() + out.align_logit.sum() + out.contact_logit.sum()
+    loss = loss + sum(v.mean() for v in aux.values())
+    loss.backward()
+    missing = [n for n, p in enc.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert missing == []
+
+
+@pytest.mark.parametrize("name", FUSIONS)
+def test_same_seed_same_parameters(name):
+    cfg = cpu_cfg(name)
+    a, b, c = make_encoder(cfg, seed=3), make_encoder(cfg, seed=3), make_encoder(cfg, seed=4)
+    sa, sb, sc = a.state_dict(), b.state_dict(), c.state_dict()
+    assert sa.keys() == sb.keys()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+@pytest.mark.parametrize("name", FUSIONS)
+def test_bf16_autocast_close_to_fp32(name):
+    enc = make_encoder(cpu_cfg(name), seed=0).eval()
+    rgb, wrench = inputs(4)
+    ref = enc(rgb, wrench)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        low, _ = enc.forward_with_aux(rgb, wrench)
+    for r, lo in zip(ref, low, strict=True):
+        assert lo.dtype == torch.float32
+        scale = r.abs().max().item() + 1e-3
+        assert (lo - r).abs().max().item() < 0.05 * scale + 0.02
+    if name in ATTENTION_FUSIONS:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            weights = enc.attention(rgb, wrench)
+        torch.testing.assert_close(weights, enc.attention(rgb, wrench), atol=0.02, rtol=0.0)
+
+
+def test_bf16_autocast_backward_runs():
+    enc = make_encoder(cpu_cfg("vtt"), seed=0)
+    rgb, wrench = inputs(2)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = enc(rgb, wrench)
+    (out.feature.square().mean() + out.align_logit.mean()).backward()
+    assert all(p.grad is not None and p.grad.dtype == torch.float32 for p in enc.parameters())
+
+
+def test_poe_samples_in_training_and_is_deterministic_in_eval():
+    enc = make_encoder(cpu_cfg("poe"), seed=0)
+    rgb, wrench = inputs(3)
+    out, aux = enc.forward_with_aux(rgb, wrench)
+    assert aux["kl"].shape == (3,) and (aux["kl"] >= 0).all()
+    assert not torch.equal(out.feature, enc(rgb, wrench).feature)
+    enc.eval()
+    torch.testing.assert_close(enc(rgb, wrench).feature, enc(rgb, wrench).feature)
+
+
+def test_no_aux_for_others():
+    enc = make_encoder(cpu_cfg("vtt"), seed=0)
+    assert enc.forward_with_aux(*inputs(1))[1] == {}
+
+
+@pytest.mark.parametrize(
+    ("rgb_shape", "wrench_shape", "match"),
+    [
+        ((3, 84, 84), (6,), "rgb must have shape"),
+        ((2, 84, 84, 3), (2, 6), "rgb must have shape"),
+        ((2, 3, 64, 64), (2, 6), "rgb must have shape"),
+        ((2, 3, 84, 84), (2, 7), "wrench must have shape"),
+        ((2, 3, 84, 84), (3, 6), "leading shapes differ"),
+    ],
+)
+def test_bad_input_shapes_raise(rgb_shape, wrench_shape, match):
+    enc = make_encoder(cpu_cfg("vtt"), seed=0)
+    with pytest.raises(ValueError, match=match):
+        enc(torch.zeros(rgb_shape, dtype=torch.uint8), torch.zeros(wrench_shape))
+
+
+def test_bad_dtypes_raise():
+    enc = make_encoder(cpu_cfg("concat"), seed=0)
+    rgb, wrench = inputs(1)
+    with pytest.raises(ValueError, match="wrench must be floating"):
+        enc(rgb, wrench.long())
+    with pytest.raises(ValueError, match="uint8 or floating"):
+        enc(rgb.int(), wrench)
+    with pytest.raises(ValueError, match="torch tensors"):
+        enc(rgb.numpy(), wrench)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"patch_size": 13}, "patch_size"),
+        ({"num_heads": 5}, "num_heads"),
+        ({"compression": 1000}, "compression"),
+        ({"feature_dim": 0}, "feature_dim"),
+        ({"wrench_scale": 0.0}, "wrench_scale"),
+    ],
+)
+def test_bad_config_raises(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        make_encoder(cpu_cfg("vtt", **overrides))
+
+
+def test_unknown_fusion_raises():
+    cfg = cpu_cfg("vtt")
+    cfg.name = "nope"
+    with pytest.raises(ValueError, match="unknown fusion"):
+        make_encoder(cfg)
+
+
+def test_vtt_is_exported_as_a_class():
+    assert isinstance(make_encoder(cpu_cfg("vtt")), VTT)
