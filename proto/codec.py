@@ -10,6 +10,7 @@ array. Encoding passes arrays to msgpack as memoryviews (no intermediate `tobyte
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import msgpack
@@ -75,18 +76,20 @@ def array_from_wire(obj: Any, name: str) -> np.ndarray:
     if not isinstance(dtype, str) or dtype not in DTYPES:
         raise ProtocolError("bad_dtype", f"{name}: dtype {dtype!r:.40} not one of {DTYPES}")
     shape = shape_from_wire(shape, name)
-    if not isinstance(data, bytes):
+    if not isinstance(data, bytes | memoryview):
         raise ProtocolError(
             "bad_field_type", f"{name}: data must be bin, got {type(data).__name__}"
         )
     dt = wire_dtype(dtype)
     expected = math.prod(shape) * dt.itemsize
-    if len(data) != expected:
+    if memoryview(data).nbytes != expected:
         raise ProtocolError(
             "bad_shape",
             f"{name}: {len(data)} bytes for shape {shape} {dtype} (expected {expected})",
         )
-    return np.frombuffer(data, dtype=dt).reshape(shape)
+    a = np.frombuffer(data, dtype=dt).reshape(shape)
+    a.flags.writeable = False  # also when the payload was a writable buffer
+    return a
 
 
 def shape_from_wire(shape: Any, name: str) -> tuple[int, ...]:
@@ -259,3 +262,119 @@ class Reader:
             raise ProtocolError(
                 "extra_field", f"fields not in the schema: {sorted(map(str, extra))[:8]}"
             )
+
+
+# ---------------------------------------------------------------- zero-copy msgpack reader
+class _Views:
+    """A strict msgpack reader returning `bin` values as memoryviews into the payload.
+
+    msgpack-python copies every bin into a new bytes object; for 50 MB batches that copy is
+    a large share of the decode. This reader covers the whole msgpack format except ext
+    types (refused), allows only string map keys, refuses duplicate keys, nesting deeper
+    than 16 and trailing bytes.
+    """
+
+    def __init__(self, data: memoryview):
+        self.b = data
+        self.n = len(data)
+        self.i = 0
+
+    def take(self, k: int) -> memoryview:
+        j = self.i + k
+        if k < 0 or j > self.n:
+            raise ProtocolError("malformed", "truncated msgpack")
+        v = self.b[self.i : j]
+        self.i = j
+        return v
+
+    def uint(self, k: int) -> int:
+        return int.from_bytes(self.take(k), "big")
+
+    def value(self, depth: int = 0) -> Any:
+        if depth > 16:
+            raise ProtocolError("malformed", "msgpack nested too deep")
+        t = self.uint(1)
+        if t <= 0x7F:
+            return t
+        if t >= 0xE0:
+            return t - 0x100
+        if 0x80 <= t <= 0x8F:
+            return self.map(t & 0x0F, depth)
+        if 0x90 <= t <= 0x9F:
+            return self.array(t & 0x0F, depth)
+        if 0xA0 <= t <= 0xBF:
+            return self.str(t & 0x1F)
+        match t:
+            case 0xC0:
+                return None
+            case 0xC2:
+                return False
+            case 0xC3:
+                return True
+            case 0xC4 | 0xC5 | 0xC6:
+                return self.take(self.uint(1 << (t - 0xC4)))
+            case 0xCA:
+                return _F32.unpack(self.take(4))[0]
+            case 0xCB:
+                return _F64.unpack(self.take(8))[0]
+            case 0xCC | 0xCD | 0xCE | 0xCF:
+                return self.uint(1 << (t - 0xCC))
+            case 0xD0 | 0xD1 | 0xD2 | 0xD3:
+                return int.from_bytes(self.take(1 << (t - 0xD0)), "big", signed=True)
+            case 0xD9 | 0xDA | 0xDB:
+                return self.str(self.uint(1 << (t - 0xD9)))
+            case 0xDC | 0xDD:
+                return self.array(self.uint(2 if t == 0xDC else 4), depth)
+            case 0xDE | 0xDF:
+                return self.map(self.uint(2 if t == 0xDE else 4), depth)
+        raise ProtocolError(
+            "malformed", f"msgpack type byte 0x{t:02x} not accepted (ext or reserved)"
+        )
+
+    def str(self, k: int) -> str:
+        try:
+            return str(self.take(k), "utf-8")
+        except UnicodeDecodeError:
+            raise ProtocolError("malformed", "invalid utf-8 in a msgpack string") from None
+
+    def array(self, k: int, depth: int) -> list:
+        if k > self.n - self.i:  # every element takes at least one byte
+            raise ProtocolError("malformed", "msgpack array longer than the payload")
+        return [self.value(depth + 1) for _ in range(k)]
+
+    def map(self, k: int, depth: int) -> dict:
+        if 2 * k > self.n - self.i:
+            raise ProtocolError("malformed", "msgpack map longer than the payload")
+        out: dict = {}
+        for _ in range(k):
+            key = self.value(depth + 1)
+            if not isinstance(key, str):
+                raise ProtocolError("malformed", "msgpack map keys must be strings")
+            if key in out:
+                raise ProtocolError("malformed", f"duplicate key {key!r:.40}")
+            out[key] = self.value(depth + 1)
+        return out
+
+
+_F32 = struct.Struct(">f")
+_F64 = struct.Struct(">d")
+
+
+def unpack_views(data: bytes | bytearray | memoryview, max_bytes: int) -> dict[str, Any]:
+    """Like `unpack`, but bin values are memoryviews into `data` (read-only when it is bytes)."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ProtocolError("malformed", f"payload must be bytes, got {type(data).__name__}")
+    view = memoryview(data).cast("B")
+    if view.nbytes > max_bytes:
+        raise ProtocolError(
+            "oversized", f"payload of {view.nbytes} bytes over the limit of {max_bytes}"
+        )
+    r = _Views(view)
+    obj = r.value()
+    if r.i != r.n:
+        raise ProtocolError("malformed", "trailing bytes after the message")
+    if not isinstance(obj, dict):
+        raise ProtocolError(
+            "malformed", f"a message must be a msgpack map, got {type(obj).__name__}"
+        )
+    return obj

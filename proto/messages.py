@@ -28,7 +28,7 @@ from proto.codec import (
     array_to_wire,
     pack,
     shape_from_wire,
-    unpack,
+    unpack_views,
     wire_dtype,
 )
 from proto.errors import REASONS, ProtocolError
@@ -63,7 +63,7 @@ class Message:
 
     @classmethod
     def decode(cls, data: bytes, limits: Limits = DEFAULT_LIMITS, run: str | None = None):
-        obj = unpack(data, getattr(limits, cls.MAX_BYTES))
+        obj = unpack_views(data, getattr(limits, cls.MAX_BYTES))
         r = Reader(obj, cls.TYPE, limits, _bounds(limits))
         msg = cls._read(r)
         r.finish()
@@ -376,10 +376,10 @@ class Weights(Message):
             if not isinstance(dtype, str) or dtype not in DTYPES:
                 raise ProtocolError("bad_dtype", f"tensor {name}: dtype {dtype!r:.40}")
             shp = shape_from_wire(shape, name)
-            if not isinstance(data, bytes):
+            if not isinstance(data, bytes | memoryview):
                 raise ProtocolError("bad_field_type", f"tensor {name}: data must be bin")
             dt = wire_dtype(dtype)
-            if len(data) != math.prod(shp) * dt.itemsize:
+            if len(data) != math.prod(shp) * dt.itemsize:  # memoryviews here are of bytes
                 raise ProtocolError(
                     "bad_shape", f"tensor {name}: {len(data)} bytes for {shp} {dtype}"
                 )

@@ -20,7 +20,7 @@ history (the env's first frame after `reset` fills the whole history), and retur
 actions (E, A) in [-1, 1]: tanh of the mean (explore=False) or a sample (explore=True). The
 returned actions are recorded as each env's last action, which enters the history at the next
 `act`; `observe` overwrites that record when the env ran a different action (random warm-up,
-a scripted expert). CPU only, inference mode, fp32.
+a scripted expert). CPU, no autograd, fp32.
 """
 
 from __future__ import annotations
@@ -95,7 +95,9 @@ class Policy:
         a = torch.as_tensor(np.asarray(action, dtype=np.float32))
         if env_index is None:
             if tuple(a.shape) != tuple(self.last_action.shape):
-                raise ValueError(f"actions must be {tuple(self.last_action.shape)}, got {tuple(a.shape)}")
+                raise ValueError(
+                    f"actions must be {tuple(self.last_action.shape)}, got {tuple(a.shape)}"
+                )
             self.last_action.copy_(a)
             return
         self._check_index(env_index)
@@ -105,7 +107,7 @@ class Policy:
 
     # -- acting ----------------------------------------------------------------------------
 
-    @torch.inference_mode()
+    @torch.no_grad()
     def act(self, obs_batch: Mapping[str, np.ndarray] | Sequence[Mapping[str, np.ndarray]],
             explore: bool) -> np.ndarray:
         """Push each env's newest frame into its history and return actions (E, A) float32."""

@@ -9,10 +9,10 @@ import torch
 from vtt.config import AgentConfig, preset
 
 
-def tiny_config(fusion: str = "vtt", **overrides) -> AgentConfig:
+def tiny_config(fusion_name: str = "vtt", **overrides) -> AgentConfig:
     """The cpu preset shrunk further so that an update takes milliseconds."""
     base = {
-        "fusion": {"name": fusion, "embed_dim": 32, "depth": 1, "num_heads": 2,
+        "fusion": {"name": fusion_name, "embed_dim": 32, "depth": 1, "num_heads": 2,
                    "compression": 4, "feature_dim": 16, "compress_hidden": 32,
                    "cnn_channels": 4},
         "latent": {"z1_dim": 8, "z2_dim": 16, "hidden": 32, "decoder_channels": 16},

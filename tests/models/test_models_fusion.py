@@ -171,7 +171,7 @@ def test_bf16_autocast_backward_runs():
     rgb, wrench = inputs(2)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = enc(rgb, wrench)
-    (out.feature.square().mean() + out.align_logit.mean()).backward()
+    (out.feature.square().mean() + out.align_logit.mean() + out.contact_logit.mean()).backward()
     assert all(p.grad is not None and p.grad.dtype == torch.float32 for p in enc.parameters())
 
 

@@ -265,6 +265,12 @@ class MulTFusion(FusionEncoder):
             d, self.num_tokens, cfg.compression, cfg.compress_hidden, cfg.feature_dim
         )
 
+    @property
+    def token_names(self) -> list[str]:
+        from vtt.models.vtt import token_names
+
+        return token_names(self.grid)
+
     def _joint_tokens(self, image: Tensor, wrench: Tensor) -> Tensor:
         n = image.shape[0]
         img = self.patch_embed(image).flatten(2).transpose(1, 2)

@@ -137,6 +137,9 @@ class SegmentLog:
         )
         if roll:
             if self._file is not None:
+                # records appended with sync=False must be durable before the segment is left
+                self._file.flush()
+                os.fsync(self._file.fileno())
                 self._file.close()
                 self._file = None
             newest += 1
