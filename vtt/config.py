@@ -58,8 +58,10 @@ class SACConfig:
     batch_size: int = 256
     gamma: float = 0.99
     tau: float = 0.005
-    init_alpha: float = 0.1
-    critic_grad_to_encoder: bool = False  # the paper says yes, the reference code says no
+    init_alpha: float = 0.1  # initial temperature (the reference starts at 1.0); learned
+    # False (default, as the reference code): the SAC batch is encoded once under no_grad;
+    # True (as the paper says): the critic loss also trains the fusion encoder.
+    critic_grad_to_encoder: bool = False
 
 
 @dataclass
@@ -74,7 +76,7 @@ class AgentConfig:
     contact_loss: bool = True  # ablation: BCE on the contact token
     alignment_loss: bool = True  # ablation: BCE on the alignment token (and the misaligned step)
     device: str = "auto"  # "auto" picks CUDA when present, else "cpu"
-    bf16: bool = False  # autocast the fusion encoder in bfloat16; losses stay fp32
+    bf16: bool = False  # bfloat16 autocast of encoder + decoder (and the Policy); losses fp32
     seed: int = 0
 
 

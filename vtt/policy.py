@@ -20,7 +20,9 @@ history (the env's first frame after `reset` fills the whole history), and retur
 actions (E, A) in [-1, 1]: tanh of the mean (explore=False) or a sample (explore=True). The
 returned actions are recorded as each env's last action, which enters the history at the next
 `act`; `observe` overwrites that record when the env ran a different action (random warm-up,
-a scripted expert). CPU, no autograd, fp32.
+a scripted expert). CPU, no autograd; the encoder runs under bfloat16 autocast when `bf16`
+(default: `cfg.bf16`; the encoder's weights are then held in bfloat16, cast once at load), the
+actor head and the history stay fp32.
 """
 
 from __future__ import annotations
@@ -41,17 +43,22 @@ PREFIXES = ("encoder", "actor")
 class Policy:
     """Encoder + actor head with cached per-frame features for `num_envs` envs."""
 
-    def __init__(self, cfg: AgentConfig, num_envs: int = 1, seed: int = 0) -> None:
+    def __init__(
+        self, cfg: AgentConfig, num_envs: int = 1, seed: int = 0, bf16: bool | None = None
+    ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.cfg = cfg
         self.num_envs = num_envs
+        self.bf16 = cfg.bf16 if bf16 is None else bf16
         s, a = cfg.seq_len, cfg.action_dim
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.encoder = models.make_encoder(cfg.fusion).eval()
             f = self.encoder.feature_dim
             self.actor = TanhGaussianActor(s * f + (s - 1) * a, a, cfg.sac.hidden).eval()
+        if self.bf16:  # a bf16 copy of the weights: no per-step casts of ~12M parameters
+            self.encoder.to(torch.bfloat16)
         self.encoder.requires_grad_(False)
         self.actor.requires_grad_(False)
         self.generator = torch.Generator().manual_seed(seed)
@@ -112,7 +119,8 @@ class Policy:
             explore: bool) -> np.ndarray:
         """Push each env's newest frame into its history and return actions (E, A) float32."""
         rgb, wrench = self._stack(obs_batch)
-        feature = self.encoder(rgb, wrench).feature  # (E, F): only the newest frames
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            feature = self.encoder(rgb, wrench).feature  # (E, F) fp32: only the newest frames
         fresh = self.fresh.view(-1, 1, 1)
         shifted = torch.cat([self.features[:, 1:], feature[:, None]], dim=1)
         padded = feature[:, None].expand_as(self.features)

@@ -20,6 +20,7 @@ class _Entry:
     payload: bytes
     sent_at: float
     sends: int
+    episode: int | None
 
 
 class Outbox:
@@ -42,7 +43,13 @@ class Outbox:
         with self._cond:
             return len(self._entries)
 
-    def put(self, seq: int, payload: bytes, stop: threading.Event | None = None) -> bool:
+    def put(
+        self,
+        seq: int,
+        payload: bytes,
+        stop: threading.Event | None = None,
+        episode: int | None = None,
+    ) -> bool:
         """Hold `payload` under `seq`, waiting while full; False only if `stop` was set."""
         t0 = time.monotonic()
         with self._cond:
@@ -50,7 +57,7 @@ class Outbox:
                 if stop is not None and stop.is_set():
                     return False
                 self._cond.wait(0.05)
-            self._entries[seq] = _Entry(payload, time.monotonic(), 1)
+            self._entries[seq] = _Entry(payload, time.monotonic(), 1, episode)
         self.blocked_s += time.monotonic() - t0
         return True
 
@@ -75,6 +82,26 @@ class Outbox:
                     out.append((seq, entry.payload))
             self.resends += len(out)
         return out
+
+    def episode_of(self, seq: int) -> int | None:
+        with self._cond:
+            entry = self._entries.get(seq)
+            return None if entry is None else entry.episode
+
+    def has_earlier(self, episode: int, seq: int) -> bool:
+        """Whether a chunk of `episode` older than `seq` is still unacknowledged."""
+        with self._cond:
+            return any(e.episode == episode and s < seq for s, e in self._entries.items())
+
+    def drop_episode(self, episode: int) -> int:
+        """Forget every chunk of `episode` (the replay cannot take them); returns how many."""
+        with self._cond:
+            gone = [s for s, e in self._entries.items() if e.episode == episode]
+            for s in gone:
+                del self._entries[s]
+            if gone:
+                self._cond.notify_all()
+            return len(gone)
 
     def pending(self) -> list[int]:
         with self._cond:

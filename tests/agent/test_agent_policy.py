@@ -109,3 +109,16 @@ def test_policy_accepts_a_list_of_observations(make_cfg):
     policy.reset()
     a2 = policy.act(obs, explore=False)
     np.testing.assert_array_equal(a1, a2)
+
+
+def test_bf16_policy_holds_bf16_weights_and_acts_close_to_fp32(make_cfg):
+    cfg = make_cfg()
+    weights = SlacAgent(cfg).actor_weights()
+    fp32, bf16 = Policy(cfg, num_envs=2), Policy(cfg, num_envs=2, bf16=True)
+    fp32.load_weights(weights)
+    bf16.load_weights(weights)
+    assert all(p.dtype == torch.bfloat16 for p in bf16.encoder.parameters())
+    obs = random_obs(np.random.default_rng(3), 2)
+    a32, a16 = fp32.act(obs, explore=False), bf16.act(obs, explore=False)
+    assert a16.dtype == np.float32
+    np.testing.assert_allclose(a16, a32, atol=0.05)

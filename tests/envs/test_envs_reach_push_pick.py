@@ -137,3 +137,21 @@ def test_scripted_controller_success_rate_20_seeds(task, rate):
     finally:
         env.close()
     assert wins / 20 >= rate
+
+
+def test_pushing_contact_label_is_set_while_the_hand_pushes():
+    """A push is intermittent within a control period; the label must still see it."""
+    env = envs.make("pushing", seed=0)
+    try:
+        env.reset(seed=0)
+        contacts = []
+        for _ in range(env.max_episode_steps):
+            _, _, term, trunc, info = env.step(env.expert_action())
+            contacts.append(info["contact"])
+            if term or trunc:
+                break
+        assert info["success"]
+        assert sum(contacts) >= 2
+        assert not contacts[0]  # the hand starts away from the block
+    finally:
+        env.close()

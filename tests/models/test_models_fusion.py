@@ -11,7 +11,9 @@ from vtt.models import (
     AttentionNotAvailable,
     FusionOutput,
     count_parameters,
+    encoder_parameters,
     make_encoder,
+    match_parameters,
 )
 from vtt.models.transformer import Attention
 
@@ -241,3 +243,51 @@ def test_unknown_fusion_raises():
 
 def test_vtt_is_exported_as_a_class():
     assert isinstance(make_encoder(cpu_cfg("vtt")), VTT)
+
+
+@pytest.mark.parametrize("name", FUSIONS)
+def test_bf16_weights_for_inference(name):
+    enc = make_encoder(cpu_cfg(name), seed=0).eval()
+    rgb, wrench = inputs(3)
+    ref = enc(rgb, wrench)
+    with torch.inference_mode():
+        low = enc.to(torch.bfloat16)(rgb, wrench)
+    for r, lo in zip(ref, low, strict=True):
+        assert lo.dtype == torch.float32
+        assert (lo - r).abs().max().item() < 0.05 * (r.abs().max().item() + 1e-3) + 0.02
+
+
+def test_viz_attention_command_with_weights(tmp_path, capsys):
+    import json
+
+    from safetensors.torch import save_file
+
+    from services.cli import main
+
+    enc = make_encoder(cpu_cfg("vtt"), seed=5)
+    weights = tmp_path / "encoder.safetensors"
+    save_file({f"encoder.{k}": v.contiguous() for k, v in enc.state_dict().items()}, weights)
+    out = tmp_path / "viz"
+    code = main(["viz", "attention", "--weights", str(weights), "--task", "reach", "--steps", "40",
+                 "--layer", "0", "--out", str(out), "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["layer"] == 0 and summary["task"] == "reach"
+    for path in summary["files"]:
+        with open(path, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    assert 0.0 < summary["contact_to_image"] < 1.0
+
+    wrong = tmp_path / "concat.safetensors"
+    save_file(make_encoder(cpu_cfg("concat")).state_dict(), wrong)
+    with pytest.raises(SystemExit, match="does not hold"):
+        main(["viz", "attention", "--weights", str(wrong), "--out", str(out)])
+
+
+@pytest.mark.parametrize("name", ["concat", "poe"])
+def test_match_parameters_widens_the_baseline(name):
+    vtt_cfg = preset("real").fusion
+    goal = encoder_parameters(vtt_cfg)
+    matched = match_parameters(preset("real", fusion={"name": name}).fusion, vtt_cfg)
+    assert matched.cnn_channels > preset("real").fusion.cnn_channels
+    assert abs(count_parameters(make_encoder(matched)) - goal) < 0.05 * goal

@@ -255,6 +255,7 @@ class PandaEnv(gym.Env):
         self.roll_target = 0.0
         self._build_scene()
         self._place_hand(np.asarray(self.cfg.home_pos, np.float64), GRIPPER_OPEN, 0.0)
+        self._step_contact: bool | None = None
         self._wrench_offset = self._calibrate_wrench()
         self._snapshot = p.saveState()
         self._view = p.computeViewMatrix(self.cfg.camera_eye, self.cfg.camera_target, (0, 0, 1))
@@ -429,12 +430,15 @@ class PandaEnv(gym.Env):
             raise RuntimeError(f"{type(self).__name__}._task_info() must return 'success'")
         info["success"] = bool(info["success"])
         force = float(np.linalg.norm(self._wrench[:3]))
+        sim_contact = self._step_contact
+        if sim_contact is None:  # right after reset: the current contacts
+            sim_contact = self.in_hand_contact()
+        self._step_contact = None
+        info["sim_contact"] = bool(sim_contact)
         if self.cfg.contact_from_wrench:
             info["contact"] = force > self.cfg.contact_force_threshold
         else:
-            info["contact"] = self.in_hand_contact()
-        info["sim_contact"] = self.in_hand_contact() if self.cfg.contact_from_wrench else info[
-            "contact"]
+            info["contact"] = info["sim_contact"]
         info["wrench_norm"] = force
         info["ee_pos"] = self.ee_pos()
         info["step"] = self.step_count
@@ -467,9 +471,14 @@ class PandaEnv(gym.Env):
         t0 = time.perf_counter()
         self._command_joints(self._ik(self.hand_target, self.roll_target, iterations=5))
         total = np.zeros(6)
+        contact = False
         for _ in range(self.cfg.substeps):
             self.p.stepSimulation()
             total += self._raw_wrench()
+            # a push is often intermittent: the block slides ahead between substeps, so
+            # contact counts if it happened at any substep of the control period
+            contact = contact or self.in_hand_contact()
+        self._step_contact = contact
         # mean over the control period: like a real F/T sensor's low-pass filter, it cancels
         # the hand's acceleration and deceleration within one action
         self._wrench = total / self.cfg.substeps - self._wrench_offset

@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 
 from vtt.config import FUSIONS, FusionConfig
@@ -47,6 +49,33 @@ def count_parameters(module: torch.nn.Module, trainable_only: bool = True) -> in
     return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
 
 
+def encoder_parameters(cfg: FusionConfig) -> int:
+    """Trainable parameter count of `make_encoder(cfg)`, built on the meta device (no memory)."""
+    with torch.device("meta"):
+        return count_parameters(ENCODERS[cfg.name](cfg))
+
+
+def match_parameters(cfg: FusionConfig, target: FusionConfig | int) -> FusionConfig:
+    """A copy of `cfg` whose CNN width (`cnn_channels`, concat and poe) is chosen so that its
+    parameter count is closest to `target` (a count, or the config of e.g. the VTT to match).
+
+    The ablation "parameter-matched baselines": `match_parameters(concat_cfg, vtt_cfg)`.
+    Transformer fusions are returned unchanged (MulT already has VTT's block count).
+    """
+    goal = target if isinstance(target, int) else encoder_parameters(target)
+    if cfg.name not in ("concat", "poe"):
+        return dataclasses.replace(cfg)
+    def count(c: int) -> int:
+        return encoder_parameters(dataclasses.replace(cfg, cnn_channels=c))
+
+    lo, hi = 1, 1024  # the count grows with the width: bisect for the first width >= goal
+    while lo < hi:
+        mid = (lo + hi) // 2
+        lo, hi = (mid + 1, hi) if count(mid) < goal else (lo, mid)
+    best = min((lo - 1, lo) if lo > 1 else (lo,), key=lambda c: abs(count(c) - goal))
+    return dataclasses.replace(cfg, cnn_channels=best)
+
+
 __all__ = [
     "ENCODERS",
     "VTT",
@@ -57,5 +86,7 @@ __all__ = [
     "MulTFusion",
     "PoEFusion",
     "count_parameters",
+    "encoder_parameters",
     "make_encoder",
+    "match_parameters",
 ]

@@ -112,16 +112,23 @@ class FusionEncoder(nn.Module):
                 f"rgb and wrench leading shapes differ: rgb {tuple(rgb.shape)}, "
                 f"wrench {tuple(wrench.shape)}"
             )
+        # Inputs take the parameters' dtype: float32 normally (autocast then casts inside),
+        # bfloat16 for a module converted with `.to(torch.bfloat16)` for inference.
+        dtype = self.param_dtype()
         if rgb.dtype == torch.uint8:
-            image = rgb.reshape(-1, 3, size, size).float().mul_(1.0 / 255.0)
+            image = rgb.reshape(-1, 3, size, size).to(dtype).mul_(1.0 / 255.0)
         elif rgb.is_floating_point():
-            image = rgb.reshape(-1, 3, size, size)
+            image = rgb.reshape(-1, 3, size, size).to(dtype)
         else:
             raise ValueError(f"rgb must be uint8 or floating point, got {rgb.dtype}")
         if not wrench.is_floating_point():
             raise ValueError(f"wrench must be floating point, got {wrench.dtype}")
-        wrench = wrench.reshape(-1, WRENCH_DIM).float() / self.wrench_scale
+        wrench = (wrench.reshape(-1, WRENCH_DIM).float() / self.wrench_scale).to(dtype)
         return lead, image, wrench
+
+    def param_dtype(self) -> torch.dtype:
+        """The floating dtype of the parameters (inputs are converted to it)."""
+        return next(self.parameters()).dtype
 
     # -- forward ------------------------------------------------------------------------
 
@@ -226,7 +233,7 @@ class PoEFusion(FusionEncoder):
         mean = (m_img / v_img + m_tac / v_tac) * var
         z = mean + var.sqrt() * torch.randn_like(mean) if self.training else mean
         kl = 0.5 * (var + mean.square() - 1.0 - var.log()).sum(-1)
-        z = self.norm(z)
+        z = self.norm(z.to(self.param_dtype()))
         return z, self.align_head(z)[:, 0], self.contact_head(z)[:, 0], {"kl": kl}
 
 

@@ -53,6 +53,7 @@ class Attention(nn.Module):
             # the attention itself in fp32; the projections around it stay bf16.
             with torch.autocast("cpu", enabled=False):
                 y = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), dropout_p=p)
+            y = y.to(q.dtype)
         else:
             y = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
         b, _, t_len, _ = y.shape

@@ -1,0 +1,96 @@
+"""`vtt bench policy`: milliseconds per actor policy step (encode the newest frames + actor head).
+
+Builds the `Policy` of a preset for E envs on the CPU with `--threads` torch threads (1, as the
+target: one core), feeds random observations, and times `act` after warm-up. Also times the
+reference's way for comparison: re-encoding all S frames of the history every step. The last
+line of stdout is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+
+COMMAND = ("bench", "policy")
+HELP = "time the actor-side policy step (cached per-frame features) of a preset"
+
+REFERENCE_MS = 38.0  # the VTT reference code at paper size, one env, re-encoding 8 frames
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", default="paper", help="config preset (paper, real, cpu)")
+    parser.add_argument("--fusion", default="vtt", help="fusion encoder (vtt, concat, poe, mult)")
+    parser.add_argument("--envs", type=int, default=1, help="E: envs batched in one step")
+    parser.add_argument("--steps", type=int, default=50, help="timed steps")
+    parser.add_argument("--warmup", type=int, default=5, help="untimed steps first")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast of the encoder")
+    parser.add_argument("--explore", action="store_true", help="sample actions (else the mean)")
+    parser.add_argument("--json", action="store_true", help="end with one JSON line")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+    import torch
+
+    from vtt.config import preset
+    from vtt.policy import Policy
+
+    if args.envs < 1 or args.steps < 1 or args.threads < 1 or args.warmup < 0:
+        raise ValueError("--envs, --steps and --threads must be >= 1, --warmup >= 0")
+    torch.set_num_threads(args.threads)
+    cfg = preset(args.preset, fusion={"name": args.fusion}, device="cpu")
+    policy = Policy(cfg, num_envs=args.envs, bf16=args.bf16)
+    rng = np.random.default_rng(0)
+    e = args.envs
+    obs = [
+        {
+            "rgb": rng.integers(0, 256, (e, 3, 84, 84), dtype=np.uint8),
+            "wrench": (rng.standard_normal((e, 6)) * 10).astype(np.float32),
+        }
+        for _ in range(8)
+    ]
+    policy.reset()
+    for i in range(args.warmup):
+        policy.act(obs[i % len(obs)], explore=args.explore)
+    times = []
+    for i in range(args.steps):
+        start = time.perf_counter()
+        policy.act(obs[i % len(obs)], explore=args.explore)
+        times.append((time.perf_counter() - start) * 1e3)
+
+    # The reference's way: every step re-encodes the S frames of the history.
+    s = cfg.seq_len
+    rgb = torch.from_numpy(np.concatenate([o["rgb"] for o in obs])[: s * e])
+    wrench = torch.from_numpy(np.concatenate([o["wrench"] for o in obs])[: s * e])
+    full = []
+    with torch.no_grad():
+        for i in range(max(3, args.steps // 5) + 1):
+            start = time.perf_counter()
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+                features = policy.encoder(rgb, wrench).feature.view(e, s, -1)
+            policy.actor(torch.cat([features.reshape(e, -1), policy.actions.reshape(e, -1)], -1))
+            if i:  # the first is warm-up
+                full.append((time.perf_counter() - start) * 1e3)
+
+    step_ms = statistics.median(times)
+    result = {
+        "preset": args.preset, "fusion": args.fusion, "envs": e, "threads": args.threads,
+        "bf16": args.bf16,
+        "step_ms": step_ms, "step_ms_per_env": step_ms / e,
+        "step_ms_p90": float(np.percentile(times, 90)),
+        "reencode_step_ms": statistics.median(full),
+        "reference_ms": REFERENCE_MS if args.preset == "paper" and args.fusion == "vtt" else None,
+    }
+    print(f"policy step, {e} env(s), {args.threads} thread(s): {step_ms:.2f} ms "
+          f"({step_ms / e:.2f} ms/env); re-encoding all {s} frames: "
+          f"{result['reencode_step_ms']:.2f} ms", file=sys.stderr)
+    if result["reference_ms"]:
+        print(f"reference code: {REFERENCE_MS:.0f} ms per step (one env)", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
+    return 0

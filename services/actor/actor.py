@@ -1,0 +1,450 @@
+"""The actor role: step E envs of one task, act with the latest weights, publish StepChunks.
+
+    actor = Actor(session, ActorConfig(run="r1", actor_id="a0", task="reach", num_envs=2),
+                  agent_cfg)
+    actor.start()                       # ack + announce subscribers, liveliness, weight puller
+    actor.run(stop_event, max_steps=1000)
+    actor.close()
+
+One env loop over all E envs in the calling thread: the policy encodes only the newest frame
+of every env in one batch (`vtt.policy.Policy`), each env's steps are cut into chunks of K
+steps (`EpisodeChunker`), and every chunk goes into the bounded `Outbox` before it is
+published; the loop blocks while the outbox is full (backpressure). A resend thread publishes
+chunks the replay has not acknowledged within `resend_after_s` (oldest first), which covers a
+replay restart and a network cut (Zenoh client sessions reconnect by themselves). A weights
+thread fetches the latest weights on start (a get on `weights`) and again on every newer
+`weights/announce` (and every `weights_poll_s`, in case an announce was missed); the env loop
+swaps them in between steps. Until weights arrive, and for the first `random_steps` steps, the
+actions are uniform random (the initial collection phase); such chunks carry
+`policy_version` 0, later ones the version that chose their actions.
+
+chunk_seq and episode_id start from the wall clock in microseconds, so a restarted actor with
+the same id continues above its old numbers, as the replay's dedupe requires.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from proto import keys
+from proto.errors import ProtocolError
+from proto.limits import DEFAULT_LIMITS, Limits
+from proto.messages import Ack, StepChunk, Weights, WeightsAnnounce
+from services.actor.chunker import EpisodeChunker
+from services.actor.outbox import Outbox
+from services.metrics import ServiceMetrics
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ActorConfig:
+    run: str = "default"
+    actor_id: str = "actor-0"
+    task: str = "reach"
+    num_envs: int = 1  # E envs stepped in this process, inference batched across them
+    seed: int = 0  # env i is seeded with seed * 1000 + i; the exploration noise with seed
+    chunk_steps: int = 16  # K steps per StepChunk
+    outbox_capacity: int = 64  # unacknowledged chunks held before stepping pauses
+    resend_after_s: float = 3.0  # resend a chunk not acknowledged within this time
+    random_steps: int = 0  # uniform random actions for this many steps, even with weights
+    explore: bool = True  # sample from the policy (training); False: its mean
+    weights_timeout_s: float = 5.0  # one get on `weights`
+    weights_poll_s: float = 30.0  # fetch the latest weights at least this often
+    env: str = "sim"  # "sim" or "robot"
+    robot_config: str | None = None  # JSON file for env="robot"
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    limits: Limits = field(default_factory=lambda: DEFAULT_LIMITS)
+
+    def __post_init__(self) -> None:
+        keys.check_id(self.run, "run")
+        keys.check_id(self.actor_id, "actor_id")
+        keys.check_id(self.task, "task")
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+        if not 1 <= self.chunk_steps <= self.limits.max_chunk_steps:
+            raise ValueError(
+                f"chunk_steps must be in 1..{self.limits.max_chunk_steps}, got {self.chunk_steps}"
+            )
+        if self.env not in ("sim", "robot"):
+            raise ValueError(f"env must be 'sim' or 'robot', got {self.env!r}")
+        if self.env == "robot" and not self.robot_config:
+            raise ValueError("env='robot' needs robot_config (a JSON file)")
+
+
+def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
+    """The E envs of an actor: sim tasks seeded apart, or the real-robot env (E must be 1)."""
+    if cfg.env == "robot":
+        if cfg.num_envs != 1:
+            raise ValueError("the robot env runs one env per actor (num_envs=1)")
+        from services.robot import load_robot_config, make_robot_env
+
+        _, zenoh_section = load_robot_config(cfg.robot_config)
+        return [make_robot_env(cfg.robot_config, session=None if zenoh_section else session)]
+    from vtt import envs
+
+    return [
+        envs.make(cfg.task, seed=cfg.seed * 1000 + i, **cfg.env_overrides)
+        for i in range(cfg.num_envs)
+    ]
+
+
+class _Metrics:
+    def __init__(self, m: ServiceMetrics, task: str):
+        t = {"task": task}
+        self.steps = m.counter("env_steps", "env steps taken", ["task"]).labels(**t)
+        self.episodes = m.counter("episodes", "episodes finished", ["task"]).labels(**t)
+        self.successes = m.counter("episode_successes", "episodes ended in success",
+                                   ["task"]).labels(**t)
+        self.ep_return = m.gauge("episode_return", None, "mean return of the last 20 episodes",
+                                 ["task"]).labels(**t)
+        self.success = m.gauge("episode_success", "ratio", "success rate of the last 20 episodes",
+                               ["task"]).labels(**t)
+        self.rate = m.gauge("env_steps", "per_second", "env steps per second (last interval)")
+        self.inference = m.histogram("inference", "seconds", "batched policy step over E envs")
+        self.outbox = m.gauge("outbox", "chunks", "chunks waiting for an ack")
+        self.sent = m.counter("chunks_sent", "chunks published (first sends)")
+        self.resends = m.counter("resends", "chunks published again after an ack timeout")
+        self.acks = m.counter("acks", "acks received, by status", ["status"])
+        self.rejected = m.counter("rejected", "chunks or messages refused, by reason", ["reason"])
+        self.blocked = m.counter("backpressure_seconds", "seconds stepping paused, outbox full")
+        self.version = m.gauge("policy", "version", "weights version acting now")
+        self.lag = m.gauge("policy_lag", "version", "newest announced version minus acting one")
+        self.weights = m.counter("weights_received", "weight versions loaded")
+
+
+class Actor:
+    """See the module docstring."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        cfg: ActorConfig,
+        agent_cfg,
+        envs: list | None = None,
+        metrics: ServiceMetrics | None = None,
+    ):
+        from vtt.policy import Policy
+
+        self.session = session
+        self.cfg = cfg
+        self.agent_cfg = agent_cfg
+        self.metrics = metrics or ServiceMetrics("actor")
+        self.m = _Metrics(self.metrics, cfg.task)
+        self.envs = envs if envs is not None else make_envs(cfg, session)
+        if len(self.envs) != cfg.num_envs:
+            raise ValueError(f"got {len(self.envs)} envs for num_envs={cfg.num_envs}")
+        self.policy = Policy(agent_cfg, num_envs=cfg.num_envs, seed=cfg.seed)
+        self.outbox = Outbox(cfg.outbox_capacity, cfg.resend_after_s)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.action_dim = int(agent_cfg.action_dim)
+        base = time.time_ns() // 1000
+        self._next_seq = base
+        self._next_episode = base
+        self.version = 0  # weights version acting now (0: none yet)
+        self.announced = 0  # newest version announced
+        self._pending: tuple[int, dict] | None = None  # fetched, not yet loaded
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._entities: list = []
+        self.steps = 0
+        self.episodes = 0
+        self.versions_seen: list[int] = []
+        self.returns: deque = deque(maxlen=20)
+        self.success: deque = deque(maxlen=20)
+        self.reject_counts: dict[str, int] = {}
+        self.started = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> Actor:
+        if self.started:
+            return self
+        s, run, aid = self.session, self.cfg.run, self.cfg.actor_id
+        self._entities.append(s.declare_subscriber(keys.acks(run, aid), self._on_ack))
+        self._entities.append(s.declare_subscriber(keys.weights_announce(run), self._on_announce))
+        self._entities.append(s.liveliness().declare_token(keys.alive(run, "actor", aid)))
+        self._publisher = s.declare_publisher(
+            keys.chunks(run, aid),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        self._entities.append(self._publisher)
+        for target, name in ((self._resend_loop, "resend"), (self._weights_loop, "weights")):
+            t = threading.Thread(target=target, daemon=True, name=f"actor-{aid}-{name}")
+            t.start()
+            self._threads.append(t)
+        self.started = True
+        return self
+
+    def close(self, drain_s: float = 0.0) -> None:
+        """Stop the threads; with drain_s > 0 first wait that long for outstanding acks."""
+        if drain_s > 0:
+            self.outbox.wait_empty(drain_s)
+        self._stop.set()
+        self._wake.set()
+        for t in self._threads:
+            t.join(timeout=self.cfg.weights_timeout_s + 1)
+        for e in reversed(self._entities):
+            with contextlib.suppress(Exception):  # the session may be closed already
+                e.undeclare()
+        self._entities.clear()
+        for env in self.envs:
+            try:
+                env.close()
+            except Exception as exc:
+                log.warning("env close failed: %s", exc)
+
+    def __enter__(self) -> Actor:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ the env loop
+    def run(self, stop: threading.Event | None = None, max_steps: int | None = None) -> dict:
+        """Step the envs until `stop` is set or `max_steps` env steps (over all envs)."""
+        if not self.started:
+            self.start()
+        stop = stop or threading.Event()
+        e = self.cfg.num_envs
+        chunkers = [EpisodeChunker(self.cfg.chunk_steps) for _ in range(e)]
+        obs = []
+        ep_return = np.zeros(e)
+        ep_versions = [0] * e
+        for i, env in enumerate(self.envs):
+            o, info = env.reset()
+            obs.append(o)
+            chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
+        self.policy.reset()
+        t_rate, steps_rate = time.monotonic(), self.steps
+        while not stop.is_set() and not self._stop.is_set():
+            if max_steps is not None and self.steps >= max_steps:
+                break
+            self._maybe_load_weights()
+            actions, version = self._act(obs)
+            for i, env in enumerate(self.envs):
+                o, reward, terminated, truncated, info = env.step(actions[i])
+                ep_return[i] += float(reward)
+                ep_versions[i] = version
+                chunk = chunkers[i].add(actions[i], reward, terminated, truncated, o,
+                                        info.get("contact", False))
+                if chunk is not None and not self._send(chunk, ep_versions[i], stop):
+                    return self.summary()
+                self.steps += 1
+                self.m.steps.inc()
+                if terminated or truncated:
+                    self._episode_end(float(ep_return[i]), bool(info.get("success", False)))
+                    ep_return[i] = 0.0
+                    o, info = env.reset()
+                    chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
+                    self.policy.reset(i)
+                obs[i] = o
+            now = time.monotonic()
+            if now - t_rate >= 2.0:
+                self.m.rate.set((self.steps - steps_rate) / (now - t_rate))
+                t_rate, steps_rate = now, self.steps
+            self.m.outbox.set(len(self.outbox))
+        return self.summary()
+
+    def _act(self, obs: list[dict]) -> tuple[np.ndarray, int]:
+        """Actions (E, A) for the current observations and the weights version behind them."""
+        e, a = self.cfg.num_envs, self.action_dim
+        random_phase = self.version == 0 or self.steps < self.cfg.random_steps
+        if self.version == 0:
+            return self.rng.uniform(-1.0, 1.0, (e, a)).astype(np.float32), 0
+        t0 = time.perf_counter()
+        actions = self.policy.act(obs, explore=self.cfg.explore)
+        self.m.inference.observe(time.perf_counter() - t0)
+        if random_phase:
+            actions = self.rng.uniform(-1.0, 1.0, (e, a)).astype(np.float32)
+            self.policy.observe(actions)
+            return actions, 0
+        return actions, self.version
+
+    def _new_episode(self) -> int:
+        self._next_episode += 1
+        return self._next_episode
+
+    def _episode_end(self, ret: float, success: bool) -> None:
+        self.episodes += 1
+        self.returns.append(ret)
+        self.success.append(float(success))
+        self.m.episodes.inc()
+        if success:
+            self.m.successes.inc()
+        self.m.ep_return.set(float(np.mean(self.returns)))
+        self.m.success.set(float(np.mean(self.success)))
+
+    def _send(self, chunk: dict, version: int, stop: threading.Event) -> bool:
+        first = chunk["first_step"] == 0
+        msg = StepChunk(
+            run=self.cfg.run,
+            actor_id=self.cfg.actor_id,
+            episode_id=chunk["episode_id"],
+            chunk_seq=self._next_seq,
+            first_step=chunk["first_step"],
+            policy_version=int(version),
+            task=self.cfg.task,
+            rgb=chunk["rgb"],
+            wrench=chunk["wrench"],
+            contact=chunk["contact"].astype(bool),
+            action=chunk["action"],
+            reward=chunk["reward"],
+            terminated=chunk["terminated"],
+            truncated=chunk["truncated"],
+            rgb0=chunk["reset_rgb"] if first else None,
+            wrench0=chunk["reset_wrench"] if first else None,
+            contact0=bool(chunk["reset_contact"]) if first else None,
+        )
+        seq = self._next_seq
+        self._next_seq += 1
+        payload = msg.encode()
+        t0 = time.monotonic()
+        if not self.outbox.put(seq, payload, stop, episode=chunk["episode_id"]):
+            return False
+        waited = time.monotonic() - t0
+        if waited > 0.01:
+            self.m.blocked.inc(waited)
+        self._publisher.put(payload)
+        self.m.sent.inc()
+        self.m.outbox.set(len(self.outbox))
+        return True
+
+    # ------------------------------------------------------------------ acks and resends
+    def _on_ack(self, sample: zenoh.Sample) -> None:
+        try:
+            ack = Ack.decode(sample.payload.to_bytes(), self.cfg.limits, run=self.cfg.run)
+            if ack.actor_id != self.cfg.actor_id:
+                raise ProtocolError("key_mismatch", f"ack for {ack.actor_id!r}")
+        except ProtocolError as exc:
+            self._count_reject(exc.reason)
+            return
+        self.m.acks.labels(status=ack.status).inc()
+        if ack.status != "rejected":
+            self.outbox.ack(ack.chunk_seq)
+            return
+        self._count_reject(ack.reason)
+        if ack.reason == "unknown_episode":
+            episode = self.outbox.episode_of(ack.chunk_seq)
+            if episode is not None and self.outbox.has_earlier(episode, ack.chunk_seq):
+                return  # resent once the earlier chunk of its episode is stored
+            if episode is not None:
+                self.outbox.drop_episode(episode)
+            return
+        self.outbox.ack(ack.chunk_seq)  # rejected for good: drop it, counted above
+
+    def _count_reject(self, reason: str) -> None:
+        self.reject_counts[reason] = self.reject_counts.get(reason, 0) + 1
+        self.m.rejected.labels(reason=reason).inc()
+
+    def _resend_loop(self) -> None:
+        period = min(0.5, self.cfg.resend_after_s / 4)
+        while not self._stop.wait(period):
+            for _seq, payload in self.outbox.due():
+                try:
+                    self._publisher.put(payload)
+                except Exception as exc:  # the session is closing
+                    log.debug("resend failed: %s", exc)
+                    return
+                self.m.resends.inc()
+
+    # ------------------------------------------------------------------ weights
+    def _on_announce(self, sample: zenoh.Sample) -> None:
+        try:
+            ann = WeightsAnnounce.decode(sample.payload.to_bytes(), self.cfg.limits,
+                                         run=self.cfg.run)
+        except ProtocolError as exc:
+            self._count_reject(exc.reason)
+            return
+        if ann.version > self.announced:
+            self.announced = ann.version
+            self.m.lag.set(max(0, self.announced - self.version))
+            self._wake.set()
+
+    def _weights_loop(self) -> None:
+        last_fetch = 0.0
+        while not self._stop.is_set():
+            have = self._pending[0] if self._pending else self.version
+            need = have == 0 or self.announced > have
+            if need or time.monotonic() - last_fetch >= self.cfg.weights_poll_s:
+                self.fetch_weights()
+                last_fetch = time.monotonic()
+                have = self._pending[0] if self._pending else self.version
+                if have == 0 or self.announced > have:
+                    self._stop.wait(1.0)  # nobody serves weights yet: try again soon
+                    continue
+            self._wake.wait(self.cfg.weights_poll_s)
+            self._wake.clear()
+
+    def fetch_weights(self) -> bool:
+        """One get on `weights`; stash them for the env loop if newer. True if stashed."""
+        try:
+            replies = self.session.get(
+                keys.weights(self.cfg.run),
+                timeout=self.cfg.weights_timeout_s,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                w = Weights.decode(reply.ok.payload.to_bytes(), self.cfg.limits, run=self.cfg.run)
+                with self._lock:
+                    have = self._pending[0] if self._pending else self.version
+                    if w.version > have:
+                        self._pending = (w.version, w.arrays())
+                        self.announced = max(self.announced, w.version)
+                        return True
+                return False
+        except ProtocolError as exc:
+            self._count_reject(exc.reason)
+        except Exception as exc:  # a closing session, a router away: retried later
+            log.debug("weights fetch failed: %s", exc)
+        return False
+
+    def _maybe_load_weights(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        version, arrays = pending
+        try:
+            self.policy.load_weights(arrays)
+        except ValueError as exc:
+            log.error("weights v%d do not fit this actor's policy: %s", version, exc)
+            self._count_reject("bad_shape")
+            return
+        if self.version == 0:
+            self.policy.reset()  # histories start fresh with the first real policy
+        self.version = version
+        self.versions_seen.append(version)
+        self.m.weights.inc()
+        self.m.version.set(version)
+        self.m.lag.set(max(0, self.announced - version))
+
+    # ------------------------------------------------------------------ reporting
+    def summary(self) -> dict:
+        return {
+            "actor_id": self.cfg.actor_id,
+            "env_steps": self.steps,
+            "episodes": self.episodes,
+            "policy_version": self.version,
+            "versions_received": len(self.versions_seen),
+            "policy_lag": max(0, self.announced - self.version),
+            "outbox": len(self.outbox),
+            "resends": self.outbox.resends,
+            "acked": self.outbox.acked,
+            "return_mean20": float(np.mean(self.returns)) if self.returns else None,
+            "success_mean20": float(np.mean(self.success)) if self.success else None,
+            "rejected": dict(self.reject_counts),
+        }

@@ -1,0 +1,167 @@
+"""Wire the roles: configs shared by local mode and the separate processes (Acme's builder).
+
+The replay, learner and actor are the same objects in `vtt local` (one in-process Zenoh
+session) and in `vtt replay` / `vtt learner` / `vtt actor` (a session each); this module holds
+what both wirings must agree on:
+
+- `agent_config(...)`: the AgentConfig a learner trains and an actor's policy loads (same
+  preset, fusion and action size, or the weights do not fit);
+- `samples_per_insert(...)`: the replay rate limiter's ratio for a wanted number of SLAC
+  iterations per env step (each iteration samples a model, a SAC and a misaligned batch);
+- `run_dir(...)`: `runs/<task>-<fusion>-<timestamp>/`;
+- `zenoh_config(args)` and `add_zenoh_arguments(parser)`: the common command-line endpoints;
+- `set_torch_threads(n)`: per thread, since PyTorch's intra-op thread count is per thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "reach",
+                 device: str = "cpu", seed: int = 0, overrides: dict | None = None,
+                 bf16: bool = False):
+    """The AgentConfig of a run: preset + fusion + the task's action size + `overrides`
+    (nested, as `vtt.config.preset` takes them, e.g. {"sac": {"batch_size": 16}})."""
+    from vtt.config import preset
+    from vtt.envs import ACTION_DIMS
+
+    if task not in ACTION_DIMS:
+        raise ValueError(f"unknown task {task!r}; known: {sorted(ACTION_DIMS)}")
+    over = {k: (dict(v) if isinstance(v, dict) else v) for k, v in (overrides or {}).items()}
+    over["fusion"] = {**over.get("fusion", {}), "name": fusion}
+    return preset(preset_name, **{"action_dim": ACTION_DIMS[task], "device": device,
+                                  "seed": seed, "bf16": bf16, **over})
+
+
+def parse_overrides(items: list[str] | None) -> dict:
+    """["sac.batch_size=16", "fusion.depth=1"] -> {"sac": {"batch_size": 16}, ...}.
+
+    Values are read as JSON (numbers, true/false, quoted strings), else kept as strings."""
+    out: dict = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"override {item!r} must look like section.field=value")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = out
+        *path, last = key.split(".")
+        for part in path:
+            node = node.setdefault(part, {})
+        node[last] = value
+    return out
+
+
+def add_agent_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
+    p.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="agent config override, e.g. sac.batch_size=16 (repeatable); "
+                        "network shapes must match between learner and actors")
+
+
+def windows_per_iteration(agent_cfg) -> int:
+    """Windows one SLAC iteration samples: model + SAC (+ misaligned) batches."""
+    n = agent_cfg.latent.batch_size + agent_cfg.sac.batch_size
+    if agent_cfg.alignment_loss:
+        n += agent_cfg.latent.batch_size
+    return n
+
+
+def samples_per_insert(agent_cfg, updates_per_step: float) -> float:
+    """The replay's `samples_per_insert` for `updates_per_step` SLAC iterations per env step."""
+    if updates_per_step < 0:
+        raise ValueError(f"updates_per_step must be >= 0, got {updates_per_step}")
+    return float(updates_per_step) * windows_per_iteration(agent_cfg)
+
+
+def run_dir(task: str, fusion: str, root: str | Path = "runs") -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = Path(root) / f"{task}-{fusion}-{stamp}"
+    n = 1
+    while path.exists():
+        n += 1
+        path = Path(root) / f"{task}-{fusion}-{stamp}-{n}"
+    return path
+
+
+def latest_run_dir(task: str, fusion: str, root: str | Path = "runs") -> Path | None:
+    runs = sorted(p for p in Path(root).glob(f"{task}-{fusion}-*") if p.is_dir())
+    return runs[-1] if runs else None
+
+
+def write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+    tmp.replace(path)
+
+
+def set_torch_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(max(1, int(n)))
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", default="default", help="run id ([A-Za-z0-9_-], <= 64 chars)")
+    p.add_argument("--mode", default=None, choices=("peer", "client"),
+                   help="Zenoh mode (default: client when --connect is given, else peer)")
+    p.add_argument("--connect", action="append", default=[],
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--listen", action="append", default=[],
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-config", default=None,
+                   help="a zenoh JSON5 config file (the flags above override it)")
+    p.add_argument("--metrics-port", type=int, default=None,
+                   help="serve Prometheus /metrics on this port (0: any free port)")
+    p.add_argument("--metrics-addr", default="127.0.0.1")
+
+
+def zenoh_config(args: argparse.Namespace):
+    from services.transport import ZenohConfig
+
+    mode = args.mode or ("client" if args.connect and not args.listen else "peer")
+    return ZenohConfig(mode=mode, listen=list(args.listen), connect=list(args.connect),
+                       config_file=args.zenoh_config)
+
+
+def install_stop_signals():
+    """A threading.Event set by SIGINT/SIGTERM (the current update finishes, then exit 0)."""
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def serve_router(listen: list[str], stop, announce: bool = False) -> None:
+    """Run a Zenoh router in this process until `stop` is set (tests, `vtt bench system`).
+
+    Production uses zenohd with deploy/zenohd/router.json5; the Python router routes the same.
+    """
+    from services.transport import ZenohConfig, open_session
+
+    session = open_session(ZenohConfig(mode="router", listen=list(listen)))
+    if announce:
+        print("router up", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+
+
+if __name__ == "__main__":  # python -m services.builder router tcp/127.0.0.1:7447
+    import sys
+
+    if len(sys.argv) < 3 or sys.argv[1] != "router":
+        sys.exit("usage: python -m services.builder router ENDPOINT [ENDPOINT...]")
+    serve_router(sys.argv[2:], install_stop_signals(), announce=True)

@@ -1,0 +1,88 @@
+"""`vtt actor`: step E envs of one task, act with the learner's weights, publish StepChunks."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+COMMAND = ("actor",)
+HELP = "run an actor: E envs (sim, or the real robot), batched policy, chunks to the replay"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from services.builder import add_agent_arguments, add_zenoh_arguments
+
+    add_zenoh_arguments(p)
+    p.add_argument("--actor-id", default="actor-0", help="unique per actor ([A-Za-z0-9_-])")
+    p.add_argument("--task", default="reach",
+                   choices=("reach", "pushing", "picking", "door", "peg_insertion"))
+    p.add_argument("--num-envs", type=int, default=1, help="envs stepped in this process")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env", default="sim", choices=("sim", "robot"))
+    p.add_argument("--robot-config", default=None, help="robot JSON config (--env robot)")
+    add_agent_arguments(p)
+    p.add_argument("--chunk-steps", type=int, default=16, help="K steps per StepChunk")
+    p.add_argument("--outbox", type=int, default=64, help="unacked chunks before stepping pauses")
+    p.add_argument("--resend-after", type=float, default=3.0, help="seconds before a resend")
+    p.add_argument("--random-steps", type=int, default=0,
+                   help="random actions for this many steps (also until weights arrive)")
+    p.add_argument("--deterministic", action="store_true", help="act with the policy mean")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for inference")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many env steps")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--drain", type=float, default=10.0,
+                   help="at exit, wait this long for outstanding acks")
+    p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import sys
+    import threading
+
+    from services.actor import Actor, ActorConfig
+    from services.builder import (
+        agent_config,
+        install_stop_signals,
+        parse_overrides,
+        set_torch_threads,
+        zenoh_config,
+    )
+    from services.metrics import MetricsServer, ServiceMetrics
+    from services.transport import open_session
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    set_torch_threads(args.threads)
+    cfg = ActorConfig(
+        run=args.run, actor_id=args.actor_id, task=args.task, num_envs=args.num_envs,
+        seed=args.seed, chunk_steps=args.chunk_steps, outbox_capacity=args.outbox,
+        resend_after_s=args.resend_after, random_steps=args.random_steps,
+        explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
+    )
+    agent_cfg = agent_config(args.preset, args.fusion, args.task,
+                             overrides=parse_overrides(args.overrides))
+    stop = install_stop_signals()
+    if args.duration is not None:
+        threading.Timer(args.duration, stop.set).start()
+    session = open_session(zenoh_config(args))
+    metrics = ServiceMetrics("actor")
+    http = None
+    actor = Actor(session, cfg, agent_cfg, metrics=metrics)
+    try:
+        actor.start()
+        if args.metrics_port is not None:
+            http = MetricsServer(args.metrics_port, [metrics.registry], addr=args.metrics_addr)
+        print(f"actor ready run={cfg.run} id={cfg.actor_id} task={cfg.task} envs={cfg.num_envs}"
+              + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
+        summary = actor.run(stop, max_steps=args.max_steps)
+    finally:
+        actor.close(drain_s=args.drain)
+        if http is not None:
+            http.close()
+        session.close()
+    summary = actor.summary()
+    print(f"actor done: {summary}", file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    return 0

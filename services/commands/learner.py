@@ -1,0 +1,100 @@
+"""`vtt learner`: train VTT-SLAC from the replay's batches and broadcast weights to the actors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+COMMAND = ("learner",)
+HELP = "run the learner: SLAC updates from replay batches, weights to actors, checkpoints, eval"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from services.builder import add_agent_arguments, add_zenoh_arguments
+
+    add_zenoh_arguments(p)
+    p.add_argument("--task", default="reach",
+                   choices=("reach", "pushing", "picking", "door", "peg_insertion"),
+                   help="task of the evaluation env (and the action size)")
+    add_agent_arguments(p)
+    p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast of the encoder")
+    p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
+    p.add_argument("--resume", action="store_true", help="continue from --run-dir's checkpoint")
+    p.add_argument("--replay-id", default="replay")
+    p.add_argument("--min-steps", type=int, default=1000, help="initial collection (env steps)")
+    p.add_argument("--pretrain", type=int, default=100, help="model pre-training updates")
+    p.add_argument("--steps", type=int, default=20_000, help="env-step budget")
+    p.add_argument("--max-updates", type=int, default=None, help="stop after this many iterations")
+    p.add_argument("--publish-every", type=int, default=10, help="iterations between weights")
+    p.add_argument("--checkpoint-every", type=int, default=200, help="iterations")
+    p.add_argument("--eval-every", type=int, default=2000, help="env steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=5)
+    p.add_argument("--prefetch", type=int, default=2, help="requests in flight per batch kind")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import sys
+    from dataclasses import asdict
+
+    from services.builder import (
+        agent_config,
+        install_stop_signals,
+        parse_overrides,
+        run_dir,
+        set_torch_threads,
+        write_json,
+        zenoh_config,
+    )
+    from services.learner import Learner, LearnerConfig
+    from services.metrics import MetricsServer, ServiceMetrics
+    from services.transport import open_session
+    from vtt.config import to_dict
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.resume and not args.run_dir:
+        raise SystemExit("--resume needs --run-dir (the folder holding checkpoints/)")
+    set_torch_threads(args.threads)
+    folder = args.run_dir or str(run_dir(args.task, args.fusion))
+    agent_cfg = agent_config(args.preset, args.fusion, args.task, device=args.device,
+                             seed=args.seed, bf16=args.bf16,
+                             overrides=parse_overrides(args.overrides))
+    cfg = LearnerConfig(
+        run=args.run, task=args.task, run_dir=folder, replay_id=args.replay_id,
+        min_env_steps=args.min_steps, pretrain_updates=args.pretrain, env_steps=args.steps,
+        max_updates=args.max_updates, publish_every=args.publish_every,
+        checkpoint_every=args.checkpoint_every, eval_every_steps=args.eval_every,
+        eval_episodes=args.eval_episodes, prefetch_depth=args.prefetch, resume=args.resume,
+        eval_seed=10_000 + args.seed,
+    )
+    stop = install_stop_signals()
+    session = open_session(zenoh_config(args))
+    metrics = ServiceMetrics("learner")
+    learner = Learner(session, cfg, agent_cfg, metrics)
+    write_json(learner.run_dir / "config.json",
+               {"learner": asdict(cfg), "agent": to_dict(agent_cfg)})
+    http = None
+    try:
+        learner.start()
+        if args.metrics_port is not None:
+            http = MetricsServer(args.metrics_port, [metrics.registry], addr=args.metrics_addr)
+        print(f"learner ready run={cfg.run} run_dir={folder} device={learner.agent.device} "
+              f"resume={args.resume} counters={learner.counters}"
+              + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
+        summary = learner.run(stop)
+    finally:
+        learner.close()  # checkpoint
+        if http is not None:
+            http.close()
+        session.close()
+    summary["run_dir"] = folder
+    summary["counters"] = dict(learner.counters)
+    print(f"learner done: {summary}", file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    return 0

@@ -1,0 +1,373 @@
+"""The learner role: wait for data, pre-train the model, run the SLAC schedule, publish weights.
+
+    learner = Learner(session, LearnerConfig(run="r1", task="reach", run_dir="runs/x"), agent_cfg)
+    learner.start()                 # replay client, prefetchers, weights publisher, liveliness
+    summary = learner.run(stop_event)
+    learner.close()                 # final checkpoint
+
+Phases, as SLAC (Lee et al. 2020) and the VTT reference:
+1. initial collection: wait until the replay has inserted `min_env_steps` steps (the actors
+   act at random until the first weights arrive);
+2. model pre-training: `pretrain_updates` model steps (each followed by an alignment step);
+   then the first weights are published;
+3. the SLAC schedule: per iteration one model step, one SAC step, one alignment step
+   (`SlacAgent.iteration`), until the replay has inserted `env_steps` steps (or
+   `max_updates` iterations). The updates-per-env-step ratio is held by the replay's rate
+   limiter (`samples_per_insert`, see `services.builder.samples_per_insert`).
+
+Batches come from `Prefetcher`s (background threads, `prefetch_depth` requests in flight per
+batch kind), so an update never waits on the network when data is ready. Weights go out
+every `publish_every` iterations (version +1 each time), a checkpoint is written every
+`checkpoint_every` iterations and at shutdown, and every `eval_every_steps` env steps a
+deterministic evaluation runs in a separate env; its results go to `eval.csv` and `eval.png`
+in the run folder. `stop` (SIGINT/SIGTERM in `vtt learner`) ends the loop after the current
+update; `close()` then checkpoints.
+
+Counters that survive a resume: `learner_step` (every update of any kind), `iterations`,
+`pretrain_done`, `weights_version`, `next_eval_steps`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import zenoh
+
+from proto import keys
+from services.learner.checkpoint import find_latest, load_checkpoint, save_checkpoint
+from services.learner.curves import CurveLog
+from services.learner.weights_pub import WeightsPublisher
+from services.metrics import ServiceMetrics
+
+log = logging.getLogger(__name__)
+
+UPDATE_BUCKETS = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
+
+
+@dataclass
+class LearnerConfig:
+    run: str = "default"
+    task: str = "reach"  # the evaluation env's task (actors choose their own)
+    run_dir: str = "runs/default"  # checkpoints/, eval.csv, eval.png, config.json
+    replay_id: str = "replay"
+    min_env_steps: int = 1000  # initial collection before any update
+    pretrain_updates: int = 100  # model (+ alignment) steps before the SLAC schedule
+    env_steps: int = 20_000  # budget: stop once the replay has inserted this many steps
+    max_updates: int | None = None  # or after this many SLAC iterations
+    publish_every: int = 10  # iterations between weight publications
+    checkpoint_every: int = 200  # iterations between checkpoints
+    eval_every_steps: int = 2000  # env steps between evaluations (0: only at the end)
+    eval_episodes: int = 5
+    eval_seed: int = 10_000
+    prefetch_depth: int = 2  # sample requests in flight per batch kind
+    sample_timeout_s: float = 2.0  # the replay may hold a request this long (rate limiter)
+    transfer_slack_s: float = 5.0  # on top of that, for the batch's transfer
+    status_every_s: float = 1.0  # how often the replay's step count is read
+    resume: bool = False  # continue from run_dir/checkpoints/latest.pt
+
+    def __post_init__(self) -> None:
+        keys.check_id(self.run, "run")
+        for name in ("publish_every", "checkpoint_every", "eval_episodes", "prefetch_depth"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"LearnerConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("min_env_steps", "pretrain_updates", "env_steps", "eval_every_steps"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"LearnerConfig.{name} must be >= 0, got {getattr(self, name)}")
+
+
+class _Metrics:
+    def __init__(self, m: ServiceMetrics):
+        self.updates = m.counter("updates", "updates made, by kind", ["kind"])
+        self.loss = m.gauge("loss", None, "last value of each loss term", ["term"])
+        self.alpha = m.gauge("alpha", None, "SAC temperature")
+        self.q = m.gauge("q_value", None, "mean Q of the last SAC batch")
+        self.update_s = m.histogram("update", "seconds", "one update step, by kind", ["kind"],
+                                    buckets=UPDATE_BUCKETS)
+        self.wait_s = m.histogram("batch_wait", "seconds", "time an update waited for its batch",
+                                  ["kind"])
+        self.version = m.gauge("weights", "version", "last weights version published")
+        self.step = m.gauge("step", "count", "updates of any kind so far")
+        self.env_steps = m.gauge("env", "steps", "steps the replay has inserted")
+        self.eval_success = m.gauge("eval_success", "ratio", "success rate of the last eval")
+        self.eval_return = m.gauge("eval_return", None, "mean return of the last eval")
+        self.phase = m.gauge("phase", "info", "0 collect, 1 pre-train, 2 SLAC, 3 done")
+
+
+class Learner:
+    def __init__(self, session: zenoh.Session, cfg: LearnerConfig, agent_cfg,
+                 metrics: ServiceMetrics | None = None):
+        from vtt.agent import SlacAgent
+
+        self.session = session
+        self.cfg = cfg
+        self.agent_cfg = agent_cfg
+        self.metrics = metrics or ServiceMetrics("learner")
+        self.m = _Metrics(self.metrics)
+        self.run_dir = Path(cfg.run_dir)
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        self.curve = CurveLog(self.run_dir)
+        self.agent = SlacAgent(agent_cfg)
+        self.counters = {"learner_step": 0, "iterations": 0, "pretrain_done": 0,
+                         "weights_version": 0, "next_eval_steps": cfg.eval_every_steps}
+        self.env_steps = 0  # steps the replay(s) inserted over the run, across restarts
+        self._steps_base = 0  # steps counted before the replay's counter last started over
+        self._steps_seen: int | None = None  # the replay's last count
+        self._resumed_steps = 0
+        self.last_losses: dict[str, float] = {}
+        self.last_eval: dict | None = None
+        self.phase = "collect"
+        self.t_start = time.monotonic()
+        self._stop = threading.Event()
+        self._entities: list = []
+        self._prefetch: dict = {}
+        self._evaluator = None
+        self.started = False
+        self.closed = False
+        if cfg.resume:
+            self._resume()
+
+    # ------------------------------------------------------------------ lifecycle
+    def _resume(self) -> None:
+        path = find_latest(self.ckpt_dir)
+        if path is None:
+            log.warning("--resume: no checkpoint in %s, starting fresh", self.ckpt_dir)
+            return
+        state = load_checkpoint(path, map_location=str(self.agent.device))
+        self.agent.load_state_dict(state["agent"])
+        self.counters.update({k: int(v) for k, v in state["counters"].items()
+                              if k in self.counters})
+        self._resumed_steps = int(state.get("env_steps", 0))
+        self.env_steps = self._resumed_steps
+        log.info("resumed from %s: %s", path, self.counters)
+
+    def start(self) -> Learner:
+        if self.started:
+            return self
+        from services.replay.client import Prefetcher, ReplayClient
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.client = ReplayClient(self.session, self.cfg.run, slack_s=self.cfg.transfer_slack_s)
+        self.publisher = WeightsPublisher(self.session, self.cfg.run).start()
+        self.publisher.version = self.counters["weights_version"]
+        self._entities.append(self.session.liveliness().declare_token(
+            keys.alive(self.cfg.run, "learner", "learner")))
+        sizes = {"model": self.agent_cfg.latent.batch_size,
+                 "sac": self.agent_cfg.sac.batch_size,
+                 "misaligned": self.agent_cfg.latent.batch_size}
+        if not self.agent_cfg.alignment_loss:
+            del sizes["misaligned"]
+        for kind, size in sizes.items():
+            self._prefetch[kind] = Prefetcher(self.client, kind, size,
+                                              depth=self.cfg.prefetch_depth,
+                                              timeout=self.cfg.sample_timeout_s)
+        t = threading.Thread(target=self._status_loop, daemon=True, name="learner-status")
+        t.start()
+        self._status_thread = t
+        if self.counters["weights_version"] > 0:
+            self.publish()  # a resumed learner serves its weights right away
+        self.started = True
+        return self
+
+    def close(self, checkpoint: bool = True) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self._stop.set()
+        for p in self._prefetch.values():
+            p._stop.set()
+        if checkpoint and self.started:
+            self.checkpoint()
+        for p in self._prefetch.values():
+            p.close()
+        if self.started:
+            self.publisher.close()
+        for e in self._entities:
+            with contextlib.suppress(Exception):
+                e.undeclare()
+        if self._evaluator is not None:
+            self._evaluator.close()
+
+    # ------------------------------------------------------------------ the schedule
+    def run(self, stop: threading.Event | None = None) -> dict:
+        if not self.started:
+            self.start()
+        stop = stop or threading.Event()
+        cfg = self.cfg
+        self._set_phase("collect")
+        fresh = self.counters["learner_step"] == 0  # a resumed learner does not wait again
+        while fresh and not self._done(stop) and self.env_steps < cfg.min_env_steps:
+            stop.wait(0.2)
+        self._set_phase("pretrain")
+        while not self._done(stop) and self.counters["pretrain_done"] < cfg.pretrain_updates:
+            batch = self._batch("model", stop)
+            mis = self._batch("misaligned", stop) if "misaligned" in self._prefetch else None
+            if batch is None or (mis is None and "misaligned" in self._prefetch):
+                break
+            self._timed("model", self.agent.update_model, batch, "model")
+            if mis is not None:
+                self._timed("alignment", self.agent.update_alignment, mis, "alignment")
+            self.counters["pretrain_done"] += 1
+        if self.counters["weights_version"] == 0 and not stop.is_set():
+            self.publish()
+        self._set_phase("slac")
+        while not self._done(stop):
+            batches = {k: self._batch(k, stop) for k in self._prefetch}
+            if any(b is None for b in batches.values()):
+                break
+            out = self.agent.iteration(batches["model"], batches["sac"], batches.get("misaligned"))
+            self._record_iteration(out)
+            it = self.counters["iterations"]
+            if it % cfg.publish_every == 0:
+                self.publish()
+            if it % cfg.checkpoint_every == 0:
+                self.checkpoint()
+            if cfg.eval_every_steps and self.env_steps >= self.counters["next_eval_steps"]:
+                self.evaluate()
+                while self.counters["next_eval_steps"] <= self.env_steps:
+                    self.counters["next_eval_steps"] += cfg.eval_every_steps
+        finished = self._budget_reached()
+        if finished and not stop.is_set():
+            self.publish()
+            self.evaluate()
+        self._set_phase("done" if finished else self.phase)
+        return self.summary()
+
+    def _done(self, stop: threading.Event) -> bool:
+        return stop.is_set() or self._stop.is_set() or self._budget_reached()
+
+    def _budget_reached(self) -> bool:
+        mu = self.cfg.max_updates
+        return self.env_steps >= self.cfg.env_steps or (
+            mu is not None and self.counters["iterations"] >= mu)
+
+    def _batch(self, kind: str, stop: threading.Event):
+        """The next prefetched batch of `kind`; None when stopped first."""
+        t0 = time.perf_counter()
+        while not (stop.is_set() or self._stop.is_set()):
+            if self.phase == "slac" and self._budget_reached():
+                return None
+            try:
+                batch = self._prefetch[kind].get(timeout=0.25)
+            except queue.Empty:
+                continue
+            self.m.wait_s.labels(kind=kind).observe(time.perf_counter() - t0)
+            return batch
+        return None
+
+    def _timed(self, kind: str, fn, batch, loss_prefix: str) -> dict:
+        t0 = time.perf_counter()
+        losses = fn(batch)
+        self.m.update_s.labels(kind=kind).observe(time.perf_counter() - t0)
+        self.m.updates.labels(kind=kind).inc()
+        self.counters["learner_step"] += 1
+        self.m.step.set(self.counters["learner_step"])
+        for k, v in losses.items():
+            self.last_losses[f"{loss_prefix}/{k}"] = v
+            self.m.loss.labels(term=f"{loss_prefix}/{k}").set(v)
+        return losses
+
+    def _record_iteration(self, out: dict) -> None:
+        kinds = [k for k in ("model", "sac", "alignment") if f"time/{k}_s" in out]
+        for kind in kinds:
+            self.m.update_s.labels(kind=kind).observe(out[f"time/{kind}_s"])
+            self.m.updates.labels(kind=kind).inc()
+        self.counters["learner_step"] += len(kinds)
+        self.counters["iterations"] += 1
+        self.m.step.set(self.counters["learner_step"])
+        for k, v in out.items():
+            if k.startswith("time/"):
+                continue
+            self.last_losses[k] = v
+            self.m.loss.labels(term=k).set(v)
+        if "sac/alpha" in out:
+            self.m.alpha.set(out["sac/alpha"])
+        if "sac/q" in out:
+            self.m.q.set(out["sac/q"])
+
+    def _set_phase(self, phase: str) -> None:
+        self.phase = phase
+        self.m.phase.set({"collect": 0, "pretrain": 1, "slac": 2, "done": 3}[phase])
+
+    def _status_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                fields = self.client.status(self.cfg.replay_id, timeout=2.0)
+                self._count_steps(int(fields["steps_inserted"]))
+            except Exception as exc:  # the replay away for a while: keep the last count
+                log.debug("replay status failed: %s", exc)
+            self._stop.wait(self.cfg.status_every_s)
+
+    def _count_steps(self, count: int) -> None:
+        """Keep `env_steps` increasing when the replay restarts empty (or on resume)."""
+        if self._steps_seen is None:  # first answer: a fresh replay starts below the checkpoint
+            self._steps_base = self._resumed_steps if count < self._resumed_steps else 0
+        elif count < self._steps_seen:
+            self._steps_base += self._steps_seen
+        self._steps_seen = count
+        self.env_steps = max(self.env_steps, self._steps_base + count)
+        self.m.env_steps.set(self.env_steps)
+
+    # ------------------------------------------------------------------ outputs
+    def publish(self) -> int:
+        """Publish the actor's weights as the next version; returns it."""
+        from vtt.weights import to_numpy
+
+        version = self.counters["weights_version"] + 1
+        self.publisher.publish(version, self.counters["learner_step"],
+                               to_numpy(self.agent.actor_weights()))
+        self.counters["weights_version"] = version
+        self.m.version.set(version)
+        return version
+
+    def checkpoint(self) -> Path:
+        from vtt.config import to_dict
+
+        state = {
+            "agent": self.agent.state_dict(),
+            "counters": dict(self.counters),
+            "config": to_dict(self.agent_cfg),
+            "learner": asdict(self.cfg),
+            "env_steps": int(self.env_steps),
+        }
+        return save_checkpoint(self.ckpt_dir, state)
+
+    def evaluate(self) -> dict:
+        from services.learner.evaluation import Evaluator
+
+        if self._evaluator is None:
+            self._evaluator = Evaluator(self.cfg.task, self.agent_cfg, self.cfg.eval_episodes,
+                                        self.cfg.eval_seed)
+        result = self._evaluator.evaluate(self.agent.actor_weights())
+        self.last_eval = result
+        self.m.eval_success.set(result["success_rate"])
+        self.m.eval_return.set(result["mean_return"])
+        self.curve.append({
+            "env_steps": self.env_steps,
+            "learner_step": self.counters["learner_step"],
+            "weights_version": self.counters["weights_version"],
+            "success_rate": result["success_rate"],
+            "mean_return": result["mean_return"],
+            "episodes": result["episodes"],
+            "wall_s": round(time.monotonic() - self.t_start, 2),
+        })
+        self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})")
+        return result
+
+    def summary(self) -> dict:
+        return {
+            "phase": self.phase,
+            "env_steps": self.env_steps,
+            "updates": self.counters["learner_step"],
+            "iterations": self.counters["iterations"],
+            "pretrain_updates": self.counters["pretrain_done"],
+            "weights_version": self.counters["weights_version"],
+            "eval_success": None if self.last_eval is None else self.last_eval["success_rate"],
+            "eval_return": None if self.last_eval is None else self.last_eval["mean_return"],
+            "losses": dict(self.last_losses),
+        }

@@ -1,0 +1,162 @@
+"""The actor's and learner's parts: outbox, chunker, checkpoints, curves, configs, and an
+actor against a real in-process replay over a real Zenoh session (no sockets)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from proto.messages import StepChunk
+from services.actor import Actor, ActorConfig, EpisodeChunker, Outbox
+from services.builder import agent_config, parse_overrides, samples_per_insert
+from services.learner.checkpoint import load_checkpoint, save_checkpoint
+from services.learner.curves import CurveLog
+from services.replay.server import ReplayConfig, ReplayServer
+from services.transport import open_session
+
+TINY = parse_overrides(["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2",
+                        "fusion.feature_dim=32", "latent.z2_dim=32", "latent.hidden=64",
+                        "latent.decoder_channels=32", "latent.batch_size=8", "sac.hidden=64",
+                        "sac.batch_size=8"])
+
+
+def test_outbox_backpressure_ack_and_resend():
+    box = Outbox(capacity=2, resend_after_s=0.05)
+    stop = threading.Event()
+    assert box.put(1, b"a", stop, episode=7) and box.put(2, b"b", stop, episode=7)
+    done = []
+    t = threading.Thread(target=lambda: done.append(box.put(3, b"c", stop, episode=8)))
+    t.start()
+    time.sleep(0.2)
+    assert not done, "put must block while the outbox is full"
+    assert box.ack(1)
+    t.join(2)
+    assert done == [True] and len(box) == 2
+    assert not box.ack(1), "a repeated ack is harmless"
+    time.sleep(0.06)
+    assert [s for s, _ in box.due()] == [2, 3], "resend oldest first"
+    assert box.resends == 2 and box.due() == []
+    assert box.has_earlier(8, 4) and not box.has_earlier(7, 2)
+    assert box.drop_episode(8) == 1 and box.pending() == [2]
+    stop.set()
+    box.put(4, b"d", stop)
+    assert not box.put(5, b"e", stop), "a stopped put returns False instead of blocking"
+    with pytest.raises(ValueError):
+        Outbox(capacity=0)
+
+
+def _obs(i):
+    return {"rgb": np.full((3, 84, 84), i % 255, np.uint8), "wrench": np.full(6, i, np.float32)}
+
+
+def test_chunker_cuts_k_steps_and_carries_reset_obs_once():
+    c = EpisodeChunker(3)
+    c.reset(5, _obs(0), contact=True)
+    chunks = [c.add(np.zeros(3), 1.0, False, i == 6, _obs(i + 1), False) for i in range(7)]
+    got = [ch for ch in chunks if ch is not None]
+    assert [len(ch["reward"]) for ch in got] == [3, 3, 1]
+    assert [ch["first_step"] for ch in got] == [0, 3, 6]
+    assert "reset_rgb" in got[0] and "reset_rgb" not in got[1]
+    assert got[0]["reset_contact"] == 1.0 and got[2]["truncated"].tolist() == [True]
+    assert got[1]["wrench"][0, 0] == 4.0  # o_4 follows a_3
+    with pytest.raises(RuntimeError):
+        c.add(np.zeros(3), 0.0, False, False, _obs(0), False)  # the episode ended
+
+
+def test_checkpoint_is_atomic_and_loads_weights_only(tmp_path):
+    state = {"agent": {"w": torch.ones(3)}, "counters": {"learner_step": 4, "weights_version": 2},
+             "config": {"seq_len": 8}}
+    save_checkpoint(tmp_path, state)
+    state["counters"]["learner_step"] = 9
+    save_checkpoint(tmp_path, state, keep=1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt", "step_000000009.pt"]
+    back = load_checkpoint(tmp_path)
+    assert back["counters"]["learner_step"] == 9 and torch.equal(back["agent"]["w"], torch.ones(3))
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "nothing")
+
+
+def test_curve_log_appends_csv_and_plots(tmp_path):
+    log = CurveLog(tmp_path)
+    for k in range(3):
+        log.append({"env_steps": 100 * k, "learner_step": k, "weights_version": k,
+                    "success_rate": k / 2, "mean_return": -k, "episodes": 2, "wall_s": k})
+    assert [r["env_steps"] for r in log.rows()] == [0, 100, 200]
+    png = log.plot("reach")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ValueError):
+        log.append({"env_steps": 1})
+
+
+def test_agent_config_and_overrides():
+    cfg = agent_config("cpu", "concat", "door", overrides={"sac": {"batch_size": 16}})
+    assert cfg.action_dim == 5 and cfg.fusion.name == "concat" and cfg.sac.batch_size == 16
+    assert parse_overrides(["a.b=1", "a.c=x", "d=true"]) == {"a": {"b": 1, "c": "x"}, "d": True}
+    assert samples_per_insert(cfg, 0.5) == 0.5 * (32 + 16 + 32)
+    with pytest.raises(ValueError):
+        agent_config("cpu", "vtt", "juggling")
+    with pytest.raises(ValueError):
+        parse_overrides(["novalue"])
+
+
+def test_actor_chunks_are_stored_by_a_real_replay_and_backpressure_holds():
+    """An actor with 2 envs, against a replay on one in-process Zenoh session: every chunk is
+    acked, the replay holds exactly the steps taken; without a replay the outbox fills and
+    stepping pauses instead of dropping."""
+    session = open_session()
+    agent_cfg = agent_config("cpu", "vtt", "reach", overrides=TINY)
+    replay = ReplayServer(session, ReplayConfig(run="t1", capacity_steps=5000)).start()
+    overrides = {"max_episode_steps": 20}
+    actor = Actor(session, ActorConfig(run="t1", actor_id="a1", task="reach", num_envs=2,
+                                       chunk_steps=8, env_overrides=overrides), agent_cfg)
+    try:
+        out = actor.run(max_steps=60)
+        assert actor.outbox.wait_empty(10), f"unacked chunks: {actor.outbox.pending()}"
+        st = replay.status_fields()
+        assert st["steps"] == out["env_steps"] == 60
+        assert st["episodes"] == 4 and st["chunks_stored"] == actor.outbox.acked
+        assert out["episodes"] == 2 and out["policy_version"] == 0
+    finally:
+        actor.close()
+        replay.close()
+    # no replay: a 2-chunk outbox fills and the loop waits (no silent drop)
+    lonely = Actor(session, ActorConfig(run="t2", actor_id="a2", task="reach", num_envs=1,
+                                        chunk_steps=4, outbox_capacity=2, resend_after_s=0.2,
+                                        env_overrides=overrides), agent_cfg)
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: lonely.run(stop, max_steps=1000))
+    t.start()
+    time.sleep(4.0)
+    try:
+        assert lonely.steps <= 12, "stepping must pause once the outbox is full"
+        assert len(lonely.outbox) == 2 and lonely.outbox.resends >= 2
+    finally:
+        stop.set()
+        t.join(10)
+        lonely.close()
+        session.close()
+
+
+def test_step_chunks_on_the_wire_match_the_contract():
+    session = open_session()
+    got = []
+    sub = session.declare_subscriber("vtt/t3/chunks/*", lambda s: got.append(s.payload.to_bytes()))
+    agent_cfg = agent_config("cpu", "vtt", "reach", overrides=TINY)
+    actor = Actor(session, ActorConfig(run="t3", actor_id="a3", task="reach", chunk_steps=5,
+                                       env_overrides={"max_episode_steps": 8}), agent_cfg)
+    try:
+        actor.run(max_steps=8)
+        time.sleep(0.3)
+        chunks = [StepChunk.decode(b, run="t3") for b in got]
+        assert [c.first_step for c in chunks] == [0, 5]
+        assert chunks[0].rgb0 is not None and chunks[1].rgb0 is None
+        assert chunks[1].truncated[-1] and chunks[1].chunk_seq == chunks[0].chunk_seq + 1
+        assert all(c.policy_version == 0 and c.task == "reach" for c in chunks)
+    finally:
+        actor.close()
+        sub.undeclare()
+        session.close()
