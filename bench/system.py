@@ -75,9 +75,9 @@ class Cluster:
         return self.spawn("router", [self.python, "-m", "services.builder", "router",
                                      self.endpoint], metrics=False)
 
-    def start_replay(self, *extra: str, data_dir: str | None = None):
+    def start_replay(self, *extra: str, data_dir: str | None = None, fsync: bool = False):
         argv = self.vtt("replay", "--run", self.run, "--mode", "client", "--connect",
-                        self.endpoint, "--no-fsync", *extra)
+                        self.endpoint, *([] if fsync else ["--no-fsync"]), *extra)
         if data_dir:
             argv += ["--data-dir", data_dir]
         return self.spawn("replay", argv)
@@ -108,14 +108,15 @@ class Cluster:
         return proc is not None and proc.poll() is None
 
     def stop(self) -> None:
+        """SIGTERM everything (actors first, while the replay still acks; the router last)."""
         import signal
 
-        for name in [n for n in self.procs if n != "router"] + ["router"]:
-            proc = self.procs.get(name)
-            if proc is None or proc.poll() is not None:
-                continue
-            proc.send_signal(signal.SIGTERM)
-        for proc in list(self.procs.values()):
+        order = ["learner", "replay", "router"]
+        names = [n for n in self.procs if n not in order] + [n for n in order if n in self.procs]
+        for name in names:
+            proc = self.procs[name]
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
             try:
                 proc.wait(timeout=20)
             except Exception:

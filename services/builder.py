@@ -10,7 +10,9 @@ what both wirings must agree on:
   iterations per env step (each iteration samples a model, a SAC and a misaligned batch);
 - `run_dir(...)`: `runs/<task>-<fusion>-<timestamp>/`;
 - `zenoh_config(args)` and `add_zenoh_arguments(parser)`: the common command-line endpoints;
-- `set_torch_threads(n)`: per thread, since PyTorch's intra-op thread count is per thread.
+- `set_torch_threads(n)`: PyTorch's intra-op thread count, one setting for the whole process
+  (local mode: 2 on 2 cores, shared by the learner's updates and the actor's small batched
+  inference; a separate `vtt actor` process defaults to 1).
 """
 
 from __future__ import annotations
@@ -79,6 +81,13 @@ def samples_per_insert(agent_cfg, updates_per_step: float) -> float:
     if updates_per_step < 0:
         raise ValueError(f"updates_per_step must be >= 0, got {updates_per_step}")
     return float(updates_per_step) * windows_per_iteration(agent_cfg)
+
+
+def error_buffer(agent_cfg, spi: float, insert_steps: int) -> float:
+    """A tight rate-limiter tolerance (windows) that still lets an insert of `insert_steps`
+    and any one batch proceed (the limiter's liveness condition n*spi + m <= 2*eb, doubled)."""
+    biggest = max(agent_cfg.latent.batch_size, agent_cfg.sac.batch_size)
+    return max(1.0, spi, spi * insert_steps + 2 * biggest)
 
 
 def run_dir(task: str, fusion: str, root: str | Path = "runs") -> Path:

@@ -43,6 +43,7 @@ class LocalConfig:
     publish_every: int = 5  # iterations between weight publications
     checkpoint_every: int = 100
     chunk_steps: int = 16
+    outbox_capacity: int = 8  # chunks; small, so the actor stays close to the learner
     replay_capacity: int | None = None  # steps; default min(env_steps, 100_000)
     run_root: str = "runs"
     run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
@@ -56,14 +57,19 @@ class LocalConfig:
     agent_overrides: dict = field(default_factory=dict)  # e.g. {"sac": {"batch_size": 16}}
 
 
-def _progress_line(t0: float, learner, actor, replay) -> str:
-    wall = time.monotonic() - t0
+def _progress_line(t0: float, learner, actor, replay, last: dict | None = None) -> str:
+    """One status line; `last` ({"t", "steps"}) makes the rate cover the last interval."""
+    now = time.monotonic()
+    wall = now - t0
+    last = last if last is not None else {"t": t0, "steps": 0}
+    rate = (actor.steps - last["steps"]) / max(now - last["t"], 1e-9)
+    last.update(t=now, steps=actor.steps)
     s = learner.summary()
     losses = s["losses"]
     parts = [
         f"[{wall:6.0f}s] {learner.phase:8s}",
         f"env_steps {learner.env_steps:>7d}",
-        f"actor {actor.steps:>7d} ({actor.steps / max(wall, 1e-9):5.1f}/s)",
+        f"actor {actor.steps:>7d} ({rate:5.1f}/s)",
         f"updates {s['updates']:>6d}",
         f"v{s['weights_version']}",
         f"replay {replay.status_fields()['steps']}",
@@ -83,6 +89,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     from services.actor import Actor, ActorConfig
     from services.builder import (
         agent_config,
+        error_buffer,
         latest_run_dir,
         samples_per_insert,
         set_torch_threads,
@@ -121,10 +128,12 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
             http = MetricsServer(0, [m.registry for m in registries.values()])
     session = open_session()  # in-process only: no sockets
     capacity = cfg.replay_capacity or min(max(cfg.env_steps, 1000), 100_000)
+    spi = samples_per_insert(agent_cfg, cfg.updates_per_step)
     replay = ReplayServer(session, ReplayConfig(
         run=run, capacity_steps=capacity, action_dim=agent_cfg.action_dim,
-        seq_len=agent_cfg.seq_len, min_size=agent_cfg.seq_len + 1,
-        samples_per_insert=samples_per_insert(agent_cfg, cfg.updates_per_step),
+        seq_len=agent_cfg.seq_len, min_size=max(cfg.min_env_steps, agent_cfg.seq_len + 1),
+        samples_per_insert=spi,
+        error_buffer=error_buffer(agent_cfg, spi, cfg.chunk_steps * cfg.num_envs) if spi else None,
         seed=cfg.seed), registries["replay"])
     learner = Learner(session, LearnerConfig(
         run=run, task=cfg.task, run_dir=str(folder), min_env_steps=cfg.min_env_steps,
@@ -135,7 +144,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         agent_cfg, registries["learner"])
     actor = Actor(session, ActorConfig(
         run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
-        chunk_steps=cfg.chunk_steps), agent_cfg, metrics=registries["actor"])
+        chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity), agent_cfg,
+        metrics=registries["actor"])
     print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
           f"env_steps={cfg.env_steps} run_dir={folder}"
           + (f" metrics={http.url}" if http else ""), file=out, flush=True)
@@ -153,8 +163,9 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
             actor_done.set()
 
     def progress_main() -> None:
+        last = {"t": time.monotonic(), "steps": 0}
         while not stop.wait(cfg.progress_every_s):
-            print(_progress_line(t0, learner, actor, replay), file=out, flush=True)
+            print(_progress_line(t0, learner, actor, replay, last), file=out, flush=True)
 
     threads = [threading.Thread(target=actor_main, name="local-actor", daemon=True),
                threading.Thread(target=progress_main, name="local-progress", daemon=True)]

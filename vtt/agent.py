@@ -22,8 +22,8 @@ fixed features; True (as the paper says) lets the critic loss flow through the l
 into the fusion encoder, and the critic optimiser then also steps the encoder. The actor never
 sends gradient into the encoder.
 
-`cfg.bf16` autocasts the fusion encoder and the image decoder to bfloat16 (CPU and CUDA); every
-loss is computed in float32.
+`cfg.bf16` autocasts the fusion encoder to bfloat16 (CPU and CUDA) and the image decoder on CUDA
+(on the CPU its transposed convolutions are faster in fp32); every loss is computed in float32.
 """
 
 from __future__ import annotations
@@ -116,6 +116,10 @@ class SlacAgent:
         self.critic_target.requires_grad_(False)
         for net in self.networks.values():
             net.to(self.device)
+        # Convolutions run channels-last (oneDNN / cuDNN's fast layout): the same values, only
+        # the memory layout of the 4-D weights and images differs.
+        self.encoder.to(memory_format=torch.channels_last)
+        self.latent.decoder.to(memory_format=torch.channels_last)
 
         self.log_alpha = torch.tensor(
             [math.log(cfg.sac.init_alpha)], device=self.device, requires_grad=True
@@ -181,6 +185,25 @@ class SlacAgent:
             out[key] = t.pin_memory().to(self.device, non_blocking=True) if cuda else t
         return out
 
+    def encode(self, rgb: Tensor, wrench: Tensor, with_aux: bool = False):
+        """Encode frames (..., 3, 84, 84) + wrenches (..., 6) in one call, channels-last, under
+        the bf16 autocast when on; outputs keep the leading shape and are fp32."""
+        lead = rgb.shape[:-3]
+        flat = rgb.reshape(-1, *rgb.shape[-3:]).contiguous(memory_format=torch.channels_last)
+        with self.autocast():
+            out, aux = self.encoder.forward_with_aux(flat, wrench.reshape(-1, wrench.shape[-1]))
+        out = type(out)(*(t.reshape(*lead, *t.shape[1:]) for t in out))
+        if with_aux:
+            return out, {k: v.reshape(lead) for k, v in aux.items()}
+        return out
+
+    def _decoder_autocast(self) -> contextlib.AbstractContextManager | None:
+        """The decoder's autocast: bf16 on CUDA only. On the CPU, oneDNN's bf16 transposed
+        convolutions measured slower than fp32 (about 2x), so the decoder stays fp32 there."""
+        if self.cfg.bf16 and self.device.type == "cuda":
+            return self.autocast()
+        return None
+
     def _sync(self) -> None:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
@@ -199,8 +222,7 @@ class SlacAgent:
         """One Adam step on encoder + latent model: KL + image + reward + l_VTT."""
         b = self.to_device(batch)
         images = b["rgb"].float().mul_(1.0 / 255.0)  # (B, S+1, 3, 84, 84), the NLL target too
-        with self.autocast():
-            out, aux = self.encoder.forward_with_aux(images, b["wrench"])  # B*(S+1) frames once
+        out, aux = self.encode(images, b["wrench"], with_aux=True)  # B*(S+1) frames, once
         losses = self.latent.calculate_loss(
             out.feature,
             images,
@@ -208,7 +230,7 @@ class SlacAgent:
             b["reward"],
             b["done"],
             generator=self.generator,
-            decoder_autocast=self.autocast() if self.cfg.bf16 else None,
+            decoder_autocast=self._decoder_autocast(),
         )
         # l_VTT: every frame of a window is aligned (label 1); contact from the batch label.
         if self.cfg.alignment_loss:
@@ -239,8 +261,7 @@ class SlacAgent:
         """
         grad = self.cfg.sac.critic_grad_to_encoder
         with torch.set_grad_enabled(grad):
-            with self.autocast():
-                features = self.encoder(b["rgb"], b["wrench"]).feature
+            features = self.encode(b["rgb"], b["wrench"]).feature
             _, _, z1, z2 = self.latent.sample_posterior(features, b["action"], self.generator)
         z = torch.cat([z1, z2], dim=-1)
         return features.detach(), z[:, -2], z[:, -1].detach()
@@ -306,8 +327,7 @@ class SlacAgent:
         if not self.cfg.alignment_loss:
             return {}
         b = self.to_device(misaligned)
-        with self.autocast():
-            out = self.encoder(b["rgb"], b["wrench"])
+        out = self.encode(b["rgb"], b["wrench"])
         loss = F.binary_cross_entropy_with_logits(
             out.align_logit, torch.zeros_like(out.align_logit)
         )

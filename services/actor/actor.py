@@ -255,6 +255,10 @@ class Actor:
                 self.m.rate.set((self.steps - steps_rate) / (now - t_rate))
                 t_rate, steps_rate = now, self.steps
             self.m.outbox.set(len(self.outbox))
+        for i, chunker in enumerate(chunkers):  # no step taken is left unsent
+            chunk = chunker.flush()
+            if chunk is not None and not self._send(chunk, ep_versions[i], stop):
+                break
         return self.summary()
 
     def _act(self, obs: list[dict]) -> tuple[np.ndarray, int]:

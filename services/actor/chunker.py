@@ -49,6 +49,10 @@ class EpisodeChunker:
             return self._flush(last=bool(terminated or truncated))
         return None
 
+    def flush(self) -> dict | None:
+        """The steps collected so far as a chunk (the episode goes on), or None if none."""
+        return self._flush(last=False) if self._steps else None
+
     def _flush(self, last: bool) -> dict:
         steps = self._steps
         chunk = {

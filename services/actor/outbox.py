@@ -3,7 +3,8 @@
 Invariant: every chunk handed to `put` is either acknowledged (`ack`) or still held here;
 nothing is dropped. `put` blocks while the outbox holds `capacity` chunks, which pauses the
 env loop (backpressure) instead of losing data. `due` returns the chunks whose last send is
-older than `resend_after_s`, so a replay restart or a network cut is covered by resends; the
+older than `resend_after_s` (doubling for each resend of the same chunk, up to
+`max_backoff` times, so a replay held back by its rate limiter is not flooded), so a replay restart or a network cut is covered by resends; the
 replay drops the duplicates this may cause by (actor_id, chunk_seq).
 """
 
@@ -26,13 +27,14 @@ class _Entry:
 class Outbox:
     """Bounded, thread-safe store of unacknowledged chunks keyed by chunk_seq."""
 
-    def __init__(self, capacity: int = 256, resend_after_s: float = 2.0):
+    def __init__(self, capacity: int = 256, resend_after_s: float = 2.0, max_backoff: int = 8):
         if capacity < 1:
             raise ValueError(f"outbox capacity must be >= 1, got {capacity}")
         if resend_after_s <= 0:
             raise ValueError(f"resend_after_s must be > 0, got {resend_after_s}")
         self.capacity = capacity
         self.resend_after_s = resend_after_s
+        self.max_backoff = max(1, int(max_backoff))  # resend waits double, up to this factor
         self._entries: OrderedDict[int, _Entry] = OrderedDict()
         self._cond = threading.Condition()
         self.resends = 0  # chunks sent again after a timeout
@@ -76,7 +78,8 @@ class Outbox:
         out = []
         with self._cond:
             for seq, entry in self._entries.items():
-                if now - entry.sent_at >= self.resend_after_s:
+                wait = self.resend_after_s * min(2 ** (entry.sends - 1), self.max_backoff)
+                if now - entry.sent_at >= wait:
                     entry.sent_at = now
                     entry.sends += 1
                     out.append((seq, entry.payload))

@@ -21,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", default="sim", choices=("sim", "robot"))
     p.add_argument("--robot-config", default=None, help="robot JSON config (--env robot)")
     add_agent_arguments(p)
+    p.add_argument("--max-episode-steps", type=int, default=None,
+                   help="sim episode length (default: the task's, 200)")
     p.add_argument("--chunk-steps", type=int, default=16, help="K steps per StepChunk")
     p.add_argument("--outbox", type=int, default=64, help="unacked chunks before stepping pauses")
     p.add_argument("--resend-after", type=float, default=3.0, help="seconds before a resend")
@@ -59,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed, chunk_steps=args.chunk_steps, outbox_capacity=args.outbox,
         resend_after_s=args.resend_after, random_steps=args.random_steps,
         explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
+        env_overrides={} if args.max_episode_steps is None
+        else {"max_episode_steps": args.max_episode_steps},
     )
     agent_cfg = agent_config(args.preset, args.fusion, args.task,
                              overrides=parse_overrides(args.overrides))

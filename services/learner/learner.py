@@ -127,6 +127,7 @@ class Learner:
         self._entities: list = []
         self._prefetch: dict = {}
         self._evaluator = None
+        self._eval_step = -1  # learner_step of the last evaluation
         self.started = False
         self.closed = False
         if cfg.resume:
@@ -234,7 +235,8 @@ class Learner:
         finished = self._budget_reached()
         if finished and not stop.is_set():
             self.publish()
-            self.evaluate()
+            if self._eval_step != self.counters["learner_step"]:
+                self.evaluate()
         self._set_phase("done" if finished else self.phase)
         return self.summary()
 
@@ -345,6 +347,7 @@ class Learner:
                                         self.cfg.eval_seed)
         result = self._evaluator.evaluate(self.agent.actor_weights())
         self.last_eval = result
+        self._eval_step = self.counters["learner_step"]
         self.m.eval_success.set(result["success_rate"])
         self.m.eval_return.set(result["mean_return"])
         self.curve.append({

@@ -208,9 +208,9 @@ class LatentModel(nn.Module):
         else:
             with decoder_autocast:
                 image_mean = self.decoder(z)
-        image_mean = image_mean.float()
-        image_std = torch.full_like(image_mean, self.decoder.std)
-        image = gaussian_nll(images, image_mean, image_std).mean(dim=0).sum()
+        std = self.decoder.std  # fixed: a scalar, no std image needed
+        image_nll = 0.5 * ((images - image_mean.float()) / std).pow(2) + math.log(std) + 0.5 * LOG_2PI
+        image = image_nll.mean(dim=0).sum()
 
         # Reward: -log p(r_t | z_t, a_t, z_{t+1}), masked where the env terminated.
         r_mean, r_std = self.reward(torch.cat([z[:, :-1], actions, z[:, 1:]], dim=-1))
