@@ -1,6 +1,13 @@
 """`vtt bench transport`: StepChunks of real size from K publisher processes into a real
 replay process over loopback TCP; acks, loss, duplicates; batch latency; what DROP loses.
 
+Batch latency is a request's round trip (request -> arrays decoded on the requester), with
+the mean time of each stage: replay gather (windows straight into the encoded message),
+payload (copy into Zenoh shared memory or a ZBytes), reply (hand-off to Zenoh); requester
+wait (request sent -> reply in hand: includes the replay's stages and the transfer), copy
+(out of Zenoh), decode. `*_cpu` are that thread's CPU time; `cpu_ms_per_batch` the whole
+processes' (Zenoh's threads included).
+
 Each publisher behaves like an actor's outbox: at most `--window` unacked chunks in flight,
 resend after `--resend-s`, done when every chunk is acked. The replay runs as its own
 process (`python -m services.replay`). Figures are wall-clock on this machine: on a shared
@@ -166,6 +173,37 @@ def _run_publishers(port, run, n, steps, args, congestion):
     return results, wall
 
 
+def _cpu_seconds(pid: int) -> float | None:
+    """User+system CPU seconds of process `pid` so far (Linux /proc), None elsewhere."""
+    import os
+
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _per_batch(after, before, n: int) -> float | None:
+    return None if after is None or before is None else round(1000 * (after - before) / n, 1)
+
+
+def _stages(srv0: dict, srv1: dict, cli0: dict, cli1: dict) -> dict:
+    """Mean milliseconds per batch of each stage, replay side (status counters) and
+    requester side (ReplayClient.timing), between two snapshots."""
+    nb = max(srv1["batches_served"] - srv0["batches_served"], 1)
+    nc = max(cli1["batches"] - cli0["batches"], 1)
+    out = {
+        f"replay_{k}": round(1000 * (srv1[f"sample_{k}_s"] - srv0[f"sample_{k}_s"]) / nb, 1)
+        for k in ("gather", "gather_cpu", "payload", "payload_cpu", "reply")
+    }
+    out["replay_shm_share"] = round((srv1["batches_shm"] - srv0["batches_shm"]) / nb, 2)
+    for k in ("wait", "copy", "copy_cpu", "decode", "decode_cpu"):
+        out[f"requester_{k}"] = round(1000 * (cli1[k] - cli0[k]) / nc, 1)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import os
     import subprocess
@@ -255,6 +293,8 @@ def run(args: argparse.Namespace) -> int:
         for b in (32, 256):
             client.sample("sac", b, timeout=5.0)  # warm-up
             lat = []
+            srv0, cli0 = client.status(), dict(client.timing)
+            cpu0 = _cpu_seconds(replay.pid), time.process_time()
             t0 = time.perf_counter()
             for _ in range(args.batches):
                 t = time.perf_counter()
@@ -262,11 +302,17 @@ def run(args: argparse.Namespace) -> int:
                 assert batch["rgb"].shape[0] == b
                 lat.append(time.perf_counter() - t)
             total = time.perf_counter() - t0
+            cpu1 = _cpu_seconds(replay.pid), time.process_time()
             out["sample"][str(b)] = {
                 "batches_per_s": round(args.batches / total, 2),
                 "p50_ms": round(1000 * float(np.median(lat)), 1),
                 "p95_ms": round(1000 * float(np.percentile(lat, 95)), 1),
                 "mb": round(batch["rgb"].nbytes / 2**20, 1),
+                "stages_ms": _stages(srv0, client.status(), cli0, client.timing),
+                "cpu_ms_per_batch": {
+                    "replay_process": _per_batch(cpu1[0], cpu0[0], args.batches),
+                    "requester_process": _per_batch(cpu1[1], cpu0[1], args.batches),
+                },
             }
         if args.drop_steps > 0:
             before = client.status()["steps_inserted"]

@@ -378,3 +378,83 @@ def unpack_views(data: bytes | bytearray | memoryview, max_bytes: int) -> dict[s
             "malformed", f"a message must be a msgpack map, got {type(obj).__name__}"
         )
     return obj
+
+
+# ---------------------------------------------------------------- in-place message layout
+class ArraySlot:
+    """Stands for an array in a message laid out by `PackedLayout`: its bytes come later."""
+
+    __slots__ = ("dtype", "shape")
+
+    def __init__(self, dtype: str | np.dtype, shape: tuple[int, ...]):
+        name = np.dtype(dtype).name
+        if name not in DTYPES:
+            raise ValueError(f"dtype {name} cannot travel on the wire; allowed: {DTYPES}")
+        ok = len(shape) <= 8 and all(
+            isinstance(d, int | np.integer) and not isinstance(d, bool) and 0 <= d < _MAX_DIM
+            for d in shape
+        )
+        if not ok:
+            raise ValueError(f"shape {shape!r} must be at most 8 ints in [0, 2^31)")
+        self.dtype = name
+        self.shape = tuple(int(d) for d in shape)
+
+    @property
+    def nbytes(self) -> int:
+        return math.prod(self.shape) * wire_dtype(self.dtype).itemsize
+
+
+class PackedLayout:
+    """One msgpack map whose array data is written in place, into one buffer.
+
+    `message` maps field names to msgpack-able values or `ArraySlot`s. `fill(buffer)` writes
+    every header into a buffer of exactly `nbytes` bytes and returns writable numpy views of
+    the arrays' data regions; once the caller has filled them, the buffer holds the same
+    bytes `pack()` produces for that message with those arrays (one top-level map, keys in
+    the order given). Filling the views is the only pass over the array data.
+    """
+
+    def __init__(self, message: dict[str, Any]):
+        n = len(message)
+        head = bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big")
+        # parts: (header bytes written before the region, slot name or None)
+        self._parts: list[tuple[bytes, str | None, ArraySlot | None]] = []
+        pending = bytearray(head)
+        for key, value in message.items():
+            pending += pack(key)
+            if isinstance(value, ArraySlot):
+                pending += b"\x83" + pack("dtype") + pack(value.dtype)
+                pending += pack("shape") + pack(list(value.shape)) + pack("data")
+                pending += _bin_header(value.nbytes)
+                self._parts.append((bytes(pending), key, value))
+                pending = bytearray()
+            else:
+                pending += pack(value)
+        self._parts.append((bytes(pending), None, None))
+        self.nbytes = sum(len(h) + (s.nbytes if s else 0) for h, _, s in self._parts)
+
+    def fill(self, buffer: bytearray) -> dict[str, np.ndarray]:
+        if not isinstance(buffer, bytearray) or len(buffer) != self.nbytes:
+            raise ValueError(f"buffer must be a bytearray of exactly {self.nbytes} bytes")
+        views: dict[str, np.ndarray] = {}
+        i = 0
+        for header, name, slot in self._parts:
+            buffer[i : i + len(header)] = header
+            i += len(header)
+            if slot is not None:
+                dt = wire_dtype(slot.dtype)
+                count = math.prod(slot.shape)
+                views[name] = np.frombuffer(buffer, dt, count, i).reshape(slot.shape)
+                i += slot.nbytes
+        return views
+
+
+def _bin_header(n: int) -> bytes:
+    """The msgpack bin header msgpack itself writes for n bytes (bin8, bin16 or bin32)."""
+    if n < 1 << 8:
+        return b"\xc4" + n.to_bytes(1, "big")
+    if n < 1 << 16:
+        return b"\xc5" + n.to_bytes(2, "big")
+    if n < 1 << 32:
+        return b"\xc6" + n.to_bytes(4, "big")
+    raise ValueError(f"an array of {n} bytes is over msgpack's 4 GiB bin limit")

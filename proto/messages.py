@@ -24,6 +24,8 @@ from proto.codec import (
     DTYPES,
     FLOAT_DTYPES,
     SCHEMA_VERSION,
+    ArraySlot,
+    PackedLayout,
     Reader,
     array_to_wire,
     pack,
@@ -38,6 +40,7 @@ from proto.limits import DEFAULT_LIMITS, Limits
 SAMPLE_KINDS = ("model", "sac", "misaligned")
 ACK_STATUSES = ("stored", "duplicate", "rejected")
 BATCH_KEYS = ("rgb", "wrench", "contact", "action", "reward", "done")
+_BATCH_DTYPES = {"rgb": "uint8", **{k: "float32" for k in BATCH_KEYS[1:]}}
 _I63 = (1 << 63) - 1
 _TENSOR_NAME = re.compile(r"[A-Za-z0-9_.:/-]{1,256}")
 _FIELD_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")
@@ -235,6 +238,31 @@ class Batch(Message):
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k) for k in BATCH_KEYS}
+
+    @classmethod
+    def layout(
+        cls,
+        run: str,
+        kind: str,
+        request_id: int,
+        shapes: dict[str, tuple[tuple[int, ...], Any]],
+    ) -> PackedLayout:
+        """The encoded Batch with its arrays left to fill in place (see `PackedLayout`).
+
+        `shapes` maps each of BATCH_KEYS to (shape, dtype), e.g. a store's `batch_shapes(B)`.
+        Filling the views gives exactly the bytes `Batch(...).encode()` gives.
+        """
+        if kind not in SAMPLE_KINDS:
+            raise ValueError(f"kind {kind!r} not one of {SAMPLE_KINDS}")
+        if set(shapes) != set(BATCH_KEYS):
+            raise ValueError(f"shapes must name exactly {BATCH_KEYS}, got {sorted(shapes)}")
+        for k, want in _BATCH_DTYPES.items():
+            if np.dtype(shapes[k][1]).name != want:
+                raise ValueError(f"{k} must be {want}, got {np.dtype(shapes[k][1]).name}")
+        head = {"schema": SCHEMA_VERSION, "type": cls.TYPE, "run": run, "kind": kind}
+        head["request_id"] = int(request_id)
+        slots = {k: ArraySlot(shapes[k][1], tuple(shapes[k][0])) for k in BATCH_KEYS}
+        return PackedLayout({**head, **slots})
 
     @classmethod
     def _read(cls, r: Reader) -> Batch:

@@ -22,8 +22,8 @@ fixed features; True (as the paper says) lets the critic loss flow through the l
 into the fusion encoder, and the critic optimiser then also steps the encoder. The actor never
 sends gradient into the encoder.
 
-`cfg.bf16` autocasts the fusion encoder to bfloat16 (CPU and CUDA) and the image decoder on CUDA
-(on the CPU its transposed convolutions are faster in fp32); every loss is computed in float32.
+`cfg.bf16` autocasts the fusion encoder and the image decoder to bfloat16 (CPU and CUDA); every
+loss is computed in float32.
 """
 
 from __future__ import annotations
@@ -185,24 +185,38 @@ class SlacAgent:
             out[key] = t.pin_memory().to(self.device, non_blocking=True) if cuda else t
         return out
 
+    def _chunks(self, n: int) -> list[slice]:
+        """Slices of `cfg.encode_chunk` frames on the CPU (cache-sized pieces), else one."""
+        c = self.cfg.encode_chunk
+        if self.device.type != "cpu" or c <= 0 or n <= c:
+            return [slice(0, n)]
+        return [slice(i, min(i + c, n)) for i in range(0, n, c)]
+
     def encode(self, rgb: Tensor, wrench: Tensor, with_aux: bool = False):
-        """Encode frames (..., 3, 84, 84) + wrenches (..., 6) in one call, channels-last, under
-        the bf16 autocast when on; outputs keep the leading shape and are fp32."""
+        """Encode frames (..., 3, 84, 84) + wrenches (..., 6), channels-last, under the bf16
+        autocast when on; outputs keep the leading shape and are fp32. Without autograd the
+        frames go through in `_chunks` (each frame is encoded on its own anyway)."""
         lead = rgb.shape[:-3]
         flat = rgb.reshape(-1, *rgb.shape[-3:]).contiguous(memory_format=torch.channels_last)
+        flat_wrench = wrench.reshape(-1, wrench.shape[-1])
+        pieces = self._chunks(flat.shape[0]) if not torch.is_grad_enabled() else [slice(None)]
+        outs, auxes = [], []
         with self.autocast():
-            out, aux = self.encoder.forward_with_aux(flat, wrench.reshape(-1, wrench.shape[-1]))
-        out = type(out)(*(t.reshape(*lead, *t.shape[1:]) for t in out))
+            for piece in pieces:
+                out, aux = self.encoder.forward_with_aux(flat[piece], flat_wrench[piece])
+                outs.append(out)
+                auxes.append(aux)
+        parts = zip(*outs, strict=True)
+        out = type(outs[0])(*(torch.cat(ts).reshape(*lead, *ts[0].shape[1:]) for ts in parts))
         if with_aux:
-            return out, {k: v.reshape(lead) for k, v in aux.items()}
+            aux = {k: torch.cat([a[k] for a in auxes]).reshape(lead) for k in auxes[0]}
+            return out, aux
         return out
 
     def _decoder_autocast(self) -> contextlib.AbstractContextManager | None:
-        """The decoder's autocast: bf16 on CUDA only. On the CPU, oneDNN's bf16 transposed
-        convolutions measured slower than fp32 (about 2x), so the decoder stays fp32 there."""
-        if self.cfg.bf16 and self.device.type == "cuda":
-            return self.autocast()
-        return None
+        """The decoder's autocast (bf16 when `cfg.bf16`); with channels-last weights its bf16
+        transposed convolutions are faster than fp32 on the CPU too (measured)."""
+        return self.autocast() if self.cfg.bf16 else None
 
     def _sync(self) -> None:
         if self.device.type == "cuda":
@@ -327,13 +341,21 @@ class SlacAgent:
         if not self.cfg.alignment_loss:
             return {}
         b = self.to_device(misaligned)
-        out = self.encode(b["rgb"], b["wrench"])
-        loss = F.binary_cross_entropy_with_logits(
-            out.align_logit, torch.zeros_like(out.align_logit)
-        )
+        rgb = b["rgb"].reshape(-1, *IMAGE_SHAPE)
+        wrench = b["wrench"].reshape(-1, 6)
+        n = rgb.shape[0]
         # The model optimiser holds the encoder; parameters without a gradient are skipped.
         self.optim_model.zero_grad(set_to_none=True)
-        loss.backward()
+        loss = torch.zeros((), device=self.device)
+        # mean BCE over all frames = sum over chunks of (chunk's BCE sum / n): gradients are
+        # accumulated chunk by chunk (cache-sized pieces on the CPU), the same gradient.
+        for piece in self._chunks(n):
+            logit = self.encode(rgb[piece], wrench[piece]).align_logit
+            part = F.binary_cross_entropy_with_logits(
+                logit, torch.zeros_like(logit), reduction="sum"
+            ) / n
+            part.backward()
+            loss += part.detach()
         self.optim_model.step()
         self.steps["alignment"] += 1
         return self._floats({"align": loss})

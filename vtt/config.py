@@ -77,6 +77,9 @@ class AgentConfig:
     alignment_loss: bool = True  # ablation: BCE on the alignment token (and the misaligned step)
     device: str = "auto"  # "auto" picks CUDA when present, else "cpu"
     bf16: bool = False  # bfloat16 autocast of encoder + decoder (and the Policy); losses fp32
+    # CPU only: frames per encoder call where a step can split its frames (the no-grad SAC
+    # encode, the alignment step); small chunks stay in cache. 0: all frames in one call.
+    encode_chunk: int = 128
     seed: int = 0
 
 

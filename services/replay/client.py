@@ -5,16 +5,25 @@
 
 `sample` raises `SampleError(reason)` when the replay answers with an error (reasons
 "rate_limited", "insufficient_data", "busy", ... : retry later) and `ReplayUnavailable`
-when no replay answers in time. Arrays are read-only views into the received payload.
-Several threads may call `sample` at once (a learner keeps a few requests in flight);
-`Prefetcher` does that for one batch kind.
+when no replay answers in time. Arrays are read-only views into one `bytes` copy of the
+received payload (the only copy made on this side). Several threads may call `sample` at
+once (a learner keeps a few requests in flight); `Prefetcher` does that for one batch kind.
+
+By default a client calls `keep_large_allocations()` (process-wide, glibc only): without it
+every 47 MB batch lands in freshly mapped memory and its copy costs page faults (about
+3x slower). Pass `reuse_memory=False` to leave malloc alone.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import itertools
+import logging
 import queue
+import sys
 import threading
+import time
 
 import numpy as np
 import zenoh
@@ -23,6 +32,30 @@ from proto import keys
 from proto.errors import ProtocolError
 from proto.limits import DEFAULT_LIMITS, Limits
 from proto.messages import Batch, ErrorReply, SampleRequest, Status
+
+log = logging.getLogger(__name__)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameters (malloc.h)
+_malloc_tuned: bool | None = None
+
+
+def keep_large_allocations(limit_bytes: int = 1 << 30) -> bool:
+    """Have glibc malloc serve allocations under `limit_bytes` from its heap and keep what
+    is freed, so that each batch reuses memory already mapped instead of page-faulting
+    fresh pages. Process-wide and idempotent; True where it took effect (Linux, glibc)."""
+    global _malloc_tuned
+    if _malloc_tuned is None:
+        _malloc_tuned = False
+        name = ctypes.util.find_library("c") if sys.platform.startswith("linux") else None
+        try:
+            libc = ctypes.CDLL(name or "libc.so.6")
+            _malloc_tuned = bool(
+                libc.mallopt(_M_MMAP_THRESHOLD, int(limit_bytes))
+                and libc.mallopt(_M_TRIM_THRESHOLD, int(limit_bytes))
+            )
+        except (OSError, AttributeError):
+            pass
+        log.debug("malloc keeps large allocations: %s", _malloc_tuned)
+    return _malloc_tuned
 
 
 class SampleError(RuntimeError):
@@ -43,16 +76,25 @@ class ReplayClient:
         run: str,
         limits: Limits = DEFAULT_LIMITS,
         slack_s: float = 10.0,
+        reuse_memory: bool = True,
     ):
         self.session = session
         self.run = keys.check_id(run, "run")
         self.limits = limits
         self.slack_s = slack_s  # transfer time allowed on top of the replay's limiter wait
         self._ids = itertools.count(1)
+        # seconds spent, summed over batches: waiting for the reply, copying it out of
+        # Zenoh, decoding it (wall; *_cpu: this thread's CPU)
+        self.timing = dict.fromkeys(
+            ("wait", "copy", "decode", "copy_cpu", "decode_cpu", "batches"), 0.0
+        )
+        if reuse_memory:
+            keep_large_allocations()
 
     def sample(self, kind: str, batch_size: int, timeout: float = 5.0) -> dict[str, np.ndarray]:
         """One batch of `kind` ("model", "sac", "misaligned"); waits at most timeout + slack."""
         req = SampleRequest(self.run, kind, int(batch_size), float(timeout), next(self._ids))
+        t0 = time.perf_counter()
         replies = self.session.get(
             keys.sample(self.run),
             payload=req.encode(),
@@ -62,9 +104,20 @@ class ReplayClient:
         )
         for reply in replies:
             if reply.ok is not None:
-                batch = Batch.decode(reply.ok.payload.to_bytes(), self.limits, run=self.run)
+                t1, c1 = time.perf_counter(), time.thread_time()
+                data = reply.ok.payload.to_bytes()
+                t2, c2 = time.perf_counter(), time.thread_time()
+                batch = Batch.decode(data, self.limits, run=self.run)
                 if batch.kind != kind or batch.request_id != req.request_id:
                     raise ProtocolError("bad_value", "batch answers another request")
+                t3, c3 = time.perf_counter(), time.thread_time()
+                tm = self.timing
+                tm["wait"] += t1 - t0
+                tm["copy"] += t2 - t1
+                tm["decode"] += t3 - t2
+                tm["copy_cpu"] += c2 - c1
+                tm["decode_cpu"] += c3 - c2
+                tm["batches"] += 1
                 return batch.arrays()
             err = ErrorReply.decode(reply.err.payload.to_bytes(), self.limits, run=self.run)
             raise SampleError(err.reason, err.detail)

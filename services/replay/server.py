@@ -8,8 +8,13 @@
 Works on any zenoh.Session: its own process (`vtt replay`) or inside local mode's one
 in-process session. Threads: Zenoh callbacks only enqueue; one ingest thread decodes,
 dedupes, stores, logs and acks (in small groups sharing one fsync); `sample_threads` threads
-answer sample queries (the rate-limiter wait and the gather are serialised, the encoding and
+answer sample queries (the rate-limiter wait and the gather are serialised, the payload and
 the transfer are not).
+
+The batch path (see services/replay/payload.py): the windows are gathered straight into a
+pooled buffer laid out as the encoded Batch (`Batch.layout`: no separate encoding pass), that
+buffer is copied once into Zenoh shared memory (a same-host learner maps it; others get the
+bytes over the link) and the buffer goes back to the pool for the next request.
 
 Chunk outcomes (see proto/README.md): stored -> Ack "stored" (after the fsync when
 persistence is on); already stored -> Ack "duplicate" (nothing stored); first_step beyond
@@ -37,6 +42,7 @@ from proto.limits import DEFAULT_LIMITS, Limits
 from proto.messages import Ack, Batch, ErrorReply, SampleRequest, Status, StepChunk
 from services.metrics import ServiceMetrics
 from services.replay.dedupe import SeenChunks
+from services.replay.payload import BufferPool, PayloadMaker
 from vtt.replay import (
     NotEnoughData,
     RateLimiter,
@@ -72,6 +78,10 @@ class ReplayConfig:
     ingest_group: int = 64  # chunks processed per fsync
     sample_queue: int = 32  # sample queries waiting (then "busy")
     sample_threads: int = 2
+    # Batches are sent from a shared-memory pool of this size when Zenoh allows it (a
+    # receiver on the same host then maps them instead of reading them off a socket;
+    # elsewhere Zenoh sends the bytes as usual). 0 turns it off.
+    shm_pool_bytes: int = 256 * MiB
     seed: int = 0
     limits: Limits = field(default_factory=lambda: DEFAULT_LIMITS)
 
@@ -90,6 +100,10 @@ class ReplayConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ReplayConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if int(self.shm_pool_bytes) < 0:
+            raise ValueError(
+                f"ReplayConfig.shm_pool_bytes must be >= 0 (0: off), got {self.shm_pool_bytes}"
+            )
 
 
 class ReplayServer:
@@ -121,6 +135,12 @@ class ReplayServer:
         self._ingest_q: queue.Queue = queue.Queue(maxsize=config.ingest_queue)
         self._sample_q: queue.Queue = queue.Queue(maxsize=config.sample_queue)
         self._sample_lock = threading.Lock()
+        self._buffers = BufferPool(keep=config.sample_threads + 1)
+        self._payload = PayloadMaker(config.shm_pool_bytes)
+        # wall seconds per stage of serving batches (and thread CPU seconds), summed
+        self.stage_seconds = dict.fromkeys(
+            ("gather", "payload", "reply", "gather_cpu", "payload_cpu", "batches"), 0.0
+        )
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._entities: list[Any] = []
@@ -154,6 +174,12 @@ class ReplayServer:
             "limiter_wait", "seconds", "time spent waiting on the rate limiter", ["op"]
         )
         self.m_ingest = m.histogram("ingest_latency", "seconds", "chunk received -> ack published")
+        self.m_stage = m.histogram(
+            "sample_stage",
+            "seconds",
+            "one stage of serving a batch: gather (limiter wait excluded), payload, reply",
+            ["stage"],
+        )
         self.m_sample = m.histogram(
             "sample_latency", "seconds", "query received -> batch replied", ["kind"]
         )
@@ -232,6 +258,7 @@ class ReplayServer:
         self._ack_pubs.clear()
         if self.segment_log is not None:
             self.segment_log.close()
+        self._payload.close()
         self.started = False
 
     def __enter__(self) -> ReplayServer:
@@ -289,6 +316,13 @@ class ReplayServer:
             "disk_bytes": self.segment_log.nbytes_on_disk if self.segment_log else 0,
             "limiter_inserts": int(lim["inserts"]),
             "limiter_samples": int(lim["samples"]),
+            "batches_served": int(self.stage_seconds["batches"]),
+            "batches_shm": self._payload.counts["shm"],
+            "sample_gather_s": round(self.stage_seconds["gather"], 6),
+            "sample_payload_s": round(self.stage_seconds["payload"], 6),
+            "sample_reply_s": round(self.stage_seconds["reply"], 6),
+            "sample_gather_cpu_s": round(self.stage_seconds["gather_cpu"], 6),
+            "sample_payload_cpu_s": round(self.stage_seconds["payload_cpu"], 6),
         }
 
     @property
@@ -531,21 +565,56 @@ class ReplayServer:
             self._reject(e.reason)
             self._reply_err(query, e.reason, e.detail)
             return
-        arrays = self.sample_arrays(req.kind, req.batch_size, req.timeout)
-        if isinstance(arrays, ErrorReply):
-            self._reject(arrays.reason)
-            self._reply_err(query, arrays.reason, arrays.detail)
+        timing: dict[str, float] = {}
+        buf = self._sample_into_buffer(req, timing)
+        if isinstance(buf, ErrorReply):
+            self._reject(buf.reason)
+            self._reply_err(query, buf.reason, buf.detail)
             return
-        batch = Batch.from_arrays(self.run, req.kind, arrays, req.request_id)
-        query.reply(keys.sample(self.run), batch.encode())
+        t2, c2 = time.perf_counter(), time.thread_time()
+        try:
+            zbytes = self._payload.zbytes(buf)  # copies buf: it can be reused at once
+        finally:
+            self._buffers.give(buf)
+        t3 = time.perf_counter()
+        self.stage_seconds["payload_cpu"] += time.thread_time() - c2
+        query.reply(keys.sample(self.run), zbytes)
+        t4 = time.perf_counter()
         self.m_samples.labels(kind=req.kind).inc()
         self.m_windows.inc(req.batch_size)
-        self.m_sample.labels(kind=req.kind).observe(time.perf_counter() - t0)
+        self.m_sample.labels(kind=req.kind).observe(t4 - t0)
+        for stage, dt in (("gather", timing["gather"]), ("payload", t3 - t2), ("reply", t4 - t3)):
+            self.m_stage.labels(stage=stage).observe(dt)
+            self.stage_seconds[stage] += dt
+        self.stage_seconds["batches"] += 1
+
+    def _sample_into_buffer(self, req: SampleRequest, timing: dict) -> bytearray | ErrorReply:
+        """The encoded Batch answering `req`, gathered straight into a pooled buffer."""
+        holder: dict[str, Any] = {}
+
+        def into(shapes: dict) -> dict[str, np.ndarray]:
+            layout = Batch.layout(self.run, req.kind, req.request_id, shapes)
+            holder["buf"] = buf = self._buffers.take(layout.nbytes)
+            return layout.fill(buf)
+
+        got = self._sample(req.kind, req.batch_size, req.timeout, into, timing)
+        if isinstance(got, ErrorReply):
+            if "buf" in holder:
+                self._buffers.give(holder["buf"])
+            return got
+        return holder["buf"]
 
     def sample_arrays(
         self, kind: str, batch_size: int, timeout: float
     ) -> dict[str, np.ndarray] | ErrorReply:
-        """A batch honouring the rate limiter, or an ErrorReply saying why not."""
+        """A batch honouring the rate limiter (fresh arrays), or an ErrorReply saying why not."""
+        return self._sample(kind, batch_size, timeout, None, {})
+
+    def _sample(
+        self, kind, batch_size, timeout, into, timing: dict
+    ) -> dict[str, np.ndarray] | ErrorReply:
+        """Wait for the limiter, then gather (`timing["gather"]`: seconds, wait excluded);
+        `into(shapes)` gives the arrays to fill (None: fresh arrays)."""
         deadline = time.perf_counter() + timeout
         with self._sample_lock:
             t0 = time.perf_counter()
@@ -559,12 +628,16 @@ class ReplayServer:
                 )
             if self.sampler is None:
                 return ErrorReply(self.run, "insufficient_data", "no chunk stored yet")
+            t1, c1 = time.perf_counter(), time.thread_time()
             try:
+                out = None if into is None else into(self.store.batch_shapes(batch_size))
                 if kind == "misaligned":
-                    arrays = self.sampler.sample_misaligned(batch_size)
+                    arrays = self.sampler.sample_misaligned(batch_size, out=out)
                 else:
-                    arrays = self.sampler.sample(batch_size)
+                    arrays = self.sampler.sample(batch_size, out=out)
             except NotEnoughData as e:
                 return ErrorReply(self.run, "insufficient_data", str(e))
             self.limiter.sample(batch_size)
+            timing["gather"] = time.perf_counter() - t1
+            self.stage_seconds["gather_cpu"] += time.thread_time() - c1
             return arrays

@@ -88,3 +88,25 @@ def test_alignment_step_touches_encoder_only(make_cfg, make_batch):
         net = agent.networks[name]
         assert unchanged(net, before[name]), name
         assert no_grads(net), name
+
+
+@pytest.mark.parametrize("fusion", ["vtt", "concat"])
+def test_chunked_encoding_computes_the_same(make_cfg, make_batch, fusion):
+    """encode_chunk splits the no-grad SAC encode and the alignment step: same results."""
+    whole, chunked = SlacAgent(make_cfg(fusion, encode_chunk=0)), SlacAgent(
+        make_cfg(fusion, encode_chunk=5)
+    )
+    cfg = whole.cfg
+    batch = make_batch(4, cfg.seq_len, cfg.action_dim)
+    rgb, wrench = torch.from_numpy(batch["rgb"]), torch.from_numpy(batch["wrench"])
+    with torch.no_grad():
+        a, b = whole.encode(rgb, wrench), chunked.encode(rgb, wrench)
+    assert len(chunked._chunks(16)) == 4
+    for x, y in zip(a, b, strict=True):
+        assert x.shape == y.shape
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
+    la, lb = whole.update_alignment(batch)["align"], chunked.update_alignment(batch)["align"]
+    assert abs(la - lb) < 1e-5
+    for (name, p), q in zip(whole.encoder.named_parameters(), chunked.encoder.parameters(),
+                            strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
