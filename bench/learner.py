@@ -39,27 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
 
 
-def random_batch(batch_size: int, seq_len: int, action_dim: int, rng) -> dict:
-    import numpy as np
-
-    s1 = seq_len + 1
-    return {
-        "rgb": rng.integers(0, 256, (batch_size, s1, 3, 84, 84), dtype=np.uint8),
-        "wrench": (rng.standard_normal((batch_size, s1, 6)) * 10).astype(np.float32),
-        "contact": (rng.random((batch_size, s1)) < 0.3).astype(np.float32),
-        "action": rng.uniform(-1, 1, (batch_size, seq_len, action_dim)).astype(np.float32),
-        "reward": rng.standard_normal((batch_size, seq_len)).astype(np.float32),
-        "done": np.zeros((batch_size, seq_len), np.float32),
-    }
-
-
 def run(args: argparse.Namespace) -> int:
     import time
 
     import numpy as np
     import torch
 
-    from vtt.agent import SlacAgent
+    from vtt.agent import SlacAgent, random_batch
     from vtt.config import preset
 
     if args.iters < 1 or args.warmup < 0 or args.threads < 1:
@@ -72,9 +58,9 @@ def run(args: argparse.Namespace) -> int:
     agent = SlacAgent(cfg)
     rng = np.random.default_rng(0)
     s, a = cfg.seq_len, cfg.action_dim
-    model_batch = random_batch(cfg.latent.batch_size, s, a, rng)
-    sac_batch = random_batch(cfg.sac.batch_size, s, a, rng)
-    misaligned = random_batch(cfg.latent.batch_size, s, a, rng)
+    model_batch = random_batch(cfg.latent.batch_size, s, a, rng, contact_rate=0.3, done_rate=0.0)
+    sac_batch = random_batch(cfg.sac.batch_size, s, a, rng, contact_rate=0.3, done_rate=0.0)
+    misaligned = random_batch(cfg.latent.batch_size, s, a, rng, contact_rate=0.3, done_rate=0.0)
     device = agent.device
     print(f"bench learner: preset={args.preset} fusion={args.fusion} device={device} "
           f"bf16={args.bf16} threads={args.threads} batch model={cfg.latent.batch_size} "

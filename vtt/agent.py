@@ -90,6 +90,27 @@ def check_batch(batch: Mapping[str, np.ndarray], seq_len: int, action_dim: int) 
     return b
 
 
+def random_batch(
+    batch_size: int,
+    seq_len: int,
+    action_dim: int,
+    seed: int | np.random.Generator = 0,
+    contact_rate: float = 0.5,
+    done_rate: float = 0.2,
+) -> dict[str, np.ndarray]:
+    """A batch of the shared contract filled with random data (benchmarks and tests)."""
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    s1 = seq_len + 1
+    return {
+        "rgb": rng.integers(0, 256, (batch_size, s1, *IMAGE_SHAPE), dtype=np.uint8),
+        "wrench": (rng.standard_normal((batch_size, s1, 6)) * 10).astype(np.float32),
+        "contact": (rng.random((batch_size, s1)) < contact_rate).astype(np.float32),
+        "action": rng.uniform(-1, 1, (batch_size, seq_len, action_dim)).astype(np.float32),
+        "reward": rng.standard_normal((batch_size, seq_len)).astype(np.float32),
+        "done": (rng.random((batch_size, seq_len)) < done_rate).astype(np.float32),
+    }
+
+
 class SlacAgent:
     """The learner side of VTT-SLAC; see the module docstring."""
 

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
+from vtt.agent import random_batch
 from vtt.config import AgentConfig, preset
 
 
@@ -27,19 +27,6 @@ def tiny_config(fusion_name: str = "vtt", **overrides) -> AgentConfig:
         else:
             base[key] = value
     return preset("cpu", **base)
-
-
-def random_batch(batch_size: int, seq_len: int, action_dim: int, seed: int = 0) -> dict:
-    rng = np.random.default_rng(seed)
-    s1 = seq_len + 1
-    return {
-        "rgb": rng.integers(0, 256, (batch_size, s1, 3, 84, 84), dtype=np.uint8),
-        "wrench": (rng.standard_normal((batch_size, s1, 6)) * 10).astype(np.float32),
-        "contact": (rng.random((batch_size, s1)) < 0.5).astype(np.float32),
-        "action": rng.uniform(-1, 1, (batch_size, seq_len, action_dim)).astype(np.float32),
-        "reward": rng.standard_normal((batch_size, seq_len)).astype(np.float32),
-        "done": (rng.random((batch_size, seq_len)) < 0.2).astype(np.float32),
-    }
 
 
 @pytest.fixture(autouse=True)
