@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from pathlib import Path
 
 COMMAND = ("viz", "attention")
 HELP = "write PNG heatmaps of the VTT attention (contact/tactile tokens onto image patches)"
@@ -25,6 +26,9 @@ QUERY_TOKENS = ("contact", "force", "torque", "align")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", default=None,
                         help="safetensors file of the encoder state dict (default: random init)")
+    parser.add_argument("--checkpoint", default=None,
+                        help="a learner checkpoint file or run folder (its latest.pt): the "
+                             "trained encoder and its config; overrides --weights/--preset")
     parser.add_argument("--preset", default="cpu", help="config preset (paper, real, cpu)")
     parser.add_argument("--fusion", default="vtt", choices=("vtt", "mult"))
     parser.add_argument("--task", default="pushing")
@@ -85,6 +89,20 @@ def load_encoder(fusion: str, preset_name: str, weights: str | None, seed: int):
     return encoder.eval()
 
 
+def load_checkpoint_encoder(path: str):
+    """The trained encoder of a learner checkpoint (file or run folder) and its fusion name."""
+    from services.learner.checkpoint import load_checkpoint
+    from vtt.config import from_dict
+    from vtt.models import make_encoder
+
+    folder = Path(path) / "checkpoints"
+    state = load_checkpoint(folder if folder.is_dir() else path)
+    cfg = from_dict(state["config"])
+    encoder = make_encoder(cfg.fusion)
+    encoder.load_state_dict(state["agent"]["encoder"])
+    return encoder.eval(), cfg.fusion.name
+
+
 def run(args: argparse.Namespace) -> int:
     import matplotlib
 
@@ -95,7 +113,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.steps < 0:
         raise SystemExit("--steps must be >= 0")
-    encoder = load_encoder(args.fusion, args.preset, args.weights, args.seed)
+    if args.checkpoint:
+        encoder, args.fusion = load_checkpoint_encoder(args.checkpoint)
+        if args.fusion not in ("vtt", "mult"):
+            raise SystemExit(f"{args.checkpoint} holds a {args.fusion!r} encoder: no attention")
+        args.preset = "trained"
+    else:
+        encoder = load_encoder(args.fusion, args.preset, args.weights, args.seed)
     rgb, wrench, step, contact = contact_frame(args.task, args.seed, args.steps)
     try:
         weights = encoder.attention(
@@ -153,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
         "files": [os.path.join(args.out, "frame.png"), overlay, matrix],
         "task": args.task, "step": step, "contact": contact, "layer": layer,
         "fusion": args.fusion, "preset": args.preset, "weights": args.weights,
+        "checkpoint": args.checkpoint,
         "contact_to_image": float(weights[names.index("contact"), image_slice].sum()),
         "tactile_to_image": float(weights[-2:, image_slice].sum(-1).mean()),
     }
