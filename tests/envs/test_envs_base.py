@@ -163,6 +163,10 @@ def test_cli_commands_envs_check_bench_and_viz(capsys, tmp_path):
     assert main(["envs", "check", "--episodes", "1", "--tasks", "reach", "--json"]) == 0
     check = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert check["reach"]["episodes"] == 1 and check["reach"]["success_rate"] == 1.0
+    assert main(["envs", "check", "--episodes", "1", "--tasks", "picking", "--policy", "random",
+                 "--json"]) == 0
+    random_check = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["picking"]
+    assert random_check["policy"] == "random" and random_check["mean_length"] == 200
     assert main(["bench", "env", "--task", "pushing", "--steps", "30", "--json"]) == 0
     bench = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert bench["task"] == "pushing" and bench["steps_per_s"] > 0
