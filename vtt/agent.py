@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -201,9 +202,13 @@ class SlacAgent:
         check_batch(batch, self.cfg.seq_len, self.cfg.action_dim)
         cuda = self.device.type == "cuda"
         out = {}
-        for key in BATCH_KEYS:
-            t = torch.from_numpy(np.ascontiguousarray(batch[key]))
-            out[key] = t.pin_memory().to(self.device, non_blocking=True) if cuda else t
+        with warnings.catch_warnings():
+            # batches decoded from the wire are read-only views; the updates never write to
+            # their inputs, so sharing that memory is safe and saves a copy of ~47 MB
+            warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+            for key in BATCH_KEYS:
+                t = torch.from_numpy(np.ascontiguousarray(batch[key]))
+                out[key] = t.pin_memory().to(self.device, non_blocking=True) if cuda else t
         return out
 
     def _chunks(self, n: int) -> list[slice]:
@@ -256,7 +261,11 @@ class SlacAgent:
     def update_model(self, batch: Mapping[str, np.ndarray]) -> dict[str, float]:
         """One Adam step on encoder + latent model: KL + image + reward + l_VTT."""
         b = self.to_device(batch)
-        images = b["rgb"].float().mul_(1.0 / 255.0)  # (B, S+1, 3, 84, 84), the NLL target too
+        # (B, S+1, 3, 84, 84) in [0, 1], the NLL target too; channels-last in memory, as the
+        # encoder and the decoder's output are (no layout conversions).
+        rgb = b["rgb"]
+        images = rgb.reshape(-1, *IMAGE_SHAPE).to(torch.float32, memory_format=torch.channels_last)
+        images = images.mul_(1.0 / 255.0).view(rgb.shape)
         out, aux = self.encode(images, b["wrench"], with_aux=True)  # B*(S+1) frames, once
         losses = self.latent.calculate_loss(
             out.feature,

@@ -100,9 +100,29 @@ class ImageDecoder(nn.Module):
         self.std = std
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        """z (..., Z) -> image mean (..., 3, 84, 84)."""
+        """z (..., Z) -> image mean (..., 3, 84, 84), channels-last in memory.
+
+        The same layers as `self.net`, computed faster on the CPU (measured, bf16 and fp32):
+        the first transposed conv sees a 1x1 input, so it is a Linear from z to the (5, 5, c)
+        output (oneDNN's transposed conv is slow at that shape); the other biases are added
+        after the convolution (oneDNN's bias gradient inside the weight-gradient kernel took
+        more time than the weight gradient itself).
+        """
         lead = z.shape[:-1]
-        x = self.net(z.reshape(-1, z.shape[-1], 1, 1))
+        first = self.net[0]
+        w = first.weight  # (Z, c, k, k)
+        k = w.shape[-1]
+        rows = w.permute(2, 3, 1, 0).reshape(-1, w.shape[0])  # (k*k*c, Z): output (i, j, ch)
+        x = F.linear(z.reshape(-1, z.shape[-1]), rows, first.bias.repeat(k * k))
+        x = x.view(-1, k, k, w.shape[1]).permute(0, 3, 1, 2)  # (N, c, k, k), channels-last
+        for layer in self.net[1:]:
+            if isinstance(layer, nn.ConvTranspose2d):
+                y = F.conv_transpose2d(
+                    x, layer.weight, None, layer.stride, layer.padding, layer.output_padding
+                )
+                x = y + layer.bias.to(y.dtype).view(1, -1, 1, 1)
+            else:
+                x = layer(x)
         return x.reshape(*lead, *x.shape[1:])
 
 
@@ -208,9 +228,12 @@ class LatentModel(nn.Module):
         else:
             with decoder_autocast:
                 image_mean = self.decoder(z)
-        std = self.decoder.std  # fixed: a scalar, no std image needed
-        image_nll = 0.5 * ((images - image_mean.float()) / std).pow(2) + math.log(std) + 0.5 * LOG_2PI
-        image = image_nll.mean(dim=0).sum()
+        # Fixed scalar std: sum_t,pixels -log N(x; mean, std^2), mean over the batch, is
+        # 0.5 / std^2 * squared error / B + a constant; one fused squared-error kernel.
+        std = self.decoder.std
+        squared = F.mse_loss(image_mean.float(), images, reduction="sum")
+        constant = (math.log(std) + 0.5 * LOG_2PI) * images[0].numel()
+        image = squared * (0.5 / std**2 / images.shape[0]) + constant
 
         # Reward: -log p(r_t | z_t, a_t, z_{t+1}), masked where the env terminated.
         r_mean, r_std = self.reward(torch.cat([z[:, :-1], actions, z[:, 1:]], dim=-1))
