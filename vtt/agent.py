@@ -141,6 +141,7 @@ class SlacAgent:
         # Convolutions run channels-last (oneDNN / cuDNN's fast layout): the same values, only
         # the memory layout of the 4-D weights and images differs.
         self.encoder.to(memory_format=torch.channels_last)
+        self.encoder.image_memory_format = torch.channels_last
         self.latent.decoder.to(memory_format=torch.channels_last)
 
         self.log_alpha = torch.tensor(
@@ -219,11 +220,12 @@ class SlacAgent:
         return [slice(i, min(i + c, n)) for i in range(0, n, c)]
 
     def encode(self, rgb: Tensor, wrench: Tensor, with_aux: bool = False):
-        """Encode frames (..., 3, 84, 84) + wrenches (..., 6), channels-last, under the bf16
-        autocast when on; outputs keep the leading shape and are fp32. Without autograd the
-        frames go through in `_chunks` (each frame is encoded on its own anyway)."""
+        """Encode frames (..., 3, 84, 84) + wrenches (..., 6) under the bf16 autocast when on
+        (the encoder converts the frames to channels-last); outputs keep the leading shape and
+        are fp32. Without autograd the frames go through in `_chunks` (each frame is encoded
+        on its own anyway)."""
         lead = rgb.shape[:-3]
-        flat = rgb.reshape(-1, *rgb.shape[-3:]).contiguous(memory_format=torch.channels_last)
+        flat = rgb.reshape(-1, *rgb.shape[-3:])
         flat_wrench = wrench.reshape(-1, wrench.shape[-1])
         pieces = self._chunks(flat.shape[0]) if not torch.is_grad_enabled() else [slice(None)]
         outs, auxes = [], []

@@ -67,8 +67,16 @@ def write_episode(store, key, e: int, steps: int, chunk: int = 5, end="terminate
         p += k
 
 
+def window_positions_ok(p: np.ndarray, seq_len: int) -> bool:
+    """Frame positions (B, S+1) of windows: consecutive, ending after the reset frame, with the
+    reset frame (position 0) repeated before the episode's start."""
+    expected = np.maximum(p[:, -1:] - seq_len + np.arange(seq_len + 1), 0)
+    return bool((p[:, -1] >= 1).all() and (p == expected).all())
+
+
 def check_window_batch(batch: dict, seq_len: int, action_dim: int, ends: dict) -> None:
-    """Every window: frames consecutive, from one episode, and step data aligned with them.
+    """Every window: frames consecutive (the reset frame repeated before an episode's start),
+    from one episode, and step data aligned with them (zero for the padded steps).
 
     ends: episode -> (last position, 'terminated'/'truncated'/None) of what was written.
     """
@@ -77,21 +85,23 @@ def check_window_batch(batch: dict, seq_len: int, action_dim: int, ends: dict) -
     assert batch["action"].shape == (b, seq_len, action_dim)
     e, p = decode_rgb(batch["rgb"])
     assert (e == e[:, :1]).all(), "a window crosses an episode boundary"
-    assert (np.diff(p, axis=1) == 1).all(), "frames are not consecutive"
+    assert window_positions_ok(p, seq_len), "frames are not consecutive"
+    real = p[:, 1:] != p[:, :-1]  # steps inside the episode; the others are padding
     for i in range(b):
         last, how = ends[int(e[i, 0])]
         assert p[i, -1] <= last
     np.testing.assert_array_equal(batch["wrench"][..., 0], e)
     np.testing.assert_array_equal(batch["wrench"][..., 1], p)
     np.testing.assert_array_equal(batch["contact"], p % 2)
-    np.testing.assert_array_equal(batch["action"][..., 0], e[:, :-1])
-    np.testing.assert_array_equal(batch["action"][..., 1], p[:, :-1])
-    np.testing.assert_array_equal(batch["reward"], p[:, 1:])
+    np.testing.assert_array_equal(batch["action"][..., 0], np.where(real, e[:, :-1], 0))
+    np.testing.assert_array_equal(batch["action"][..., 1], np.where(real, p[:, :-1], 0))
+    assert (batch["action"][~real] == 0).all()
+    np.testing.assert_array_equal(batch["reward"], np.where(real, p[:, 1:], 0))
     expect_done = np.zeros_like(batch["done"])
     for i in range(b):
         last, how = ends[int(e[i, 0])]
         if how == "terminated":
-            expect_done[i] = p[i, 1:] == last
+            expect_done[i] = real[i] & (p[i, 1:] == last)
     np.testing.assert_array_equal(batch["done"], expect_done)
 
 
@@ -101,4 +111,5 @@ def rt() -> types.SimpleNamespace:
     return types.SimpleNamespace(
         IMAGE=IMAGE, frame_rgb=frame_rgb, decode_rgb=decode_rgb, begin=begin, append=append,
         write_episode=write_episode, check_window_batch=check_window_batch,
+        window_positions_ok=window_positions_ok,
     )

@@ -29,14 +29,14 @@ def check_misaligned(rt, batch, ends, require_other_episode):
     aligned_view["contact"] = (p % 2).astype(np.float32)
     rt.check_window_batch(aligned_view, S, A, ends)
     te, tp = batch["wrench"][..., 0].astype(int), batch["wrench"][..., 1].astype(int)
-    assert (te == te[:, :1]).all() and (np.diff(tp, axis=1) == 1).all()
+    assert (te == te[:, :1]).all() and rt.window_positions_ok(tp, S)
     for i in range(len(te)):
         assert tp[i, -1] <= ends[int(te[i, 0])][0]
     np.testing.assert_array_equal(batch["contact"], tp % 2)
     same = te[:, 0] == e[:, 0]
     if require_other_episode:
         assert not same.any()
-    overlap = same & (np.abs(tp[:, 0] - p[:, 0]) <= S)
+    overlap = same & (np.abs(tp[:, -1] - p[:, -1]) <= S)
     assert not overlap.any(), "a misaligned pair shares frames"
 
 
@@ -85,7 +85,7 @@ def test_misaligned_pairs_come_from_other_episodes(rt, lengths):
 
 def test_misaligned_in_one_episode_are_far_apart(rt):
     store = SequenceStore(100, A, seq_len=S, image_shape=IMAGE)
-    rt.write_episode(store, (0, 0), 0, 2 * S + 2)  # windows start at 0..S+2: few disjoint pairs
+    rt.write_episode(store, (0, 0), 0, 2 * S + 2)  # windows end at 1..2S+2: few disjoint pairs
     sampler = WindowSampler(store, S, seed=0)
     for _ in range(5):
         check_misaligned(rt, sampler.sample_misaligned(64), {0: (2 * S + 2, "terminated")},
@@ -94,7 +94,7 @@ def test_misaligned_in_one_episode_are_far_apart(rt):
 
 def test_misaligned_needs_two_disjoint_windows(rt):
     store = SequenceStore(100, A, seq_len=S, image_shape=IMAGE)
-    rt.write_episode(store, (0, 0), 0, S + 3)  # 4 windows, all overlapping
+    rt.write_episode(store, (0, 0), 0, S)  # S windows, all sharing the reset frame
     with pytest.raises(NotEnoughData, match="share no frame"):
         WindowSampler(store, S, seed=0).sample_misaligned(4)
 
@@ -123,7 +123,7 @@ def test_sampling_while_another_thread_writes(rt):
         batch = sampler.sample(32)
         # windows of the episode being written may be sampled: positions <= what was written
         e, p = rt.decode_rgb(batch["rgb"])
-        assert (e == e[:, :1]).all() and (np.diff(p, axis=1) == 1).all()
+        assert (e == e[:, :1]).all() and rt.window_positions_ok(p, S)
         np.testing.assert_array_equal(batch["wrench"][..., 1], p)
         np.testing.assert_array_equal(batch["action"][..., 1], p[:, :-1])
         batches += 1

@@ -19,10 +19,10 @@ def make(capacity=200, reserve=None, seq_len=S):
 
 
 def all_windows(rt, store, rng, draws=4000):
-    """The set of (episode, first position) of windows seen in many draws."""
+    """The set of (episode, last position) of windows seen in many draws."""
     batch = WindowSampler(store, seed=int(rng.integers(1 << 30))).sample(draws)
     e, p = rt.decode_rgb(batch["rgb"])
-    return set(zip(e[:, 0].tolist(), p[:, 0].tolist(), strict=True))
+    return set(zip(e[:, 0].tolist(), p[:, -1].tolist(), strict=True))
 
 
 @settings(max_examples=100, deadline=None, database=None)
@@ -76,10 +76,10 @@ def test_interleaved_actors_windows_stay_inside_episodes(rt, seed, capacity, res
         assert store.num_steps == sum(store.episode_length(k_) or 0 for k_ in begun)
 
     expected = {
-        (k_[1], first)
+        (k_[1], last)
         for k_ in begun
         if (n := store.episode_length(k_)) is not None
-        for first in range(0, n - S + 1)
+        for last in range(1, n + 1)
     }
     assert store.num_windows == len(expected)
     if not expected:
@@ -93,30 +93,32 @@ def test_interleaved_actors_windows_stay_inside_episodes(rt, seed, capacity, res
 
 def test_uniform_over_windows(rt):
     store = make(500)
-    for e, n in enumerate([5, 12, 30]):  # 2 + 9 + 27 = 38 windows
+    for e, n in enumerate([5, 12, 21]):  # one window per step: 38 windows
         rt.write_episode(store, (0, e), e, n)
     assert store.num_windows == 38
     batch = WindowSampler(store, S, seed=1).sample(38_000)
     e, p = rt.decode_rgb(batch["rgb"])
-    _, counts = np.unique(e[:, 0] * 1000 + p[:, 0], return_counts=True)
+    _, counts = np.unique(e[:, 0] * 1000 + p[:, -1], return_counts=True)
     assert len(counts) == 38
     assert counts.min() > 800 and counts.max() < 1200  # expected 1000, sd ~31
 
 
-def test_short_episodes_are_skipped_until_long_enough(rt):
+def test_episode_start_is_padded_as_slac_pads_it(rt):
     store = make(100)
-    rt.write_episode(store, (0, 0), 0, S - 1)  # S frames: no window
-    assert store.num_windows == 0
+    rt.begin(store, (0, 1), 1)
+    assert store.num_windows == 0  # a reset frame alone: no step, no window
     with pytest.raises(NotEnoughData):
         WindowSampler(store, S).sample(1)
-    rt.begin(store, (0, 1), 1)
-    rt.append(store, (0, 1), 1, 1, S - 1)
-    assert store.num_windows == 0
-    rt.append(store, (0, 1), 1, S, 1)  # now S+1 frames: first window, still unfinished
-    assert store.num_windows == 1
-    batch = WindowSampler(store, S, seed=0).sample(8)
-    rt.check_window_batch(batch, S, A, {1: (S, None)})
-    assert store.episode_finished((0, 1)) is False
+    rt.append(store, (0, 1), 1, 1, 2)  # two steps, unfinished
+    assert store.num_windows == 2 and store.episode_finished((0, 1)) is False
+    batch = WindowSampler(store, S, seed=0).sample(64)
+    rt.check_window_batch(batch, S, A, {1: (2, None)})
+    _, p = rt.decode_rgb(batch["rgb"])
+    first = p[:, -1] == 1  # the window of the first step: the reset frame S times, then frame 1
+    assert first.any() and (~first).any()
+    np.testing.assert_array_equal(p[first], [[0] * S + [1]] * int(first.sum()))
+    assert (batch["action"][first, :-1] == 0).all() and (batch["action"][first, -1] != 0).any()
+    assert (batch["reward"][first, :-1] == 0).all() and (batch["reward"][first, -1] == 1).all()
 
 
 def test_eviction_drops_whole_oldest_episodes_and_keeps_newest(rt):
@@ -171,9 +173,7 @@ def test_frame_ring_binds_with_many_short_episodes(rt):
         rt.write_episode(store, (0, e), e, 5 if e % 3 == 0 else 2)
     assert store.num_steps <= 20
     assert 3 * store.num_episodes + store.num_steps <= 22 + 3 * store.num_episodes
-    assert store.num_windows == sum(
-        max(0, (store.episode_length((0, e)) or 0) - S + 1) for e in range(30)
-    )
+    assert store.num_windows == sum(store.episode_length((0, e)) or 0 for e in range(30))
 
 
 def test_full_size_frames_round_trip():
@@ -187,16 +187,19 @@ def test_full_size_frames_round_trip():
     term[-1] = True
     store.append("ep", rgb[1:], wrench[1:], np.ones(12), action, np.arange(12.0), term,
                  np.zeros(12, bool))
-    assert store.num_windows == 5
-    batch = WindowSampler(store, 8, seed=0).sample(16)
-    assert batch["rgb"].shape == (16, 9, 3, 84, 84) and batch["rgb"].dtype == np.uint8
-    for i in range(16):
-        t0 = int(np.flatnonzero((rgb == batch["rgb"][i, 0]).all(axis=(1, 2, 3)))[0])
-        np.testing.assert_array_equal(batch["rgb"][i], rgb[t0 : t0 + 9])
-        np.testing.assert_array_equal(batch["wrench"][i], wrench[t0 : t0 + 9])
-        np.testing.assert_array_equal(batch["action"][i], action[t0 : t0 + 8])
-        np.testing.assert_array_equal(batch["reward"][i], np.arange(t0, t0 + 8.0))
-        np.testing.assert_array_equal(batch["done"][i], (np.arange(t0, t0 + 8) == 11) * 1.0)
+    assert store.num_windows == 12
+    batch = WindowSampler(store, 8, seed=0).sample(64)
+    assert batch["rgb"].shape == (64, 9, 3, 84, 84) and batch["rgb"].dtype == np.uint8
+    for i in range(64):
+        end = int(np.flatnonzero((rgb == batch["rgb"][i, -1]).all(axis=(1, 2, 3)))[0])
+        frames = np.maximum(np.arange(end - 8, end + 1), 0)  # the reset frame pads the start
+        real = frames[1:] != frames[:-1]
+        np.testing.assert_array_equal(batch["rgb"][i], rgb[frames])
+        np.testing.assert_array_equal(batch["wrench"][i], wrench[frames])
+        np.testing.assert_array_equal(batch["action"][i][real], action[frames[1:][real] - 1])
+        assert (batch["action"][i][~real] == 0).all()
+        np.testing.assert_array_equal(batch["reward"][i], np.where(real, frames[1:] - 1.0, 0))
+        np.testing.assert_array_equal(batch["done"][i], (real & (frames[1:] == 12)) * 1.0)
     assert store.nbytes >= store.capacity_frames * 3 * 84 * 84
 
 

@@ -94,21 +94,31 @@ def frame_ids(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return flat[:, :, 0, 0].astype(int), flat[:, :, 1, 0] + 256 * flat[:, :, 2, 0].astype(int)
 
 
+def padded_consecutive(pos: np.ndarray) -> bool:
+    """Window positions end after the reset frame, consecutive, the reset frame repeated
+    before the episode's start (as SLAC pads it)."""
+    expected = np.maximum(pos[:, -1:] - S + np.arange(S + 1), 0)
+    return bool((pos[:, -1] >= 1).all() and (pos == expected).all())
+
+
 def check_consistent(batch: dict[str, np.ndarray], kind: str, b: int) -> None:
     assert batch["rgb"].shape == (b, S + 1, 3, 84, 84) and batch["action"].shape == (b, S, A)
     ep, pos = frame_ids(batch["rgb"])
     assert (ep == ep[:, :1]).all(), "a window crosses episodes"
-    assert (np.diff(pos, axis=1) == 1).all(), "a window's frames are not consecutive"
+    assert padded_consecutive(pos), "a window's frames are not consecutive"
     nxt = pos[:, 1:]
+    real = nxt != pos[:, :-1]  # steps inside the episode; the others pad its start with zeros
     np.testing.assert_array_equal(
-        batch["action"][:, :, 0], np.broadcast_to(ep[:, :1] / 100, nxt.shape).astype(np.float32)
+        batch["action"][:, :, 0],
+        np.where(real, np.broadcast_to(ep[:, :1] / 100, nxt.shape), 0).astype(np.float32),
     )
-    np.testing.assert_array_equal(batch["action"][:, :, 1], (nxt / 1000).astype(np.float32))
-    np.testing.assert_array_equal(batch["reward"], nxt.astype(np.float32))
-    done = (nxt == T) & (ep[:, 1:] % 2 == 0)
+    np.testing.assert_array_equal(batch["action"][:, :, 1],
+                                  np.where(real, nxt / 1000, 0).astype(np.float32))
+    np.testing.assert_array_equal(batch["reward"], np.where(real, nxt, 0).astype(np.float32))
+    done = real & (nxt == T) & (ep[:, 1:] % 2 == 0)
     np.testing.assert_array_equal(batch["done"], done.astype(np.float32))
     w_ep, w_pos = batch["wrench"][:, :, 0].astype(int), batch["wrench"][:, :, 1].astype(int)
-    assert (w_ep == w_ep[:, :1]).all() and (np.diff(w_pos, axis=1) == 1).all()
+    assert (w_ep == w_ep[:, :1]).all() and padded_consecutive(w_pos)
     np.testing.assert_array_equal(batch["contact"], (w_pos % 3 == 0).astype(np.float32))
     if kind == "misaligned":
         assert (w_ep[:, 0] != ep[:, 0]).all(), "tactile window from the vision window's episode"

@@ -87,6 +87,9 @@ class FusionEncoder(nn.Module):
         self.feature_dim = cfg.feature_dim
         self.image_size = cfg.image_size
         self.wrench_scale = float(cfg.wrench_scale)
+        # Memory format of the image handed to the first convolution (the agent, whose
+        # convolutions run channels-last, sets torch.channels_last).
+        self.image_memory_format = torch.preserve_format
 
     # -- inputs -------------------------------------------------------------------------
 
@@ -112,15 +115,23 @@ class FusionEncoder(nn.Module):
                 f"rgb and wrench leading shapes differ: rgb {tuple(rgb.shape)}, "
                 f"wrench {tuple(wrench.shape)}"
             )
-        # Inputs take the parameters' dtype: float32 normally (autocast then casts inside),
-        # bfloat16 for a module converted with `.to(torch.bfloat16)` for inference.
+        # Inputs take the parameters' dtype: float32 normally, bfloat16 for a module converted
+        # with `.to(torch.bfloat16)` for inference. The image only feeds a convolution, which
+        # under autocast casts it to the autocast dtype: that cast is done here, in the same
+        # copy as the conversion (the same values), in `image_memory_format`.
         dtype = self.param_dtype()
+        image_dtype = dtype
+        if dtype == torch.float32 and torch.is_autocast_enabled(rgb.device.type):
+            image_dtype = torch.get_autocast_dtype(rgb.device.type)
+        image = rgb.reshape(-1, 3, size, size)
         if rgb.dtype == torch.uint8:
-            image = rgb.reshape(-1, 3, size, size).to(dtype).mul_(1.0 / 255.0)
+            image = image.to(image_dtype).mul_(1.0 / 255.0)
         elif rgb.is_floating_point():
-            image = rgb.reshape(-1, 3, size, size).to(dtype)
+            image = image.to(image_dtype)
         else:
             raise ValueError(f"rgb must be uint8 or floating point, got {rgb.dtype}")
+        if self.image_memory_format != torch.preserve_format:
+            image = image.contiguous(memory_format=self.image_memory_format)
         if not wrench.is_floating_point():
             raise ValueError(f"wrench must be floating point, got {wrench.dtype}")
         wrench = (wrench.reshape(-1, WRENCH_DIM).float() / self.wrench_scale).to(dtype)
@@ -160,9 +171,10 @@ def _image_cnn(channels: int, out_dim: int) -> nn.Sequential:
     """The reference's 5-layer CNN: 84x84 -> 41 -> 19 -> 8 -> 3 -> 1x1 of `out_dim` channels."""
     c = channels
     layers: list[nn.Module] = []
+    # In-place activations: a convolution's output is not needed for its backward.
     for cin, cout in ((3, c), (c, 2 * c), (2 * c, 4 * c), (4 * c, 8 * c)):
-        layers += [nn.Conv2d(cin, cout, 6, 2, 1), nn.LeakyReLU(0.2)]
-    layers += [nn.Conv2d(8 * c, out_dim, 3, 2), nn.LeakyReLU(0.2), nn.Flatten()]
+        layers += [nn.Conv2d(cin, cout, 6, 2, 1), nn.LeakyReLU(0.2, inplace=True)]
+    layers += [nn.Conv2d(8 * c, out_dim, 3, 2), nn.LeakyReLU(0.2, inplace=True), nn.Flatten()]
     return nn.Sequential(*layers)
 
 

@@ -103,10 +103,9 @@ class ImageDecoder(nn.Module):
         """z (..., Z) -> image mean (..., 3, 84, 84), channels-last in memory.
 
         The same layers as `self.net`, computed faster on the CPU (measured, bf16 and fp32):
-        the first transposed conv sees a 1x1 input, so it is a Linear from z to the (5, 5, c)
-        output (oneDNN's transposed conv is slow at that shape); the other biases are added
-        after the convolution (oneDNN's bias gradient inside the weight-gradient kernel took
-        more time than the weight gradient itself).
+        the first transposed conv sees a 1x1 input, so it is a Linear from z to its (5, 5, c)
+        output (oneDNN's transposed conv is slow at that shape); the others compute their bias
+        gradient apart (`_conv_transpose`); the LeakyReLUs run in place.
         """
         lead = z.shape[:-1]
         first = self.net[0]
@@ -117,13 +116,48 @@ class ImageDecoder(nn.Module):
         x = x.view(-1, k, k, w.shape[1]).permute(0, 3, 1, 2)  # (N, c, k, k), channels-last
         for layer in self.net[1:]:
             if isinstance(layer, nn.ConvTranspose2d):
-                y = F.conv_transpose2d(
-                    x, layer.weight, None, layer.stride, layer.padding, layer.output_padding
-                )
-                x = y + layer.bias.to(y.dtype).view(1, -1, 1, 1)
+                x = _conv_transpose(layer, x)
             else:
-                x = layer(x)
+                x = F.leaky_relu(x, layer.negative_slope, inplace=True)
         return x.reshape(*lead, *x.shape[1:])
+
+
+class _ConvTranspose2d(torch.autograd.Function):
+    """F.conv_transpose2d whose bias gradient is a plain sum over (N, H, W): oneDNN computes
+    it inside its weight-gradient kernel, which then takes about twice as long (measured)."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, stride, padding, output_padding):  # noqa: ANN001
+        ctx.save_for_backward(x, weight)
+        ctx.conv = (stride, padding, output_padding)
+        ctx.has_bias = bias is not None
+        return F.conv_transpose2d(x, weight, bias, stride, padding, output_padding)
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: ANN001
+        x, weight = ctx.saved_tensors
+        stride, padding, output_padding = ctx.conv
+        need_x, need_w, need_b = ctx.needs_input_grad[:3]
+        grad_x, grad_w, _ = torch.ops.aten.convolution_backward(
+            grad, x, weight, None, stride, padding, (1, 1), True, output_padding, 1,
+            (need_x, need_w, False),
+        )
+        grad_b = grad.sum((0, 2, 3)) if need_b and ctx.has_bias else None
+        return grad_x, grad_w, grad_b, None, None, None
+
+
+def _conv_transpose(layer: nn.ConvTranspose2d, x: torch.Tensor) -> torch.Tensor:
+    """`layer(x)` through `_ConvTranspose2d`, with autocast's casts done here (a custom
+    autograd function is not autocast itself)."""
+    weight, bias = layer.weight, layer.bias
+    device = x.device.type
+    if torch.is_autocast_enabled(device):
+        dtype = torch.get_autocast_dtype(device)
+        x, weight = x.to(dtype), weight.to(dtype)
+        bias = None if bias is None else bias.to(dtype)
+    return _ConvTranspose2d.apply(
+        x, weight, bias, layer.stride, layer.padding, layer.output_padding
+    )
 
 
 class LatentModel(nn.Module):

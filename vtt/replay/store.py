@@ -10,9 +10,12 @@ windows out of it. Invariants (see docs/REPLAY.md):
 - At most ``capacity_steps`` steps are resident. Space is made by evicting whole episodes,
   oldest begun first (FIFO), including an unfinished one when it is the oldest; later appends
   to an evicted episode raise :class:`UnknownEpisode`.
-- A window is S+1 consecutive frames of one episode, named by the slot of its last frame.
-  Episodes with fewer than S+1 frames give no window until they grow long enough (no
-  padding). Unfinished episodes give the windows they have completed.
+- A window is S+1 frames of one episode ending at one of its frames 1..T, named by the slot
+  of its last frame, so every step is the last transition of exactly one window. Windows
+  that end before frame S are padded the way SLAC pads an episode's start (and the actor's
+  `Policy` pads its history): the reset frame repeated, with zero action, reward and done
+  for the padded steps (the reset frame's slot holds zero step data). Unfinished episodes
+  give the windows they have completed.
 - The slots of every valid window are precomputed (``_window[end]``, S+1 slot indices) and the
   valid window ends are kept in a flat array, so sampling B windows is O(B) fancy indexing.
 
@@ -294,8 +297,8 @@ class SequenceStore:
         _, ep = self._episodes.popitem(last=False)
         slots = ep.slots[: ep.length]
         self._owner[slots] = -1
-        if ep.length > self.seq_len:
-            self._remove_windows(slots[self.seq_len :])
+        if ep.length > 1:
+            self._remove_windows(slots[1:])
             self._episodes_with_windows -= 1
         self._num_steps -= ep.length - 1
         del self._by_key[ep.key]
@@ -307,14 +310,16 @@ class SequenceStore:
     def _index_windows(self, ep: _Episode, p0: int) -> None:
         """Register the windows ending at the frames just appended (positions p0..)."""
         s = self.seq_len
-        first = max(s, p0)
+        first = max(1, p0)
         last = ep.length - 1
         if last < first:
             return
-        if p0 <= s:  # this append completed the episode's first window
+        if first == 1:  # this append gave the episode its first window
             self._episodes_with_windows += 1
         slots = ep.slots[: ep.length]
-        rows = np.lib.stride_tricks.sliding_window_view(slots[first - s : last + 1], s + 1)
+        lo = first - s  # position of the first frame of the first new window (< 0: padding)
+        padded = np.concatenate([np.full(max(0, -lo), slots[0]), slots[max(0, lo) : last + 1]])
+        rows = np.lib.stride_tricks.sliding_window_view(padded, s + 1)
         ends = slots[first : last + 1]
         self._window[ends] = rows
         n = self._n_valid
@@ -342,7 +347,7 @@ class SequenceStore:
         """n window ends, each valid window equally likely (with replacement)."""
         if self._n_valid == 0:
             raise NotEnoughData(
-                f"no complete window of {self.seq_len + 1} frames stored yet "
+                f"no window stored yet (an episode needs one step after its reset) "
                 f"({self.num_episodes} episodes, {self.num_steps} steps)"
             )
         return self._valid[rng.integers(0, self._n_valid, size=n)]
