@@ -127,14 +127,14 @@ class _ConvTranspose2d(torch.autograd.Function):
     it inside its weight-gradient kernel, which then takes about twice as long (measured)."""
 
     @staticmethod
-    def forward(ctx, x, weight, bias, stride, padding, output_padding):  # noqa: ANN001
+    def forward(ctx, x, weight, bias, stride, padding, output_padding):
         ctx.save_for_backward(x, weight)
         ctx.conv = (stride, padding, output_padding)
         ctx.has_bias = bias is not None
         return F.conv_transpose2d(x, weight, bias, stride, padding, output_padding)
 
     @staticmethod
-    def backward(ctx, grad):  # noqa: ANN001
+    def backward(ctx, grad):
         x, weight = ctx.saved_tensors
         stride, padding, output_padding = ctx.conv
         need_x, need_w, need_b = ctx.needs_input_grad[:3]
