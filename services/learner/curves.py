@@ -38,7 +38,9 @@ class CurveLog:
         with self.csv_path.open(newline="") as f:
             return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
-    def plot(self, title: str = "") -> Path:
+    def plot(self, title: str = "", baseline: dict | None = None) -> Path:
+        """Redraw the PNG; `baseline` ({"success_rate", "mean_return"} of a random policy on
+        the same evaluation episodes) is drawn as a dashed line on both panels."""
         import matplotlib
 
         matplotlib.use("Agg")
@@ -54,6 +56,10 @@ class CurveLog:
         ax2.plot(steps, [r["mean_return"] for r in rows], marker="o", color="tab:orange")
         ax2.set_xlabel("env steps")
         ax2.set_ylabel("eval mean return")
+        if baseline is not None:
+            for ax, key in ((ax1, "success_rate"), (ax2, "mean_return")):
+                ax.axhline(baseline[key], color="grey", linestyle="--", label="random policy")
+                ax.legend(loc="best", fontsize=8)
         if title:
             fig.suptitle(title)
         fig.tight_layout()

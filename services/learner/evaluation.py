@@ -36,15 +36,32 @@ class Evaluator:
     def evaluate(self, weights) -> dict:
         """Run the evaluation episodes with `weights` ({'encoder.*', 'actor.*': tensor})."""
         self.policy.load_weights(weights)
+
+        def act(obs, _rng):
+            return self.policy.act([obs], explore=False)[0]
+
+        return self._episodes(act, reset_policy=True)
+
+    def evaluate_random(self) -> dict:
+        """The same episodes with uniform random actions: the baseline to beat."""
+        shape = self.env.action_space.shape
+
+        def act(_obs, rng):
+            return rng.uniform(-1.0, 1.0, shape).astype(np.float32)
+
+        return self._episodes(act, reset_policy=False)
+
+    def _episodes(self, act, reset_policy: bool) -> dict:
         t0 = time.perf_counter()
         returns, successes, lengths = [], [], []
         for k in range(self.episodes):
             obs, _ = self.env.reset(seed=self.seed + k)
-            self.policy.reset()
+            rng = np.random.default_rng(self.seed + k)
+            if reset_policy:
+                self.policy.reset()
             total, success, steps = 0.0, False, 0
             for steps in range(1, self.max_steps + 1):  # noqa: B007 - steps used below
-                action = self.policy.act([obs], explore=False)[0]
-                obs, reward, terminated, truncated, info = self.env.step(action)
+                obs, reward, terminated, truncated, info = self.env.step(act(obs, rng))
                 total += float(reward)
                 success = success or bool(info.get("success", False))
                 if terminated or truncated:

@@ -30,6 +30,7 @@ Counters that survive a resume: `learner_step` (every update of any kind), `iter
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import queue
 import threading
@@ -127,6 +128,7 @@ class Learner:
         self._entities: list = []
         self._prefetch: dict = {}
         self._evaluator = None
+        self.baseline: dict | None = None
         self._eval_step = -1  # learner_step of the last evaluation
         self.started = False
         self.closed = False
@@ -345,6 +347,7 @@ class Learner:
         if self._evaluator is None:
             self._evaluator = Evaluator(self.cfg.task, self.agent_cfg, self.cfg.eval_episodes,
                                         self.cfg.eval_seed)
+            self.baseline = self._random_baseline()
         result = self._evaluator.evaluate(self.agent.actor_weights())
         self.last_eval = result
         self._eval_step = self.counters["learner_step"]
@@ -359,8 +362,26 @@ class Learner:
             "episodes": result["episodes"],
             "wall_s": round(time.monotonic() - self.t_start, 2),
         })
-        self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})")
+        self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})", self.baseline)
         return result
+
+    def _random_baseline(self) -> dict:
+        """Random-policy success and return on the evaluation episodes, computed once per run
+        folder (`baseline.json`) and drawn on the learning curve."""
+        path = self.curve.run_dir / "baseline.json"
+        key = {"task": self.cfg.task, "episodes": self.cfg.eval_episodes,
+               "seed": self.cfg.eval_seed}
+        if path.exists():
+            saved = json.loads(path.read_text())
+            if all(saved.get(k) == v for k, v in key.items()):
+                return saved
+        result = self._evaluator.evaluate_random()
+        saved = {**key, "policy": "uniform random",
+                 "success_rate": result["success_rate"], "mean_return": result["mean_return"]}
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(saved, indent=1))
+        tmp.replace(path)
+        return saved
 
     def summary(self) -> dict:
         return {

@@ -33,5 +33,8 @@ def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path)
         rows = list(csv.DictReader(f))
     assert len(rows) >= 2 and float(rows[-1]["env_steps"]) >= 300
     assert (run_dir / "eval.png").read_bytes()[:4] == b"\x89PNG"
+    baseline = json.loads((run_dir / "baseline.json").read_text())  # drawn on the curve
+    assert baseline["task"] == "reach" and baseline["episodes"] == 1
+    assert 0.0 <= baseline["success_rate"] <= 1.0 and baseline["mean_return"] < 25.0
     config = json.loads((run_dir / "config.json").read_text())
     assert config["agent"]["fusion"]["embed_dim"] == 32
