@@ -167,6 +167,44 @@ class FusionEncoder(nn.Module):
         )
 
 
+def check_layer(layer: int, depth: int) -> int:
+    """A block index in -depth..depth-1, normalised to 0..depth-1 (ValueError otherwise)."""
+    if not -depth <= layer < depth:
+        raise ValueError(f"layer must be in {-depth}..{depth - 1} for depth {depth}, got {layer}")
+    return layer % depth
+
+
+class TokenFusion(FusionEncoder):
+    """A fusion that builds a token sequence (`tokens`), runs joint self-attention `blocks`
+    over it and reads the feature and both logits out (`readout`): VTT and MulT."""
+
+    blocks: nn.ModuleList
+    readout: nn.Module
+
+    def tokens(self, image: Tensor, wrench: Tensor) -> Tensor:
+        raise NotImplementedError
+
+    def _encode(self, image: Tensor, wrench: Tensor) -> tuple[Tensor, Tensor, Tensor, dict]:
+        x = self.tokens(image, wrench)
+        for block in self.blocks:
+            x = block(x)
+        feature, align, contact = self.readout(x)
+        return feature, align, contact, {}
+
+    @torch.no_grad()
+    def attention(self, rgb: Tensor, wrench: Tensor, layer: int = -1) -> Tensor:
+        """Head-averaged attention weights (B, T, T) of joint self-attention block `layer`;
+        rows sum to 1."""
+        index = check_layer(layer, len(self.blocks))
+        lead, image, wrench = self._inputs(rgb, wrench)
+        if len(lead) != 1:
+            raise ValueError(f"attention() takes a batch (B, 3, H, W), got {tuple(rgb.shape)}")
+        x = self.tokens(image, wrench)
+        for block in self.blocks[:index]:
+            x = block(x)
+        return self.blocks[index].attention_weights(x).mean(1).float()
+
+
 def _image_cnn(channels: int, out_dim: int) -> nn.Sequential:
     """The reference's 5-layer CNN: 84x84 -> 41 -> 19 -> 8 -> 3 -> 1x1 of `out_dim` channels."""
     c = channels
@@ -249,7 +287,7 @@ class PoEFusion(FusionEncoder):
         return z, self.align_head(z)[:, 0], self.contact_head(z)[:, 0], {"kl": kl}
 
 
-class MulTFusion(FusionEncoder):
+class MulTFusion(TokenFusion):
     """MulT-style cross-modal transformer with VTT's tokens, compression and heads.
 
     Stage 1 (`cross_depth = max(1, depth // 3)` layers): image tokens attend to the tactile
@@ -290,7 +328,7 @@ class MulTFusion(FusionEncoder):
 
         return token_names(self.grid)
 
-    def _joint_tokens(self, image: Tensor, wrench: Tensor) -> Tensor:
+    def tokens(self, image: Tensor, wrench: Tensor) -> Tensor:
         n = image.shape[0]
         img = self.patch_embed(image).flatten(2).transpose(1, 2)
         dtype = img.dtype
@@ -301,24 +339,3 @@ class MulTFusion(FusionEncoder):
             img, tac = img_block(img, tac), tac_block(tac, img)
         special = torch.cat([self.align_token, self.contact_token], dim=1).to(dtype) + pos[:, :2]
         return torch.cat([special.expand(n, -1, -1), img, tac], dim=1)
-
-    def _encode(self, image: Tensor, wrench: Tensor) -> tuple[Tensor, Tensor, Tensor, dict]:
-        x = self._joint_tokens(image, wrench)
-        for block in self.blocks:
-            x = block(x)
-        feature, align, contact = self.readout(x)
-        return feature, align, contact, {}
-
-    @torch.no_grad()
-    def attention(self, rgb: Tensor, wrench: Tensor, layer: int = -1) -> Tensor:
-        """Head-averaged attention (B, T, T) of joint self-attention block `layer`."""
-        from vtt.models.vtt import check_layer
-
-        index = check_layer(layer, len(self.blocks))
-        lead, image, wrench = self._inputs(rgb, wrench)
-        if len(lead) != 1:
-            raise ValueError(f"attention() takes a batch (B, 3, H, W), got {tuple(rgb.shape)}")
-        x = self._joint_tokens(image, wrench)
-        for block in self.blocks[:index]:
-            x = block(x)
-        return self.blocks[index].attention_weights(x).mean(1).float()

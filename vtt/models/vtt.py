@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from vtt.config import FusionConfig
-from vtt.models.fusion import WRENCH_DIM, FusionEncoder
+from vtt.models.fusion import WRENCH_DIM, TokenFusion
 from vtt.models.transformer import Block, TokenReadout
 
 ALIGN_TOKEN = 0
@@ -34,14 +34,7 @@ def token_names(grid: int) -> list[str]:
     return ["align", "contact", *image, "force", "torque"]
 
 
-def check_layer(layer: int, depth: int) -> int:
-    """A block index in -depth..depth-1, normalised to 0..depth-1 (ValueError otherwise)."""
-    if not -depth <= layer < depth:
-        raise ValueError(f"layer must be in {-depth}..{depth - 1} for depth {depth}, got {layer}")
-    return layer % depth
-
-
-class VTT(FusionEncoder):
+class VTT(TokenFusion):
     """The visuo-tactile transformer encoder; see the module docstring for the token layout."""
 
     def __init__(self, cfg: FusionConfig) -> None:
@@ -84,22 +77,3 @@ class VTT(FusionEncoder):
             dim=1,
         )
         return x + self.pos_embed.to(dtype)
-
-    def _encode(self, image: Tensor, wrench: Tensor) -> tuple[Tensor, Tensor, Tensor, dict]:
-        x = self.tokens(image, wrench)
-        for block in self.blocks:
-            x = block(x)
-        feature, align, contact = self.readout(x)
-        return feature, align, contact, {}
-
-    @torch.no_grad()
-    def attention(self, rgb: Tensor, wrench: Tensor, layer: int = -1) -> Tensor:
-        """Head-averaged attention weights (B, T, T) of block `layer`; rows sum to 1."""
-        index = check_layer(layer, len(self.blocks))
-        lead, image, wrench = self._inputs(rgb, wrench)
-        if len(lead) != 1:
-            raise ValueError(f"attention() takes a batch (B, 3, H, W), got {tuple(rgb.shape)}")
-        x = self.tokens(image, wrench)
-        for block in self.blocks[:index]:
-            x = block(x)
-        return self.blocks[index].attention_weights(x).mean(1).float()
