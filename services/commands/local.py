@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"done in {summary['wall_s']:.0f}s: env_steps={summary['env_steps']} "
           f"updates={summary['updates']} final eval success={summary['final_eval_success']}\n"
           f"outputs in {summary['run_dir']}: config.json, checkpoints/latest.pt, eval.csv, "
-          f"eval.png, summary.json", file=sys.stderr, flush=True)
+          f"eval.png, baseline.json, summary.json", file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(summary), flush=True)
     return 0
