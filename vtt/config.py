@@ -34,6 +34,10 @@ class FusionConfig:
     wrench_scale: float = 50.0  # wrench is divided by this before the tactile Linear
     dropout: float = 0.0
     cnn_channels: int = 16  # concat / poe image CNN base width (reference: 16 -> 256-d image)
+    # Standardise each feature dimension (batch statistics in the model step, running ones
+    # elsewhere) before the latent model; without it the posterior ignores the near-constant
+    # feature of these scenes (vtt/models/feature_norm.py). False: the reference's raw feature.
+    feature_norm: bool = True
 
 
 @dataclass
@@ -108,6 +112,10 @@ def _cpu() -> AgentConfig:
     cfg.latent.decoder_channels = 64
     cfg.sac.hidden = 128
     cfg.sac.batch_size = 64
+    # 10x the reference's 1e-4: on random reach data, 500 model steps took the image loss to
+    # -35.5k at 1e-3 and to -9.6k at 1e-4 (docs/RESULTS.md "Representation"); a CPU run
+    # affords thousands of model steps, not the reference's 100k of pre-training.
+    cfg.latent.lr = 1e-3
     return cfg
 
 

@@ -1,0 +1,110 @@
+"""The fusion feature norm: batch statistics in the model step only, running ones elsewhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.agent.conftest import tiny_config
+from vtt.agent import SlacAgent, random_batch
+from vtt.models.feature_norm import FeatureNorm
+from vtt.policy import Policy
+
+
+def test_updating_standardises_the_batch_and_seeds_the_running_statistics():
+    norm = FeatureNorm(4)
+    x = torch.randn(256, 4) * torch.tensor([0.1, 1.0, 5.0, 100.0]) + 3.0
+    with norm.updating():
+        y = norm(x)
+    torch.testing.assert_close(y.mean(0), torch.zeros(4), atol=1e-4, rtol=0)
+    torch.testing.assert_close(y.std(0, unbiased=False), torch.ones(4), atol=1e-3, rtol=0)
+    # the first batch sets the running statistics (not a 10% step from (0, 1))
+    torch.testing.assert_close(norm.running_mean, x.mean(0))
+    torch.testing.assert_close(norm.running_var, x.var(0), rtol=1e-4, atol=1e-9)
+    assert int(norm.updates) == 1
+    # outside the block: the running statistics, and nothing is tracked
+    before = norm.running_mean.clone()
+    torch.testing.assert_close(norm(x), y * (255 / 256) ** 0.5, rtol=1e-4, atol=1e-4)  # n-1
+    assert torch.equal(norm.running_mean, before) and int(norm.updates) == 1
+
+
+def test_running_statistics_follow_later_batches_with_momentum():
+    norm = FeatureNorm(2, momentum=0.5)
+    with norm.updating():
+        norm(torch.zeros(8, 2))
+        norm(torch.full((8, 2), 2.0) + torch.randn(8, 2) * 1e-3)
+    torch.testing.assert_close(norm.running_mean, torch.ones(2), atol=1e-3, rtol=0)
+
+
+def test_statistics_stay_float32_in_a_bfloat16_module():
+    norm = FeatureNorm(3)
+    with norm.updating():
+        norm(torch.randn(16, 3) + 1.0)
+    mean = norm.running_mean.clone()
+    norm.to(torch.bfloat16)
+    assert norm.running_mean.dtype == torch.float32 and torch.equal(norm.running_mean, mean)
+    assert norm(torch.randn(4, 3).bfloat16()).dtype == torch.float32
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="dim"):
+        FeatureNorm(0)
+    with pytest.raises(ValueError, match="momentum"):
+        FeatureNorm(4, momentum=0.0)
+
+
+@pytest.mark.parametrize("fusion", ["vtt", "concat", "poe", "mult"])
+def test_only_the_model_step_moves_the_statistics_and_the_policy_sees_the_same_map(fusion):
+    cfg = tiny_config(fusion)
+    agent = SlacAgent(cfg)
+    norm = agent.encoder.feature_norm
+    assert norm is not None
+    batch = random_batch(4, cfg.seq_len, cfg.action_dim, seed=1)
+    agent.update_sac(batch)
+    assert int(norm.updates) == 0
+    agent.update_model(batch)
+    assert int(norm.updates) == 1
+    stats = norm.running_mean.clone()
+    agent.update_sac(batch)
+    agent.update_alignment(batch)
+    assert int(norm.updates) == 1 and torch.equal(norm.running_mean, stats)
+
+    # The actor-side policy gets the statistics with the weights and computes the same feature.
+    policy = Policy(cfg, num_envs=2)
+    policy.load_weights(agent.actor_weights())
+    torch.testing.assert_close(policy.encoder.feature_norm.running_mean, stats)
+    rgb = batch["rgb"][:2, 0]
+    wrench = batch["wrench"][:2, 0]
+    agent.encoder.eval()  # PoE: the fused mean, as the policy's eval-mode encoder
+    with torch.no_grad():
+        expected = agent.encode(torch.from_numpy(rgb), torch.from_numpy(wrench)).feature
+    policy.act({"rgb": rgb, "wrench": wrench}, explore=False)
+    torch.testing.assert_close(policy.features[:, -1], expected, rtol=1e-4, atol=1e-4)
+
+
+def test_feature_norm_can_be_switched_off():
+    cfg = tiny_config(fusion={"feature_norm": False})
+    agent = SlacAgent(cfg)
+    assert agent.encoder.feature_norm is None
+    agent.update_model(random_batch(2, cfg.seq_len, cfg.action_dim))
+    assert not any("feature_norm" in k for k in agent.actor_weights())
+
+
+def test_normalised_features_make_the_posterior_depend_on_the_frame():
+    """What the norm is for: two frames that differ in a small patch give features whose
+    difference is of the order of one after a model step, not ~1% of the feature."""
+    cfg = tiny_config()
+    agent = SlacAgent(cfg)
+    rng = np.random.default_rng(0)
+    batch = random_batch(8, cfg.seq_len, cfg.action_dim, seed=rng)
+    base = np.full((3, 84, 84), 120, np.uint8)
+    frames = np.repeat(base[None, None], 8 * (cfg.seq_len + 1), 0).reshape(batch["rgb"].shape)
+    for i in range(8):  # a small bright square at a different place in every window
+        frames[i, :, :, 10 + 6 * i: 16 + 6 * i, 40:46] = 255
+    batch["rgb"] = np.ascontiguousarray(frames)
+    agent.update_model(batch)
+    with torch.no_grad():
+        f = agent.encode(torch.from_numpy(frames[:, 0]), torch.from_numpy(batch["wrench"][:, 0]))
+    spread = f.feature.std(0).mean().item()
+    assert spread > 0.3, spread

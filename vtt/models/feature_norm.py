@@ -1,0 +1,86 @@
+"""Per-dimension standardisation of the fusion feature before the SLAC latent model.
+
+The frames of a manipulation task differ in a few small regions (the hand, a 5 cm block in an
+84x84 view), so a freshly initialised encoder's feature varies across frames by ~1% of its
+magnitude. The z1 posterior then sees a near-constant input next to its own sampling noise,
+learns to ignore it, and the decoder settles on the mean image: measured on random reach data,
+the posterior's mean varied across frames by 0.005 (std) after 1,500 model steps, and the
+reconstructions were the same blurred scene for every frame. Standardising each feature
+dimension over the batch (BatchNorm1d without the affine part) makes the cross-frame variation
+unit-sized from the first step; with it the same measure reached 0.37 after 500 steps and the
+image loss fell below the plateau (docs/RESULTS.md, "Representation").
+
+`FeatureNorm` normalises with its running statistics, except inside `with norm.updating():`,
+where it uses the batch's statistics and updates the running ones (the agent's model step,
+the only place the encoder learns the representation). Everything else (the SAC encode, the
+alignment step, the actor-side `Policy`, evaluation) sees the same fixed map. The statistics
+are buffers, so they travel with the encoder's weights, checkpoints and broadcasts, and they
+stay float32 even in a module cast to bfloat16 (a bf16 running mean of ~1 has a resolution of
+~0.008, the size of the signal).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import torch
+from torch import Tensor, nn
+
+
+class FeatureNorm(nn.Module):
+    """(x - running_mean) / sqrt(running_var + eps) per dimension; batch stats when updating."""
+
+    def __init__(self, dim: int, momentum: float = 0.1, eps: float = 1e-6) -> None:
+        super().__init__()
+        if dim < 1:
+            raise ValueError(f"FeatureNorm dim must be >= 1, got {dim}")
+        if not 0.0 < momentum <= 1.0:
+            raise ValueError(f"FeatureNorm momentum must be in (0, 1], got {momentum}")
+        self.dim, self.momentum, self.eps = dim, float(momentum), float(eps)
+        self.register_buffer("running_mean", torch.zeros(dim))
+        self.register_buffer("running_var", torch.ones(dim))
+        self.register_buffer("updates", torch.zeros(1, dtype=torch.long))  # model steps tracked
+        self._updating = False
+
+    def _apply(self, fn, recurse: bool = True):
+        # `.to(torch.bfloat16)` and friends: keep the statistics float32 (see module doc),
+        # from the float32 values, not from a rounded copy.
+        before = {name: self._buffers[name] for name in ("running_mean", "running_var")}
+        super()._apply(fn, recurse)
+        for name, old in before.items():
+            new = self._buffers[name]
+            if new.dtype != torch.float32:
+                self._buffers[name] = old.to(new.device)
+        return self
+
+    @contextlib.contextmanager
+    def updating(self) -> Iterator[None]:
+        """Normalise with batch statistics and track them, for the duration of the block."""
+        previous, self._updating = self._updating, True
+        try:
+            yield
+        finally:
+            self._updating = previous
+
+    def forward(self, x: Tensor) -> Tensor:
+        """x (N, dim) float -> float32 (N, dim)."""
+        x = x.float()
+        if self._updating and x.shape[0] > 1:
+            mean = x.mean(0)
+            var = x.var(0, unbiased=False)
+            with torch.no_grad():
+                unbiased = var.detach() * (x.shape[0] / (x.shape[0] - 1))
+                if int(self.updates) == 0:  # start from the first batch, not from (0, 1)
+                    self.running_mean.copy_(mean.detach())
+                    self.running_var.copy_(unbiased)
+                else:
+                    self.running_mean.lerp_(mean.detach(), self.momentum)
+                    self.running_var.lerp_(unbiased, self.momentum)
+                self.updates += 1
+        else:
+            mean, var = self.running_mean, self.running_var
+        return (x - mean) * torch.rsqrt(var + self.eps)
+
+    def extra_repr(self) -> str:
+        return f"{self.dim}, momentum={self.momentum}, eps={self.eps}"
