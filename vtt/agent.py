@@ -268,7 +268,7 @@ class SlacAgent:
         rgb = b["rgb"]
         images = rgb.reshape(-1, *IMAGE_SHAPE).to(torch.float32, memory_format=torch.channels_last)
         images = images.mul_(1.0 / 255.0).view(rgb.shape)
-        with self.encoder.updating_feature_norm():  # batch statistics here, and only here
+        with self.encoder.updating_feature_norm():  # the norm's statistics move here only
             out, aux = self.encode(images, b["wrench"], with_aux=True)  # B*(S+1) frames, once
         losses = self.latent.calculate_loss(
             out.feature,

@@ -12,21 +12,34 @@ from vtt.models.feature_norm import FeatureNorm
 from vtt.policy import Policy
 
 
-def test_updating_standardises_the_batch_and_seeds_the_running_statistics():
+def test_the_first_update_sets_the_statistics_and_every_call_uses_them():
     norm = FeatureNorm(4)
     x = torch.randn(256, 4) * torch.tensor([0.1, 1.0, 5.0, 100.0]) + 3.0
     with norm.updating():
         y = norm(x)
-    torch.testing.assert_close(y.mean(0), torch.zeros(4), atol=1e-4, rtol=0)
-    torch.testing.assert_close(y.std(0, unbiased=False), torch.ones(4), atol=1e-3, rtol=0)
-    # the first batch sets the running statistics (not a 10% step from (0, 1))
+    # the first batch sets the running statistics (not a 10% step from (0, 1)) ...
     torch.testing.assert_close(norm.running_mean, x.mean(0))
     torch.testing.assert_close(norm.running_var, x.var(0), rtol=1e-4, atol=1e-9)
     assert int(norm.updates) == 1
-    # outside the block: the running statistics, and nothing is tracked
+    # ... so that batch comes out standardised
+    torch.testing.assert_close(y.mean(0), torch.zeros(4), atol=1e-4, rtol=0)
+    torch.testing.assert_close(y.std(0), torch.ones(4), atol=1e-3, rtol=0)
+    # outside the block: the same map, and nothing is tracked
     before = norm.running_mean.clone()
-    torch.testing.assert_close(norm(x), y * (255 / 256) ** 0.5, rtol=1e-4, atol=1e-4)  # n-1
+    assert torch.equal(norm(x), y)
     assert torch.equal(norm.running_mean, before) and int(norm.updates) == 1
+
+
+def test_no_gradient_flows_through_the_statistics():
+    """The gradient is that of a fixed affine map: d y_i / d x_i = 1 / sqrt(var + eps)."""
+    norm = FeatureNorm(2)
+    with norm.updating():
+        norm(torch.randn(32, 2))
+    x = torch.randn(32, 2, requires_grad=True)
+    with norm.updating():
+        norm(x).sum().backward()
+    expected = torch.rsqrt(norm.running_var + norm.eps).expand(32, 2)
+    torch.testing.assert_close(x.grad, expected)
 
 
 def test_running_statistics_follow_later_batches_with_momentum():

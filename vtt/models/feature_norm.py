@@ -3,20 +3,23 @@
 The frames of a manipulation task differ in a few small regions (the hand, a 5 cm block in an
 84x84 view), so a freshly initialised encoder's feature varies across frames by ~1% of its
 magnitude. The z1 posterior then sees a near-constant input next to its own sampling noise,
-learns to ignore it, and the decoder settles on the mean image: measured on random reach data,
-the posterior's mean varied across frames by 0.005 (std) after 1,500 model steps, and the
-reconstructions were the same blurred scene for every frame. Standardising each feature
-dimension over the batch (BatchNorm1d without the affine part) makes the cross-frame variation
-unit-sized from the first step; with it the same measure reached 0.37 after 500 steps and the
-image loss fell below the plateau (docs/RESULTS.md, "Representation").
+learns to ignore it, and the decoder settles on the mean image: measured on random reach data
+(cpu preset, lr 1e-3), without the norm the posterior's mean varied across frames by 0.005
+(std) after 1,500 model steps and every reconstruction was the same blurred scene. With each
+feature dimension standardised, the same measure is ~0.3 from the first step and 0.47 after
+1,500 steps, and the reconstructions follow the hand (docs/RESULTS.md, "Representation").
 
-`FeatureNorm` normalises with its running statistics, except inside `with norm.updating():`,
-where it uses the batch's statistics and updates the running ones (the agent's model step,
-the only place the encoder learns the representation). Everything else (the SAC encode, the
-alignment step, the actor-side `Policy`, evaluation) sees the same fixed map. The statistics
-are buffers, so they travel with the encoder's weights, checkpoints and broadcasts, and they
-stay float32 even in a module cast to bfloat16 (a bf16 running mean of ~1 has a resolution of
-~0.008, the size of the signal).
+`FeatureNorm` always standardises with its running statistics, and no gradient flows through
+them; inside `with norm.updating():` (the agent's model step, where the encoder learns the
+representation) it first moves them toward the batch's statistics (the first batch sets them).
+So the model step, the SAC encode, the alignment step, the actor-side `Policy` and evaluation
+all compute one and the same map. (Normalising with the batch's own statistics in the model
+step, as BatchNorm trains, was tried first: the encoder's raw output, free to drift under that
+invariance, moved by several of its standard deviations within the ten-step memory of the
+running statistics, and with them the reconstructions were worse than the mean image.)
+The statistics are buffers, so they travel with the encoder's weights, checkpoints and
+broadcasts, and they stay float32 in a module cast to bfloat16 (a bf16 running mean of ~1 has
+a resolution of ~0.008, the size of the signal).
 """
 
 from __future__ import annotations
@@ -29,7 +32,8 @@ from torch import Tensor, nn
 
 
 class FeatureNorm(nn.Module):
-    """(x - running_mean) / sqrt(running_var + eps) per dimension; batch stats when updating."""
+    """(x - running_mean) / sqrt(running_var + eps) per dimension; the running statistics
+    follow the batch's inside `updating()`."""
 
     def __init__(self, dim: int, momentum: float = 0.1, eps: float = 1e-6) -> None:
         super().__init__()
@@ -56,7 +60,7 @@ class FeatureNorm(nn.Module):
 
     @contextlib.contextmanager
     def updating(self) -> Iterator[None]:
-        """Normalise with batch statistics and track them, for the duration of the block."""
+        """Move the running statistics toward each batch seen in the block."""
         previous, self._updating = self._updating, True
         try:
             yield
@@ -64,23 +68,21 @@ class FeatureNorm(nn.Module):
             self._updating = previous
 
     def forward(self, x: Tensor) -> Tensor:
-        """x (N, dim) float -> float32 (N, dim)."""
+        """x (N, dim) float -> float32 (N, dim), standardised with the running statistics
+        (updated from this batch first when updating; no gradient flows through them)."""
         x = x.float()
         if self._updating and x.shape[0] > 1:
-            mean = x.mean(0)
-            var = x.var(0, unbiased=False)
             with torch.no_grad():
-                unbiased = var.detach() * (x.shape[0] / (x.shape[0] - 1))
+                mean = x.mean(0)
+                var = x.var(0)
                 if int(self.updates) == 0:  # start from the first batch, not from (0, 1)
-                    self.running_mean.copy_(mean.detach())
-                    self.running_var.copy_(unbiased)
+                    self.running_mean.copy_(mean)
+                    self.running_var.copy_(var)
                 else:
-                    self.running_mean.lerp_(mean.detach(), self.momentum)
-                    self.running_var.lerp_(unbiased, self.momentum)
+                    self.running_mean.lerp_(mean, self.momentum)
+                    self.running_var.lerp_(var, self.momentum)
                 self.updates += 1
-        else:
-            mean, var = self.running_mean, self.running_var
-        return (x - mean) * torch.rsqrt(var + self.eps)
+        return (x - self.running_mean) * torch.rsqrt(self.running_var + self.eps)
 
     def extra_repr(self) -> str:
         return f"{self.dim}, momentum={self.momentum}, eps={self.eps}"

@@ -8,8 +8,8 @@ float32, also under `torch.autocast(..., dtype=torch.bfloat16)`, so they feed fp
 fp32 downstream networks directly.
 
 With `cfg.feature_norm` (the default) the feature leaves through a `FeatureNorm`: each
-dimension standardised, with batch statistics only inside `updating_feature_norm()` (the
-agent's model step) and with the running statistics everywhere else.
+dimension standardised with running statistics, which only move inside
+`updating_feature_norm()` (the agent's model step).
 
 `forward_with_aux` also returns a dict of extra loss terms (only PoE has one: `kl`, the KL of
 the fused posterior to the unit Gaussian prior, per sample). `attention(rgb, wrench, layer)`
@@ -145,7 +145,7 @@ class FusionEncoder(nn.Module):
         return lead, image, wrench
 
     def updating_feature_norm(self) -> contextlib.AbstractContextManager:
-        """Within this block the feature norm uses and tracks batch statistics (the model
+        """Within this block the feature norm's statistics follow the batches (the model
         step); a no-op without a feature norm."""
         if self.feature_norm is None:
             return contextlib.nullcontext()

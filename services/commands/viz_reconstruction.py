@@ -1,0 +1,169 @@
+"""`vtt viz reconstruction`: what the latent model of a learner checkpoint sees.
+
+Rolls `--windows` episodes of the task (reset seeds `--seed`, `--seed`+1, ...) for S steps
+(the checkpoint's `seq_len`) with actions that drift toward the scripted controller's plus
+uniform noise, filters each window through the fusion encoder and the z1/z2 posterior, and
+decodes every posterior sample. Writes `reconstruction.png` (per window: the frames, then
+their reconstructions) and prints a summary with three numbers that tell a working latent
+model from a collapsed one:
+
+- `recon_mse`: per-pixel mean squared error of the reconstructions;
+- `mean_image_mse`: the same error of the best constant guess, the average frame of all
+  windows; a model whose `recon_mse` is not clearly below it decodes the mean scene;
+- `posterior_spread`: the std across windows of the z1 posterior mean at the first frame,
+  averaged over dimensions; near 0, the posterior ignores the frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+COMMAND = ("viz", "reconstruction")
+HELP = "write frames vs the latent model's reconstructions of a learner checkpoint (PNG + MSE)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True,
+                        help="a learner checkpoint file or run folder (its latest.pt)")
+    parser.add_argument("--task", default=None,
+                        help="task to roll (default: the run's task from its config.json, "
+                             "else reach)")
+    parser.add_argument("--windows", type=int, default=4, help="episodes (rows) to show")
+    parser.add_argument("--seed", type=int, default=0, help="first reset seed")
+    parser.add_argument("--out", default="runs/viz", help="output directory")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary last")
+
+
+def _run_task(checkpoint: str) -> str | None:
+    """The task named in the run folder's config.json (written by vtt local / vtt learner)."""
+    path = Path(checkpoint)
+    for folder in (path, path.parent, path.parent.parent):
+        config = folder / "config.json"
+        if config.is_file():
+            data = json.loads(config.read_text())
+            for section in ("local", "learner"):
+                task = data.get(section, {}).get("task") if isinstance(data, dict) else None
+                if task:
+                    return task
+    return None
+
+
+def rollout_windows(task: str, windows: int, seq_len: int, seed: int):
+    """(rgb uint8 (W, S+1, 3, 84, 84), wrench (W, S+1, 6), action (W, S, A)); episodes that
+    end early repeat their last frame with zero actions (as the replay pads starts)."""
+    import numpy as np
+
+    from vtt import envs
+
+    env = envs.make(task, seed=seed)
+    rng = np.random.default_rng(seed)
+    rgbs, wrenches, actions = [], [], []
+    try:
+        for w in range(windows):
+            obs, _ = env.reset(seed=seed + w)
+            rgb, wrench, act = [obs["rgb"]], [obs["wrench"]], []
+            done = False
+            for _ in range(seq_len):
+                if done:
+                    a = np.zeros(env.action_dim, np.float32)
+                else:
+                    noise = rng.uniform(-0.5, 0.5, env.action_dim)
+                    a = np.clip(0.5 * env.expert_action() + noise, -1, 1).astype(np.float32)
+                    obs, _, terminated, truncated, _ = env.step(a)
+                    done = terminated or truncated
+                rgb.append(obs["rgb"])
+                wrench.append(obs["wrench"])
+                act.append(a)
+            rgbs.append(np.stack(rgb))
+            wrenches.append(np.stack(wrench))
+            actions.append(np.stack(act))
+    finally:
+        env.close()
+    return np.stack(rgbs), np.stack(wrenches).astype(np.float32), np.stack(actions)
+
+
+def reconstruct(agent, rgb, wrench, action, seed: int = 0):
+    """Posterior samples decoded: float images (W, S+1, 3, 84, 84) in [0, 1] and the z1
+    posterior means (W, S+1, z1)."""
+    import torch
+
+    generator = torch.Generator().manual_seed(seed)
+    agent.encoder.eval()
+    with torch.no_grad():
+        feature = agent.encode(torch.from_numpy(rgb), torch.from_numpy(wrench)).feature
+        z1_mean, _, z1, z2 = agent.latent.sample_posterior(
+            feature, torch.from_numpy(action), generator
+        )
+        images = agent.latent.decoder(torch.cat([z1, z2], dim=-1)).float().clamp(0.0, 1.0)
+    return images.contiguous().numpy(), z1_mean.numpy()
+
+
+def run(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from services.learner.checkpoint import load_checkpoint
+    from vtt.agent import SlacAgent
+    from vtt.config import from_dict
+    from vtt.envs import ACTION_DIMS
+
+    if args.windows < 1:
+        raise SystemExit("--windows must be >= 1")
+    folder = Path(args.checkpoint) / "checkpoints"
+    try:
+        state = load_checkpoint(folder if folder.is_dir() else args.checkpoint)
+    except (FileNotFoundError, ValueError) as exc:
+        raise SystemExit(f"cannot read a checkpoint at {args.checkpoint}: {exc}") from exc
+    cfg = from_dict(state["config"])
+    cfg.device = "cpu"
+    task = args.task or _run_task(args.checkpoint) or "reach"
+    if ACTION_DIMS.get(task) != cfg.action_dim:
+        raise SystemExit(f"the checkpoint acts in {cfg.action_dim} dimensions; task {task!r} "
+                         f"takes {ACTION_DIMS.get(task)}")
+    agent = SlacAgent(cfg)
+    agent.load_state_dict(state["agent"])
+
+    rgb, wrench, action = rollout_windows(task, args.windows, cfg.seq_len, args.seed)
+    images, z1_mean = reconstruct(agent, rgb, wrench, action, args.seed)
+    target = rgb.astype(np.float32) / 255.0
+    recon_mse = float(np.mean((images - target) ** 2))
+    mean_image_mse = float(np.mean((target - target.mean(axis=(0, 1), keepdims=True)) ** 2))
+    spread = float(z1_mean[:, 0].std(axis=0).mean()) if args.windows > 1 else float("nan")
+
+    os.makedirs(args.out, exist_ok=True)
+    cols = rgb.shape[1]
+    fig, axes = plt.subplots(2 * args.windows, cols, figsize=(1.2 * cols, 2.5 * args.windows),
+                             squeeze=False)
+    for w in range(args.windows):
+        for t in range(cols):
+            axes[2 * w, t].imshow(rgb[w, t].transpose(1, 2, 0))
+            axes[2 * w + 1, t].imshow(images[w, t].transpose(1, 2, 0))
+        axes[2 * w, 0].set_ylabel(f"seed {args.seed + w}\nframe", fontsize=7)
+        axes[2 * w + 1, 0].set_ylabel("decoded", fontsize=7)
+    for ax in axes.flat:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    steps = state.get("counters", {}).get("learner_step", "?")
+    fig.suptitle(f"{task}, {cfg.fusion.name}, learner step {steps}: recon MSE {recon_mse:.4f} "
+                 f"vs mean-image MSE {mean_image_mse:.4f}", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    path = os.path.join(args.out, "reconstruction.png")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+    summary = {"file": path, "checkpoint": args.checkpoint, "task": task,
+               "fusion": cfg.fusion.name, "windows": args.windows,
+               "recon_mse": recon_mse, "mean_image_mse": mean_image_mse,
+               "posterior_spread": spread}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {path}: recon MSE {recon_mse:.4f}, mean-image MSE {mean_image_mse:.4f}, "
+              f"posterior spread {spread:.3f}")
+    return 0
