@@ -433,7 +433,10 @@ class SlacAgent:
         if missing:
             raise ValueError(f"agent state lacks {missing}")
         for name, net in self.networks.items():
-            net.load_state_dict(state[name])
+            try:
+                net.load_state_dict(state[name])
+            except RuntimeError as exc:  # another config, or a checkpoint of an older version
+                raise ValueError(f"the checkpoint's {name} does not fit this agent: {exc}") from exc
         for name, opt in self.optimisers.items():
             opt.load_state_dict(state[name])
         with torch.no_grad():

@@ -34,8 +34,8 @@ class FusionConfig:
     wrench_scale: float = 50.0  # wrench is divided by this before the tactile Linear
     dropout: float = 0.0
     cnn_channels: int = 16  # concat / poe image CNN base width (reference: 16 -> 256-d image)
-    # Standardise each feature dimension (batch statistics in the model step, running ones
-    # elsewhere) before the latent model; without it the posterior ignores the near-constant
+    # Standardise each feature dimension with running statistics that only the model step
+    # moves, before the latent model; without it the posterior may ignore the near-constant
     # feature of these scenes (vtt/models/feature_norm.py). False: the reference's raw feature.
     feature_norm: bool = True
 
@@ -152,5 +152,9 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def from_dict(data: dict[str, Any]) -> AgentConfig:
-    """Inverse of `to_dict` for AgentConfig (unknown keys raise)."""
+    """Inverse of `to_dict` for AgentConfig (unknown keys raise). A config saved before
+    `FusionConfig.feature_norm` existed describes an encoder without the norm."""
+    fusion = data.get("fusion")
+    if isinstance(fusion, dict) and "feature_norm" not in fusion:
+        data = {**data, "fusion": {**fusion, "feature_norm": False}}
     return _apply(AgentConfig(), data, "")

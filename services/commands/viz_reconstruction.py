@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
                  f"vs mean-image MSE {mean_image_mse:.4f}", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     path = os.path.join(args.out, "reconstruction.png")
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=72)
     plt.close(fig)
 
     summary = {"file": path, "checkpoint": args.checkpoint, "task": task,

@@ -121,3 +121,21 @@ def test_normalised_features_make_the_posterior_depend_on_the_frame():
         f = agent.encode(torch.from_numpy(frames[:, 0]), torch.from_numpy(batch["wrench"][:, 0]))
     spread = f.feature.std(0).mean().item()
     assert spread > 0.3, spread
+
+
+def test_a_checkpoint_without_the_statistics_is_refused_clearly():
+    """Checkpoints written before the feature norm existed lack its buffers."""
+    cfg = tiny_config()
+    state = SlacAgent(cfg).state_dict()
+    state["encoder"] = {k: v for k, v in state["encoder"].items() if "feature_norm" not in k}
+    with pytest.raises(ValueError, match="checkpoint's encoder does not fit"):
+        SlacAgent(cfg).load_state_dict(state)
+
+
+def test_a_config_saved_before_the_norm_existed_builds_an_encoder_without_it():
+    from vtt.config import from_dict, to_dict
+
+    data = to_dict(tiny_config())
+    del data["fusion"]["feature_norm"]
+    assert from_dict(data).fusion.feature_norm is False
+    assert from_dict(to_dict(tiny_config())).fusion.feature_norm is True

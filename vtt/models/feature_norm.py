@@ -3,11 +3,11 @@
 The frames of a manipulation task differ in a few small regions (the hand, a 5 cm block in an
 84x84 view), so a freshly initialised encoder's feature varies across frames by ~1% of its
 magnitude. The z1 posterior then sees a near-constant input next to its own sampling noise,
-learns to ignore it, and the decoder settles on the mean image: measured on random reach data
-(cpu preset, lr 1e-3), without the norm the posterior's mean varied across frames by 0.005
-(std) after 1,500 model steps and every reconstruction was the same blurred scene. With each
-feature dimension standardised, the same measure is ~0.3 from the first step and 0.47 after
-1,500 steps, and the reconstructions follow the hand (docs/RESULTS.md, "Representation").
+learns to ignore it, and the decoder settles on the mean image: `vtt bench representation
+--feature-norm off --seed 1` (cpu preset, lr 1e-3) kept the posterior's spread across frames
+at 0.002 for 1,000 model steps, with reconstructions worse than the mean frame (seed 0 did
+escape, at about step 500). With each feature dimension standardised the spread is ~0.3
+from the first steps in every run measured (docs/RESULTS.md, "Representation").
 
 `FeatureNorm` always standardises with its running statistics, and no gradient flows through
 them; inside `with norm.updating():` (the agent's model step, where the encoder learns the
@@ -17,6 +17,11 @@ all compute one and the same map. (Normalising with the batch's own statistics i
 step, as BatchNorm trains, was tried first: the encoder's raw output, free to drift under that
 invariance, moved by several of its standard deviations within the ten-step memory of the
 running statistics, and with them the reconstructions were worse than the mean image.)
+Known weakness (docs/RESULTS.md, "Representation"): the raw feature is tiny (std ~0.004), so
+early Adam steps move it by many of its standard deviations; the running statistics lag and
+the normalised feature can jump. One of two `vtt bench representation` seeds blew up that way
+(image loss -28k -> +104k between model steps 500 and 750, recovering after).
+
 The statistics are buffers, so they travel with the encoder's weights, checkpoints and
 broadcasts, and they stay float32 in a module cast to bfloat16 (a bf16 running mean of ~1 has
 a resolution of ~0.008, the size of the signal).

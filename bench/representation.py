@@ -1,0 +1,169 @@
+"""`vtt bench representation`: does the latent model learn to see the scene, and how fast?
+
+Collects `--episodes` random-action episodes of a task (`--episode-steps` each), then trains
+the SLAC model alone (`SlacAgent.update_model`, cpu preset unless told) on windows drawn from
+them, and every `--every` model steps reports, on held-out windows (other reset seeds):
+
+- `image`, `kld`: the model step's loss terms (training batch);
+- `posterior_spread`: std across held-out windows of the z1 posterior mean at a window's first
+  frame, averaged over dimensions; near 0 the posterior ignores the frames;
+- `recon_mse` beside `mean_image_mse`: per-pixel squared error of the decoded posterior
+  samples, and that of the best constant guess (the held-out frames' average); a model whose
+  error is not below the mean image's decodes the mean scene.
+
+The question it answers is the one behind `FusionConfig.feature_norm` (compare
+`--feature-norm on` with `off`) and the cpu preset's model learning rate (`--lr`). Seconds
+are wall time on this machine; the figures, not the time, are the point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+COMMAND = ("bench", "representation")
+HELP = "train the latent model alone on random task data: posterior spread, recon vs mean image"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", default="reach")
+    parser.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
+    parser.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
+    parser.add_argument("--feature-norm", default="on", choices=("on", "off"),
+                        help="standardise the fusion feature (FusionConfig.feature_norm)")
+    parser.add_argument("--lr", type=float, default=None, help="model lr (default: the preset's)")
+    parser.add_argument("--episodes", type=int, default=40, help="random episodes to train on")
+    parser.add_argument("--episode-steps", type=int, default=100)
+    parser.add_argument("--eval-windows", type=int, default=10, help="held-out windows")
+    parser.add_argument("--steps", type=int, default=1500, help="model steps")
+    parser.add_argument("--every", type=int, default=250, help="model steps between reports")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+
+
+def _episodes(task: str, count: int, steps: int, seed: int):
+    """Random-action episodes that last `steps` (ones that end early are redrawn):
+    rgb (N, T+1, 3, 84, 84), wrench (N, T+1, 6), action (N, T, A)."""
+    import numpy as np
+
+    from vtt import envs
+
+    env = envs.make(task, seed=seed)
+    rng = np.random.default_rng(seed)
+    rgbs, wrenches, actions = [], [], []
+    episode_seed = seed
+    try:
+        while len(rgbs) < count:
+            obs, _ = env.reset(seed=episode_seed)
+            episode_seed += 1
+            rgb, wrench, act = [obs["rgb"]], [obs["wrench"]], []
+            for _ in range(steps):
+                a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+                obs, _, terminated, truncated, _ = env.step(a)
+                rgb.append(obs["rgb"])
+                wrench.append(obs["wrench"])
+                act.append(a)
+                if terminated or truncated:
+                    break
+            if len(act) == steps:
+                rgbs.append(np.stack(rgb))
+                wrenches.append(np.stack(wrench))
+                actions.append(np.stack(act))
+    finally:
+        env.close()
+    return np.stack(rgbs), np.stack(wrenches).astype(np.float32), np.stack(actions)
+
+
+def _windows(data, episodes, starts, seq_len):
+    import numpy as np
+
+    rgb, wrench, action = data
+    idx = starts[:, None] + np.arange(seq_len + 1)
+    e = episodes[:, None]
+    n = len(episodes)
+    return {
+        "rgb": np.ascontiguousarray(rgb[e, idx]),
+        "wrench": np.ascontiguousarray(wrench[e, idx]),
+        "contact": np.zeros((n, seq_len + 1), np.float32),
+        "action": np.ascontiguousarray(action[e, idx[:, :-1]]),
+        "reward": np.zeros((n, seq_len), np.float32),
+        "done": np.zeros((n, seq_len), np.float32),
+    }
+
+
+def _evaluate(agent, batch) -> dict:
+    import numpy as np
+    import torch
+
+    agent.encoder.eval()
+    with torch.no_grad():
+        feature = agent.encode(torch.from_numpy(batch["rgb"]),
+                               torch.from_numpy(batch["wrench"])).feature
+        z1_mean, _, z1, z2 = agent.latent.sample_posterior(
+            feature, torch.from_numpy(batch["action"]), agent.generator
+        )
+        images = agent.latent.decoder(torch.cat([z1, z2], dim=-1)).float().clamp(0.0, 1.0)
+    agent.encoder.train()
+    target = batch["rgb"].astype(np.float32) / 255.0
+    return {
+        "posterior_spread": float(z1_mean[:, 0].std(0).mean()),
+        "recon_mse": float(np.mean((images.numpy() - target) ** 2)),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from services.builder import agent_config
+    from vtt.agent import SlacAgent
+
+    for name in ("episodes", "episode_steps", "eval_windows", "steps", "every", "threads"):
+        if getattr(args, name) < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1")
+    overrides = {"fusion": {"feature_norm": args.feature_norm == "on"}}
+    if args.lr is not None:
+        overrides["latent"] = {"lr": args.lr}
+    cfg = agent_config(args.preset, args.fusion, args.task, seed=args.seed, overrides=overrides)
+    if args.episode_steps < cfg.seq_len + 1:
+        raise SystemExit(f"--episode-steps must be > seq_len ({cfg.seq_len})")
+    torch.set_num_threads(args.threads)
+
+    t0 = time.perf_counter()
+    train = _episodes(args.task, args.episodes, args.episode_steps, args.seed)
+    held = _episodes(args.task, args.eval_windows, args.episode_steps, args.seed + 100_000)
+    rng = np.random.default_rng(args.seed)
+    eval_batch = _windows(held, np.arange(args.eval_windows),
+                          rng.integers(0, args.episode_steps - cfg.seq_len, args.eval_windows),
+                          cfg.seq_len)
+    target = eval_batch["rgb"].astype(np.float32) / 255.0
+    mean_image_mse = float(np.mean((target - target.mean(axis=(0, 1), keepdims=True)) ** 2))
+    collect_s = time.perf_counter() - t0
+    print(f"collected {args.episodes} + {args.eval_windows} episodes of {args.episode_steps} "
+          f"steps in {collect_s:.0f}s; mean-image MSE of the held-out windows "
+          f"{mean_image_mse:.5f}", flush=True)
+
+    agent = SlacAgent(cfg)
+    b = cfg.latent.batch_size
+    rows = []
+    t0 = time.perf_counter()
+    for step in range(1, args.steps + 1):
+        batch = _windows(train, rng.integers(0, args.episodes, b),
+                         rng.integers(0, args.episode_steps - cfg.seq_len, b), cfg.seq_len)
+        losses = agent.update_model(batch)
+        if step % args.every == 0 or step == args.steps:
+            row = {"step": step, "seconds": round(time.perf_counter() - t0, 1),
+                   "image": losses["image"], "kld": losses["kld"], **_evaluate(agent, eval_batch)}
+            rows.append(row)
+            print(f"step {step:5d} ({row['seconds']:6.0f}s): image {row['image']:9.0f}  kld "
+                  f"{row['kld']:6.1f}  posterior spread {row['posterior_spread']:.3f}  recon MSE "
+                  f"{row['recon_mse']:.5f} (mean image {mean_image_mse:.5f})", flush=True)
+    summary = {"task": args.task, "fusion": args.fusion, "preset": args.preset,
+               "feature_norm": args.feature_norm == "on", "lr": cfg.latent.lr,
+               "episodes": args.episodes, "episode_steps": args.episode_steps,
+               "mean_image_mse": mean_image_mse, "rows": rows}
+    if args.json:
+        print(json.dumps(summary))
+    return 0
