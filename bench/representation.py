@@ -95,21 +95,12 @@ def _windows(data, episodes, starts, seq_len):
 
 def _evaluate(agent, batch) -> dict:
     import numpy as np
-    import torch
 
-    agent.encoder.eval()
-    with torch.no_grad():
-        feature = agent.encode(torch.from_numpy(batch["rgb"]),
-                               torch.from_numpy(batch["wrench"])).feature
-        z1_mean, _, z1, z2 = agent.latent.sample_posterior(
-            feature, torch.from_numpy(batch["action"]), agent.generator
-        )
-        images = agent.latent.decoder(torch.cat([z1, z2], dim=-1)).float().clamp(0.0, 1.0)
-    agent.encoder.train()
+    images, z1_mean = agent.reconstruct(batch["rgb"], batch["wrench"], batch["action"])
     target = batch["rgb"].astype(np.float32) / 255.0
     return {
         "posterior_spread": float(z1_mean[:, 0].std(0).mean()),
-        "recon_mse": float(np.mean((images.numpy() - target) ** 2)),
+        "recon_mse": float(np.mean((images - target) ** 2)),
     }
 
 

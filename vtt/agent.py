@@ -415,6 +415,29 @@ class SlacAgent:
             out |= {f"{name}/{k}": v for k, v in losses.items()}
         return out
 
+    # -- diagnostics ------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def reconstruct(
+        self, rgb: np.ndarray, wrench: np.ndarray, action: np.ndarray,
+        generator: torch.Generator | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Windows rgb (W, S+1, 3, 84, 84), wrench (W, S+1, 6), action (W, S, A) filtered
+        through the posterior and decoded: float images in [0, 1] of the rgb's shape and the
+        z1 posterior means (W, S+1, z1). The encoder runs in eval mode (PoE: its mean)."""
+        was_training = self.encoder.training
+        self.encoder.eval()
+        try:
+            feature = self.encode(torch.from_numpy(rgb).to(self.device),
+                                  torch.from_numpy(wrench).to(self.device)).feature
+            z1_mean, _, z1, z2 = self.latent.sample_posterior(
+                feature, torch.from_numpy(action).to(self.device), generator or self.generator
+            )
+            images = self.latent.decoder(torch.cat([z1, z2], dim=-1)).float().clamp(0.0, 1.0)
+        finally:
+            self.encoder.train(was_training)
+        return images.contiguous().cpu().numpy(), z1_mean.cpu().numpy()
+
     # -- checkpoints and weights ------------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:

@@ -85,22 +85,6 @@ def rollout_windows(task: str, windows: int, seq_len: int, seed: int):
     return np.stack(rgbs), np.stack(wrenches).astype(np.float32), np.stack(actions)
 
 
-def reconstruct(agent, rgb, wrench, action, seed: int = 0):
-    """Posterior samples decoded: float images (W, S+1, 3, 84, 84) in [0, 1] and the z1
-    posterior means (W, S+1, z1)."""
-    import torch
-
-    generator = torch.Generator().manual_seed(seed)
-    agent.encoder.eval()
-    with torch.no_grad():
-        feature = agent.encode(torch.from_numpy(rgb), torch.from_numpy(wrench)).feature
-        z1_mean, _, z1, z2 = agent.latent.sample_posterior(
-            feature, torch.from_numpy(action), generator
-        )
-        images = agent.latent.decoder(torch.cat([z1, z2], dim=-1)).float().clamp(0.0, 1.0)
-    return images.contiguous().numpy(), z1_mean.numpy()
-
-
 def run(args: argparse.Namespace) -> int:
     import matplotlib
 
@@ -130,7 +114,10 @@ def run(args: argparse.Namespace) -> int:
     agent.load_state_dict(state["agent"])
 
     rgb, wrench, action = rollout_windows(task, args.windows, cfg.seq_len, args.seed)
-    images, z1_mean = reconstruct(agent, rgb, wrench, action, args.seed)
+    import torch
+
+    images, z1_mean = agent.reconstruct(rgb, wrench, action,
+                                        torch.Generator().manual_seed(args.seed))
     target = rgb.astype(np.float32) / 255.0
     recon_mse = float(np.mean((images - target) ** 2))
     mean_image_mse = float(np.mean((target - target.mean(axis=(0, 1), keepdims=True)) ** 2))

@@ -4,9 +4,10 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from services.cli import main
-from services.commands.viz_reconstruction import reconstruct, rollout_windows
+from services.commands.viz_reconstruction import rollout_windows
 from services.learner.checkpoint import save_checkpoint
 from tests.agent.conftest import tiny_config
 from vtt.agent import SlacAgent
@@ -37,7 +38,8 @@ def test_summary_matches_the_reconstructions_and_the_png_is_written(run_folder, 
 
     rgb, wrench, action = rollout_windows("reach", 2, cfg.seq_len, 0)
     assert rgb.shape == (2, cfg.seq_len + 1, 3, 84, 84) and action.shape == (2, cfg.seq_len, 3)
-    images, z1_mean = reconstruct(agent, rgb, wrench, action, 0)
+    images, z1_mean = agent.reconstruct(rgb, wrench, action,
+                                        torch.Generator().manual_seed(0))
     target = rgb.astype(np.float32) / 255.0
     assert summary["recon_mse"] == pytest.approx(float(np.mean((images - target) ** 2)), rel=1e-5)
     mean_mse = float(np.mean((target - target.mean(axis=(0, 1), keepdims=True)) ** 2))
