@@ -112,9 +112,10 @@ def _cpu() -> AgentConfig:
     cfg.latent.decoder_channels = 64
     cfg.sac.hidden = 128
     cfg.sac.batch_size = 64
-    # 10x the reference's 1e-4: on random reach data, 500 model steps took the image loss to
-    # -35.5k at 1e-3 and to -9.6k at 1e-4 (docs/RESULTS.md "Representation"); a CPU run
-    # affords thousands of model steps, not the reference's 100k of pre-training.
+    # 10x the reference's 1e-4: at 1e-4 the first reach run's model stayed on the mean-image
+    # plateau for all of its 3,865 model steps; at 1e-3 `vtt bench representation` leaves it
+    # within a few hundred (docs/RESULTS.md "Representation"). A CPU run affords thousands of
+    # model steps, not the reference's 100k of pre-training.
     cfg.latent.lr = 1e-3
     return cfg
 
