@@ -155,3 +155,42 @@ def test_pushing_contact_label_is_set_while_the_hand_pushes():
         assert not contacts[0]  # the hand starts away from the block
     finally:
         env.close()
+
+
+def _pixel(env, point):
+    """Where the env's camera sees a world point: (column, row), from its view/proj matrices."""
+    view = np.asarray(env._view).reshape(4, 4).T  # pybullet gives column-major matrices
+    proj = np.asarray(env._proj).reshape(4, 4).T
+    clip = proj @ view @ np.append(np.asarray(point, np.float64), 1.0)
+    ndc = clip[:3] / clip[3]
+    size = env.cfg.image_size
+    return (ndc[0] + 1) / 2 * size, (1 - ndc[1]) / 2 * size
+
+
+def test_reach_block_and_every_hand_position_are_in_the_frame():
+    env = envs.make("reach", seed=0)
+    try:
+        size = env.cfg.image_size
+        lo, hi = np.asarray(env.cfg.workspace_low), np.asarray(env.cfg.workspace_high)
+        corners = [np.where(np.array(bits) == 1, hi, lo)
+                   for bits in np.ndindex(2, 2, 2)]
+        margin = 4
+        for corner in corners:  # the grasp point well inside, the flange 10.5 cm above it in
+            for point, m in ((corner, margin), (corner + np.array([0.0, 0.0, 0.105]), 0)):
+                col, row = _pixel(env, point)
+                assert m <= col < size - m and m <= row < size - m, (point, col, row)
+        env._place_hand(corners[-1], 0.02, 0.0)  # IK reaches the farthest, highest corner
+        col, row = _pixel(env, env.ee_pos())
+        assert margin <= col < size - margin and margin <= row < size - margin
+        blue = []
+        for seed in range(10):
+            obs, info = env.reset(seed=seed)
+            col, row = _pixel(env, info["block_pos"])
+            assert 0 <= col < size and 0 <= row < size
+            rgb = obs["rgb"].astype(int)
+            blue.append(int(((rgb[2] - rgb[0] > 80) & (rgb[2] - rgb[1] > 80)).sum()))
+        # ~1% of the image: the shared defaults' 5 cm red cube gave ~50 pixels, too few for
+        # the latent model to pick up (docs/RESULTS.md "Learning evidence")
+        assert min(blue) >= 70, blue
+    finally:
+        env.close()

@@ -1,7 +1,11 @@
 """Reach: touch a randomly placed block with the hand (a quick sanity task).
 
-Actions (3): dx, dy, dz of the hand, fingers half closed. The block (static, 5 cm cube)
-is placed uniformly in the reachable part of the table each episode.
+Actions (3): dx, dy, dz of the hand, fingers half closed. The block (static, 8 cm blue cube)
+is placed uniformly in the reachable part of the table each episode. The block is large and
+blue on the brown table, the hand box low and the camera higher than the other tasks', so
+that the block covers ~1% of the 84x84 image and the hand never leaves the frame: with the
+shared defaults (5 cm red cube, ~50 pixels) the latent model decoded the arm but never the
+block (docs/RESULTS.md "Learning evidence").
 Reward: -(distance from the grasp point to the block's top centre) each step, +25 when the
 hand or fingers touch the block, which is success and ends the episode.
 """
@@ -18,9 +22,15 @@ from vtt.envs.base import EnvConfig, PandaEnv
 
 @dataclass
 class ReachConfig(EnvConfig):
-    block_half: float = 0.025  # half edge of the cube, m
+    block_half: float = 0.04  # half edge of the cube, m
+    block_rgba: tuple[float, float, float, float] = (0.1, 0.25, 0.9, 1.0)
     block_low: tuple[float, float] = (0.40, -0.20)  # xy box the block is placed in, m
     block_high: tuple[float, float] = (0.65, 0.20)
+    max_episode_steps: int = 50  # the expert needs ~5 steps; 200 let a random walk succeed
+    workspace_low: tuple[float, float, float] = (0.35, -0.25, 0.005)
+    workspace_high: tuple[float, float, float] = (0.72, 0.25, 0.22)
+    camera_eye: tuple[float, float, float] = (1.0, 0.0, 0.8)
+    camera_target: tuple[float, float, float] = (0.5, 0.0, 0.1)
 
 
 class ReachEnv(PandaEnv):
@@ -30,7 +40,7 @@ class ReachEnv(PandaEnv):
 
     def _build_scene(self) -> None:
         h = self.cfg.block_half
-        self.block = self.spawn_box((h, h, h), mass=0.0, rgba=(0.85, 0.15, 0.1, 1),
+        self.block = self.spawn_box((h, h, h), mass=0.0, rgba=self.cfg.block_rgba,
                                     pos=(0.55, 0.0, h))
 
     def _reset_task(self, rng: np.random.Generator) -> None:
