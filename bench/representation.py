@@ -10,6 +10,10 @@ them, and every `--every` model steps reports, on held-out windows (other reset 
 - `recon_mse` beside `mean_image_mse`: per-pixel squared error of the decoded posterior
   samples, and that of the best constant guess (the held-out frames' average); a model whose
   error is not below the mean image's decodes the mean scene.
+- `moving_recon_mse` beside `moving_mean_image_mse`: the same on the moving part only, the
+  pixels where a held-out frame differs from the mean frame by more than 0.1 in some channel
+  (the arm where it is not on average, the block in reach); most of a frame is static table,
+  so a model can beat the mean image overall while still not drawing the hand or the block.
 
 The question it answers is the one behind `FusionConfig.feature_norm` (compare
 `--feature-norm on` with `off`) and the cpu preset's model learning rate (`--lr`). Seconds
@@ -93,6 +97,22 @@ def _windows(data, episodes, starts, seq_len):
     }
 
 
+MOVING_THRESHOLD = 0.1  # |frame - mean frame| in some channel above this: a moving pixel
+
+
+def _moving_mask(target):
+    """(W, S+1, 1, H, W) bool: pixels of the frames that differ from their mean frame."""
+    mean = target.mean(axis=(0, 1), keepdims=True)
+    return (abs(target - mean) > MOVING_THRESHOLD).any(axis=2, keepdims=True)
+
+
+def _moving_mse(images, target, mask) -> float:
+    import numpy as np
+
+    count = mask.sum() * target.shape[2]
+    return float(np.sum(((images - target) ** 2) * mask) / max(count, 1))
+
+
 def _evaluate(agent, batch) -> dict:
     import numpy as np
 
@@ -101,6 +121,7 @@ def _evaluate(agent, batch) -> dict:
     return {
         "posterior_spread": float(z1_mean[:, 0].std(0).mean()),
         "recon_mse": float(np.mean((images - target) ** 2)),
+        "moving_recon_mse": _moving_mse(images, target, _moving_mask(target)),
     }
 
 
@@ -130,11 +151,15 @@ def run(args: argparse.Namespace) -> int:
                           rng.integers(0, args.episode_steps - cfg.seq_len, args.eval_windows),
                           cfg.seq_len)
     target = eval_batch["rgb"].astype(np.float32) / 255.0
-    mean_image_mse = float(np.mean((target - target.mean(axis=(0, 1), keepdims=True)) ** 2))
+    mean_frame = target.mean(axis=(0, 1), keepdims=True)
+    mean_image_mse = float(np.mean((target - mean_frame) ** 2))
+    moving = _moving_mask(target)
+    moving_mean_image_mse = _moving_mse(np.broadcast_to(mean_frame, target.shape), target, moving)
     collect_s = time.perf_counter() - t0
     print(f"collected {args.episodes} + {args.eval_windows} episodes of {args.episode_steps} "
           f"steps in {collect_s:.0f}s; mean-image MSE of the held-out windows "
-          f"{mean_image_mse:.5f}", flush=True)
+          f"{mean_image_mse:.5f}; moving pixels {moving.mean():.1%}, their mean-image MSE "
+          f"{moving_mean_image_mse:.5f}", flush=True)
 
     agent = SlacAgent(cfg)
     b = cfg.latent.batch_size
@@ -150,11 +175,14 @@ def run(args: argparse.Namespace) -> int:
             rows.append(row)
             print(f"step {step:5d} ({row['seconds']:6.0f}s): image {row['image']:9.0f}  kld "
                   f"{row['kld']:6.1f}  posterior spread {row['posterior_spread']:.3f}  recon MSE "
-                  f"{row['recon_mse']:.5f} (mean image {mean_image_mse:.5f})", flush=True)
+                  f"{row['recon_mse']:.5f} (mean image {mean_image_mse:.5f})  moving "
+                  f"{row['moving_recon_mse']:.5f} ({moving_mean_image_mse:.5f})", flush=True)
     summary = {"task": args.task, "fusion": args.fusion, "preset": args.preset,
                "feature_norm": args.feature_norm == "on", "lr": cfg.latent.lr,
                "episodes": args.episodes, "episode_steps": args.episode_steps,
-               "mean_image_mse": mean_image_mse, "rows": rows}
+               "mean_image_mse": mean_image_mse,
+               "moving_mean_image_mse": moving_mean_image_mse,
+               "moving_fraction": float(moving.mean()), "rows": rows}
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -22,6 +22,26 @@ def test_reports_a_row_per_interval_against_the_mean_image(capsys):
         assert row["recon_mse"] > 0 and row["posterior_spread"] >= 0
     # a fresh decoder is far from the frames: the yardstick is not trivially beaten
     assert result["rows"][0]["recon_mse"] > result["mean_image_mse"]
+    # the moving part is where the mean frame is wrong: its error there exceeds its overall one
+    assert 0 < result["moving_fraction"] < 1
+    assert result["moving_mean_image_mse"] > result["mean_image_mse"]
+    assert all(r["moving_recon_mse"] > 0 for r in result["rows"])
+
+
+def test_moving_mse_counts_only_the_masked_pixels():
+    import numpy as np
+
+    from bench.representation import _moving_mask, _moving_mse
+
+    target = np.zeros((2, 1, 3, 4, 4), np.float32)
+    target[0, 0, :, 0, 0] = 1.0  # one pixel moves: mean 0.5 there, 0 elsewhere
+    mask = _moving_mask(target)
+    assert mask.sum() == 2 and mask[0, 0, 0, 0, 0] and mask[1, 0, 0, 0, 0]
+    images = target.copy()
+    images[:, :, :, 3, 3] = 1.0  # wrong on a static pixel: not counted
+    assert _moving_mse(images, target, mask) == 0.0
+    images[1, 0, :, 0, 0] = 0.5
+    assert _moving_mse(images, target, mask) == np.float32(0.25) / 2
 
 
 def test_refuses_windows_longer_than_the_episodes():
