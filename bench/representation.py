@@ -100,10 +100,11 @@ def _windows(data, episodes, starts, seq_len):
 MOVING_THRESHOLD = 0.1  # |frame - mean frame| in some channel above this: a moving pixel
 
 
-def _moving_mask(target):
+def _moving_mask(target, mean_frame=None):
     """(W, S+1, 1, H, W) bool: pixels of the frames that differ from their mean frame."""
-    mean = target.mean(axis=(0, 1), keepdims=True)
-    return (abs(target - mean) > MOVING_THRESHOLD).any(axis=2, keepdims=True)
+    if mean_frame is None:
+        mean_frame = target.mean(axis=(0, 1), keepdims=True)
+    return (abs(target - mean_frame) > MOVING_THRESHOLD).any(axis=2, keepdims=True)
 
 
 def _moving_mse(images, target, mask) -> float:
@@ -113,15 +114,15 @@ def _moving_mse(images, target, mask) -> float:
     return float(np.sum(((images - target) ** 2) * mask) / max(count, 1))
 
 
-def _evaluate(agent, batch) -> dict:
+def _evaluate(agent, batch, target, moving) -> dict:
+    """Scores of the held-out `batch`; `target` its frames in [0, 1], `moving` their mask."""
     import numpy as np
 
     images, z1_mean = agent.reconstruct(batch["rgb"], batch["wrench"], batch["action"])
-    target = batch["rgb"].astype(np.float32) / 255.0
     return {
         "posterior_spread": float(z1_mean[:, 0].std(0).mean()),
         "recon_mse": float(np.mean((images - target) ** 2)),
-        "moving_recon_mse": _moving_mse(images, target, _moving_mask(target)),
+        "moving_recon_mse": _moving_mse(images, target, moving),
     }
 
 
@@ -153,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     target = eval_batch["rgb"].astype(np.float32) / 255.0
     mean_frame = target.mean(axis=(0, 1), keepdims=True)
     mean_image_mse = float(np.mean((target - mean_frame) ** 2))
-    moving = _moving_mask(target)
+    moving = _moving_mask(target, mean_frame)
     moving_mean_image_mse = _moving_mse(np.broadcast_to(mean_frame, target.shape), target, moving)
     collect_s = time.perf_counter() - t0
     print(f"collected {args.episodes} + {args.eval_windows} episodes of {args.episode_steps} "
@@ -171,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
         losses = agent.update_model(batch)
         if step % args.every == 0 or step == args.steps:
             row = {"step": step, "seconds": round(time.perf_counter() - t0, 1),
-                   "image": losses["image"], "kld": losses["kld"], **_evaluate(agent, eval_batch)}
+                   "image": losses["image"], "kld": losses["kld"], **_evaluate(agent, eval_batch, target, moving)}
             rows.append(row)
             print(f"step {step:5d} ({row['seconds']:6.0f}s): image {row['image']:9.0f}  kld "
                   f"{row['kld']:6.1f}  posterior spread {row['posterior_spread']:.3f}  recon MSE "

@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
+    import torch
 
     from services.learner.checkpoint import load_checkpoint
     from vtt.agent import SlacAgent
@@ -114,8 +115,6 @@ def run(args: argparse.Namespace) -> int:
     agent.load_state_dict(state["agent"])
 
     rgb, wrench, action = rollout_windows(task, args.windows, cfg.seq_len, args.seed)
-    import torch
-
     images, z1_mean = agent.reconstruct(rgb, wrench, action,
                                         torch.Generator().manual_seed(args.seed))
     target = rgb.astype(np.float32) / 255.0

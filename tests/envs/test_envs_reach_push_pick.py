@@ -175,11 +175,11 @@ def test_reach_block_and_every_hand_position_are_in_the_frame():
         corners = [np.where(np.array(bits) == 1, hi, lo)
                    for bits in np.ndindex(2, 2, 2)]
         margin = 4
-        for corner in corners:  # the grasp point well inside, the flange 10.5 cm above it in
+        for corner in corners:  # the grasp point well inside, the flange 10.5 cm above it
             for point, m in ((corner, margin), (corner + np.array([0.0, 0.0, 0.105]), 0)):
                 col, row = _pixel(env, point)
                 assert m <= col < size - m and m <= row < size - m, (point, col, row)
-        env._place_hand(corners[-1], 0.02, 0.0)  # IK reaches the farthest, highest corner
+        env._place_hand(corners[-1], 0.02, 0.0)  # IK reaches the highest corner nearest the camera
         col, row = _pixel(env, env.ee_pos())
         assert margin <= col < size - margin and margin <= row < size - margin
         blue = []
