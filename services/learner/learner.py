@@ -98,6 +98,9 @@ class _Metrics:
         self.eval_success = m.gauge("eval_success", "ratio", "success rate of the last eval")
         self.eval_return = m.gauge("eval_return", None, "mean return of the last eval")
         self.phase = m.gauge("phase", "info", "0 collect, 1 pre-train, 2 SLAC, 3 done")
+        self.collect_blocked = m.gauge(
+            "collect_blocked", "info",
+            "1 while the replay's rate limiter holds inserts before the initial collection ends")
 
 
 class Learner:
@@ -120,6 +123,8 @@ class Learner:
         self._steps_base = 0  # steps counted before the replay's counter last started over
         self._steps_seen: int | None = None  # the replay's last count
         self._resumed_steps = 0
+        self.collect_blocked = False  # the replay holds inserts below min_env_steps (deadlock)
+        self._blocked_logged_at: float | None = None
         self.last_losses: dict[str, float] = {}
         self.last_eval: dict | None = None
         self.phase = "collect"
@@ -303,9 +308,35 @@ class Learner:
             try:
                 fields = self.client.status(self.cfg.replay_id, timeout=2.0)
                 self._count_steps(int(fields["steps_inserted"]))
+                self._check_collect(fields)
             except Exception as exc:  # the replay away for a while: keep the last count
                 log.debug("replay status failed: %s", exc)
             self._stop.wait(self.cfg.status_every_s)
+
+    def _check_collect(self, fields: dict) -> None:
+        """Say so when the initial collection cannot finish: the replay's rate limiter holds
+        inserts (it waits for samples) while this learner waits for `min_env_steps` steps
+        before its first sample. Neither side moves; the usual cause is a replay `--min-size`
+        below the learner's `--min-steps`."""
+        blocked = (self.phase == "collect" and bool(fields.get("inserts_blocked"))
+                   and self.env_steps < self.cfg.min_env_steps)
+        self.collect_blocked = blocked
+        self.m.collect_blocked.set(int(blocked))
+        if not blocked:
+            self._blocked_logged_at = None
+            return
+        now = time.monotonic()
+        if self._blocked_logged_at is not None and now - self._blocked_logged_at < 60.0:
+            return
+        self._blocked_logged_at = now
+        log.error(
+            "the initial collection cannot finish: replay %r holds inserts at %d steps "
+            "(its rate limiter: min_size %s, samples_per_insert %s) while this learner waits "
+            "for %d steps (--min-steps) before its first update; give the replay "
+            "--min-size >= %d or the learner a smaller --min-steps",
+            self.cfg.replay_id, self.env_steps, fields.get("limiter_min_size"),
+            fields.get("limiter_samples_per_insert"), self.cfg.min_env_steps,
+            self.cfg.min_env_steps)
 
     def _count_steps(self, count: int) -> None:
         """Keep `env_steps` increasing when the replay restarts empty (or on resume)."""

@@ -160,3 +160,52 @@ def test_step_chunks_on_the_wire_match_the_contract():
         actor.close()
         sub.undeclare()
         session.close()
+
+
+def test_learner_reports_a_replay_min_size_below_its_min_steps(tmp_path, caplog):
+    """Replay min_size 40 with a rate limit, learner waiting for 400 steps: the limiter holds
+    the actor's inserts (it waits for samples the learner will not draw yet). The learner
+    must say so, naming both numbers, and raise its collect_blocked gauge."""
+    import logging
+
+    from services.learner import Learner, LearnerConfig
+
+    session = open_session()
+    agent_cfg = agent_config("cpu", "vtt", "reach", overrides={**TINY, "alignment_loss": False})
+    replay = ReplayServer(session, ReplayConfig(
+        run="t3", capacity_steps=5000, action_dim=agent_cfg.action_dim,
+        seq_len=agent_cfg.seq_len, min_size=40, samples_per_insert=2.0,
+        error_buffer=40.0)).start()
+    learner = Learner(session, LearnerConfig(
+        run="t3", run_dir=str(tmp_path), min_env_steps=400, pretrain_updates=1, env_steps=1000,
+        eval_every_steps=0, status_every_s=0.2), agent_cfg)
+    actor = Actor(session, ActorConfig(run="t3", actor_id="a3", task="reach", num_envs=1,
+                                       chunk_steps=4, env_overrides={"max_episode_steps": 20}),
+                  agent_cfg)
+    stop = threading.Event()
+    threads = [threading.Thread(target=lambda: actor.run(stop, max_steps=1000)),
+               threading.Thread(target=lambda: learner.run(stop))]
+    caplog.set_level(logging.ERROR, logger="services.learner.learner")
+    try:
+        for t in threads:
+            t.start()
+        deadline = time.monotonic() + 60
+        while not learner.collect_blocked and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert learner.collect_blocked, f"not reported; replay {replay.status_fields()}"
+        assert learner.env_steps < 400 and learner.phase == "collect"
+        assert replay.status_fields()["inserts_blocked"] is True
+        text = " ".join(r.getMessage() for r in caplog.records)
+        assert "cannot finish" in text and "min_size 40" in text and "400 steps" in text
+        assert learner.m.collect_blocked._value.get() == 1
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(20)
+        actor.close()
+        learner.close(checkpoint=False)
+        replay.close()
+        session.close()
+    # a collection that is only slow (inserts not held) is not reported
+    learner._check_collect({"inserts_blocked": False})
+    assert not learner.collect_blocked and learner.m.collect_blocked._value.get() == 0
