@@ -4,7 +4,9 @@ Collects `--episodes` random-action episodes of a task (`--episode-steps` each),
 the SLAC model alone (`SlacAgent.update_model`, cpu preset unless told) on windows drawn from
 them, and every `--every` model steps reports, on held-out windows (other reset seeds):
 
-- `image`, `kld`: the model step's loss terms (training batch);
+- `image`, `kld`: the model step's loss terms (training batch); the summary's
+  `worst_loss_after_first_report` is the largest image + KL of any step after the first
+  report, where a blow-up shows (a stable run keeps it near the report's values);
 - `posterior_spread`: std across held-out windows of the z1 posterior mean at a window's first
   frame, averaged over dimensions; near 0 the posterior ignores the frames;
 - `recon_mse` beside `mean_image_mse`: per-pixel squared error of the decoded posterior
@@ -16,7 +18,8 @@ them, and every `--every` model steps reports, on held-out windows (other reset 
   so a model can beat the mean image overall while still not drawing the hand or the block.
 
 The question it answers is the one behind `FusionConfig.feature_norm` (compare
-`--feature-norm on` with `off`) and the cpu preset's model learning rate (`--lr`). Seconds
+`--feature-norm on` with `off`) and the cpu preset's model learning rates (`--lr`,
+`--encoder-lr`). Seconds
 are wall time on this machine; the figures, not the time, are the point.
 """
 
@@ -36,7 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
     parser.add_argument("--feature-norm", default="on", choices=("on", "off"),
                         help="standardise the fusion feature (FusionConfig.feature_norm)")
+    parser.add_argument("--feature-norm-momentum", type=float, default=None,
+                        help="FusionConfig.feature_norm_momentum (default: the preset's)")
     parser.add_argument("--lr", type=float, default=None, help="model lr (default: the preset's)")
+    parser.add_argument("--encoder-lr", type=float, default=None,
+                        help="the model step's encoder lr (default: the preset's)")
     parser.add_argument("--episodes", type=int, default=40, help="random episodes to train on")
     parser.add_argument("--episode-steps", type=int, default=100)
     parser.add_argument("--eval-windows", type=int, default=10, help="held-out windows")
@@ -137,8 +144,12 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name.replace('_', '-')} must be >= 1")
     overrides = {"fusion": {"feature_norm": args.feature_norm == "on"}}
+    if args.feature_norm_momentum is not None:
+        overrides["fusion"]["feature_norm_momentum"] = args.feature_norm_momentum
     if args.lr is not None:
-        overrides["latent"] = {"lr": args.lr}
+        overrides.setdefault("latent", {})["lr"] = args.lr
+    if args.encoder_lr is not None:
+        overrides.setdefault("latent", {})["encoder_lr"] = args.encoder_lr
     cfg = agent_config(args.preset, args.fusion, args.task, seed=args.seed, overrides=overrides)
     if args.episode_steps < cfg.seq_len + 1:
         raise SystemExit(f"--episode-steps must be > seq_len ({cfg.seq_len})")
@@ -165,11 +176,14 @@ def run(args: argparse.Namespace) -> int:
     agent = SlacAgent(cfg)
     b = cfg.latent.batch_size
     rows = []
+    worst = float("-inf")
     t0 = time.perf_counter()
     for step in range(1, args.steps + 1):
         batch = _windows(train, rng.integers(0, args.episodes, b),
                          rng.integers(0, args.episode_steps - cfg.seq_len, b), cfg.seq_len)
         losses = agent.update_model(batch)
+        if step > args.every:  # past the first report: a blow-up, not the initial descent
+            worst = max(worst, losses["image"] + losses["kld"])
         if step % args.every == 0 or step == args.steps:
             row = {"step": step, "seconds": round(time.perf_counter() - t0, 1),
                    "image": losses["image"], "kld": losses["kld"], **_evaluate(agent, eval_batch, target, moving)}
@@ -180,10 +194,14 @@ def run(args: argparse.Namespace) -> int:
                   f"{row['moving_recon_mse']:.5f} ({moving_mean_image_mse:.5f})", flush=True)
     summary = {"task": args.task, "fusion": args.fusion, "preset": args.preset,
                "feature_norm": args.feature_norm == "on", "lr": cfg.latent.lr,
+               "encoder_lr": cfg.latent.encoder_lr,
+               "feature_norm_momentum": cfg.fusion.feature_norm_momentum,
                "episodes": args.episodes, "episode_steps": args.episode_steps,
                "mean_image_mse": mean_image_mse,
                "moving_mean_image_mse": moving_mean_image_mse,
-               "moving_fraction": float(moving.mean()), "rows": rows}
+               "moving_fraction": float(moving.mean()),
+               "worst_loss_after_first_report": worst if worst > float("-inf") else None,
+               "rows": rows}
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -38,6 +38,10 @@ class FusionConfig:
     # moves, before the latent model; without it the posterior may ignore the near-constant
     # feature of these scenes (vtt/models/feature_norm.py). False: the reference's raw feature.
     feature_norm: bool = True
+    # How far each model step moves the norm's statistics toward its batch's (1: all the way).
+    # 0.5 (a lag of ~1 step instead of ~9) blew up in both `vtt bench representation` seeds
+    # measured (docs/RESULTS.md "Representation").
+    feature_norm_momentum: float = 0.1
 
 
 @dataclass
@@ -50,6 +54,10 @@ class LatentConfig:
     decoder_channels: int = 256  # width of the transposed-conv image decoder's first layer
     image_std: float = 0.316227766  # fixed decoder std, sqrt(0.1)
     lr: float = 1e-4
+    # The model step's lr for the fusion encoder; None: `lr`. With the feature norm on, the
+    # encoder's steps reach the latent model magnified by 1 / (the raw feature's std), so the
+    # cpu preset gives it less (docs/RESULTS.md "Representation").
+    encoder_lr: float | None = None
     batch_size: int = 32
 
 
@@ -117,6 +125,10 @@ def _cpu() -> AgentConfig:
     # within a few hundred (docs/RESULTS.md "Representation"). A CPU run affords thousands of
     # model steps, not the reference's 100k of pre-training.
     cfg.latent.lr = 1e-3
+    # The encoder stays at the reference's 1e-4: behind the feature norm its steps reach the
+    # latent model magnified by 1 / (raw feature std ~0.001), and at 1e-3 a seed's model blew
+    # up within 300 steps (loss to 1e14; docs/RESULTS.md "Representation").
+    cfg.latent.encoder_lr = 1e-4
     return cfg
 
 

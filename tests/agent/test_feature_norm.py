@@ -139,3 +139,16 @@ def test_a_config_saved_before_the_norm_existed_builds_an_encoder_without_it():
     del data["fusion"]["feature_norm"]
     assert from_dict(data).fusion.feature_norm is False
     assert from_dict(to_dict(tiny_config())).fusion.feature_norm is True
+
+
+def test_the_configured_momentum_reaches_the_norm_and_travels_with_the_config():
+    from vtt.config import from_dict, to_dict
+
+    agent = SlacAgent(tiny_config(fusion={"feature_norm_momentum": 0.25}))
+    assert agent.encoder.feature_norm.momentum == 0.25
+    data = to_dict(tiny_config(fusion={"feature_norm_momentum": 0.25}))
+    assert from_dict(data).fusion.feature_norm_momentum == 0.25
+    del data["fusion"]["feature_norm_momentum"]
+    assert from_dict(data).fusion.feature_norm_momentum == 0.1  # older runs: the default
+    with pytest.raises(ValueError, match="momentum"):
+        SlacAgent(tiny_config(fusion={"feature_norm_momentum": 0.0}))

@@ -17,10 +17,12 @@ all compute one and the same map. (Normalising with the batch's own statistics i
 step, as BatchNorm trains, was tried first: the encoder's raw output, free to drift under that
 invariance, moved by several of its standard deviations within the ten-step memory of the
 running statistics, and with them the reconstructions were worse than the mean image.)
-Known weakness (docs/RESULTS.md, "Representation"): the raw feature is tiny (std ~0.004), so
-early Adam steps move it by many of its standard deviations; the running statistics lag and
-the normalised feature can jump. One of two `vtt bench representation` seeds blew up that way
-(image loss -28k -> +104k between model steps 500 and 750, recovering after).
+Known weakness (docs/RESULTS.md, "Representation"): the raw feature is tiny (its spread
+across frames ~0.001), so an Adam step on the encoder moves it by many of its own standard
+deviations; the running statistics lag and the normalised feature jumps. At encoder lr 1e-3
+a seed's model blew up within 300 steps that way (normalised values past 1,000, loss to
+1e14). The cpu preset therefore trains the encoder at 1e-4 (`LatentConfig.encoder_lr`)
+while the latent model keeps 1e-3. Following the batches faster (`momentum` 0.5) was worse.
 
 The statistics are buffers, so they travel with the encoder's weights, checkpoints and
 broadcasts, and they stay float32 in a module cast to bfloat16 (a bf16 running mean of ~1 has
