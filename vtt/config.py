@@ -42,6 +42,9 @@ class FusionConfig:
     # 0.5 (a lag of ~1 step instead of ~9) blew up in both `vtt bench representation` seeds
     # measured (docs/RESULTS.md "Representation").
     feature_norm_momentum: float = 0.1
+    # The normalised feature is clamped to +-this (None: not clamped). A lagging statistic can
+    # send it past 1,000 and the model's KL to 1e11; +-10 bounds that (vtt/models/feature_norm.py).
+    feature_norm_clip: float | None = 10.0
 
 
 @dataclass
@@ -166,8 +169,12 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 def from_dict(data: dict[str, Any]) -> AgentConfig:
     """Inverse of `to_dict` for AgentConfig (unknown keys raise). A config saved before
-    `FusionConfig.feature_norm` existed describes an encoder without the norm."""
+    `FusionConfig.feature_norm` existed describes an encoder without the norm, and one saved
+    before `feature_norm_clip` existed a norm without the clamp."""
     fusion = data.get("fusion")
     if isinstance(fusion, dict) and "feature_norm" not in fusion:
         data = {**data, "fusion": {**fusion, "feature_norm": False}}
+    fusion = data.get("fusion")
+    if isinstance(fusion, dict) and "feature_norm_clip" not in fusion:
+        data = {**data, "fusion": {**fusion, "feature_norm_clip": None}}
     return _apply(AgentConfig(), data, "")

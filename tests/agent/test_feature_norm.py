@@ -152,3 +152,30 @@ def test_the_configured_momentum_reaches_the_norm_and_travels_with_the_config():
     assert from_dict(data).fusion.feature_norm_momentum == 0.1  # older runs: the default
     with pytest.raises(ValueError, match="momentum"):
         SlacAgent(tiny_config(fusion={"feature_norm_momentum": 0.0}))
+
+
+def test_the_clip_bounds_the_normalised_feature_and_passes_no_gradient_past_it():
+    norm = FeatureNorm(2, clip=3.0)
+    with norm.updating():
+        norm(torch.tensor([[0.0, 0.0], [2.0, 2.0]]))  # mean 1, var 2
+    x = torch.tensor([[1.0, 1000.0], [1.0, -1000.0]], requires_grad=True)
+    out = norm(x)
+    assert torch.equal(out[:, 1], torch.tensor([3.0, -3.0])) and torch.all(out[:, 0] == 0)
+    out.sum().backward()
+    assert torch.all(x.grad[:, 1] == 0) and torch.all(x.grad[:, 0] > 0)
+    unclipped = FeatureNorm(2)
+    unclipped.load_state_dict(norm.state_dict())
+    assert torch.allclose(unclipped(x), (x - 1.0) / (2.0 + 1e-6) ** 0.5)  # no clip: linear
+    with pytest.raises(ValueError, match="clip"):
+        FeatureNorm(2, clip=0.0)
+
+
+def test_the_configured_clip_reaches_the_norm_and_older_configs_have_none():
+    from vtt.config import from_dict, to_dict
+
+    assert SlacAgent(tiny_config()).encoder.feature_norm.clip == 10.0
+    data = to_dict(tiny_config())
+    del data["fusion"]["feature_norm_clip"]
+    cfg = from_dict(data)
+    assert cfg.fusion.feature_norm_clip is None
+    assert SlacAgent(cfg).encoder.feature_norm.clip is None

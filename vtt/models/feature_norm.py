@@ -22,7 +22,10 @@ across frames ~0.001), so an Adam step on the encoder moves it by many of its ow
 deviations; the running statistics lag and the normalised feature jumps. At encoder lr 1e-3
 a seed's model blew up within 300 steps that way (normalised values past 1,000, loss to
 1e14). The cpu preset therefore trains the encoder at 1e-4 (`LatentConfig.encoder_lr`)
-while the latent model keeps 1e-3. Following the batches faster (`momentum` 0.5) was worse.
+while the latent model keeps 1e-3, and clips the normalised feature to +-10 (`clip`; an
+observation normaliser's usual guard, Stable-Baselines3's VecNormalize clips at 10 too):
+with the lower lr alone a learning run's model still blew up once, after 2,548 updates.
+Following the batches faster (`momentum` 0.5) was worse.
 
 The statistics are buffers, so they travel with the encoder's weights, checkpoints and
 broadcasts, and they stay float32 in a module cast to bfloat16 (a bf16 running mean of ~1 has
@@ -39,16 +42,20 @@ from torch import Tensor, nn
 
 
 class FeatureNorm(nn.Module):
-    """(x - running_mean) / sqrt(running_var + eps) per dimension; the running statistics
-    follow the batch's inside `updating()`."""
+    """(x - running_mean) / sqrt(running_var + eps) per dimension, clamped to +-`clip` when
+    given; the running statistics follow the batch's inside `updating()`."""
 
-    def __init__(self, dim: int, momentum: float = 0.1, eps: float = 1e-6) -> None:
+    def __init__(self, dim: int, momentum: float = 0.1, eps: float = 1e-6,
+                 clip: float | None = None) -> None:
         super().__init__()
         if dim < 1:
             raise ValueError(f"FeatureNorm dim must be >= 1, got {dim}")
         if not 0.0 < momentum <= 1.0:
             raise ValueError(f"FeatureNorm momentum must be in (0, 1], got {momentum}")
+        if clip is not None and not clip > 0:
+            raise ValueError(f"FeatureNorm clip must be None or > 0, got {clip}")
         self.dim, self.momentum, self.eps = dim, float(momentum), float(eps)
+        self.clip = None if clip is None else float(clip)
         self.register_buffer("running_mean", torch.zeros(dim))
         self.register_buffer("running_var", torch.ones(dim))
         self.register_buffer("updates", torch.zeros(1, dtype=torch.long))  # model steps tracked
@@ -89,7 +96,8 @@ class FeatureNorm(nn.Module):
                     self.running_mean.lerp_(mean, self.momentum)
                     self.running_var.lerp_(var, self.momentum)
                 self.updates += 1
-        return (x - self.running_mean) * torch.rsqrt(self.running_var + self.eps)
+        out = (x - self.running_mean) * torch.rsqrt(self.running_var + self.eps)
+        return out if self.clip is None else out.clamp(-self.clip, self.clip)
 
     def extra_repr(self) -> str:
-        return f"{self.dim}, momentum={self.momentum}, eps={self.eps}"
+        return f"{self.dim}, momentum={self.momentum}, eps={self.eps}, clip={self.clip}"

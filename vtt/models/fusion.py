@@ -96,7 +96,8 @@ class FusionEncoder(nn.Module):
         # Memory format of the image handed to the first convolution (the agent, whose
         # convolutions run channels-last, sets torch.channels_last).
         self.image_memory_format = torch.preserve_format
-        self.feature_norm = (FeatureNorm(cfg.feature_dim, momentum=cfg.feature_norm_momentum)
+        self.feature_norm = (FeatureNorm(cfg.feature_dim, momentum=cfg.feature_norm_momentum,
+                                         clip=cfg.feature_norm_clip)
                              if cfg.feature_norm else None)
 
     # -- inputs -------------------------------------------------------------------------
