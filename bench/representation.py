@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="standardise the fusion feature (FusionConfig.feature_norm)")
     parser.add_argument("--feature-norm-momentum", type=float, default=None,
                         help="FusionConfig.feature_norm_momentum (default: the preset's)")
+    parser.add_argument("--feature-norm-clip", type=float, default=None,
+                        help="FusionConfig.feature_norm_clip, 0: no clamp (default: the preset's)")
     parser.add_argument("--lr", type=float, default=None, help="model lr (default: the preset's)")
     parser.add_argument("--encoder-lr", type=float, default=None,
                         help="the model step's encoder lr (default: the preset's)")
@@ -146,6 +148,8 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"fusion": {"feature_norm": args.feature_norm == "on"}}
     if args.feature_norm_momentum is not None:
         overrides["fusion"]["feature_norm_momentum"] = args.feature_norm_momentum
+    if args.feature_norm_clip is not None:
+        overrides["fusion"]["feature_norm_clip"] = args.feature_norm_clip or None
     if args.lr is not None:
         overrides.setdefault("latent", {})["lr"] = args.lr
     if args.encoder_lr is not None:
@@ -196,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
                "feature_norm": args.feature_norm == "on", "lr": cfg.latent.lr,
                "encoder_lr": cfg.latent.encoder_lr,
                "feature_norm_momentum": cfg.fusion.feature_norm_momentum,
+               "feature_norm_clip": cfg.fusion.feature_norm_clip,
                "episodes": args.episodes, "episode_steps": args.episode_steps,
                "mean_image_mse": mean_image_mse,
                "moving_mean_image_mse": moving_mean_image_mse,
