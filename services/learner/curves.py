@@ -33,9 +33,12 @@ class CurveLog:
             writer.writerow(row)
 
     def rows(self) -> list[dict]:
-        if not self.csv_path.exists():
-            return []
-        with self.csv_path.open(newline="") as f:
+        return self.read(self.csv_path) if self.csv_path.exists() else []
+
+    @staticmethod
+    def read(csv_path: str | Path) -> list[dict]:
+        """The rows of an eval CSV, as floats."""
+        with Path(csv_path).open(newline="") as f:
             return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
     def plot(self, title: str = "", baseline: dict | None = None) -> Path:
