@@ -125,6 +125,7 @@ class ReplayServer:
                 1.0, spi, (spi * self.limits.max_chunk_steps + self.limits.max_batch_size) / 2 + 1
             )
         self.limiter = RateLimiter(config.min_size, spi or None, eb)
+        self._insert_held = False
         self.seen = SeenChunks()
         self.segment_log: SegmentLog | None = None
         if config.data_dir:
@@ -318,7 +319,7 @@ class ReplayServer:
             "limiter_samples": int(lim["samples"]),
             "limiter_min_size": self.limiter.min_size,
             "limiter_samples_per_insert": self.limiter.samples_per_insert,
-            "inserts_blocked": not lim["can_insert"],
+            "inserts_blocked": self._insert_held,
             "batches_served": int(self.stage_seconds["batches"]),
             "batches_shm": self._payload.counts["shm"],
             "sample_gather_s": round(self.stage_seconds["gather"], 6),
@@ -506,8 +507,14 @@ class ReplayServer:
             return
         self._commit(pending, self.segment_log is not None)  # do not hold acks while blocked
         t0 = time.perf_counter()
-        while not self._stop.is_set() and not self.limiter.try_insert(k, self.cfg.insert_wait_s):
-            pass
+        self._insert_held = True  # status: an insert waits on the limiter right now
+        try:
+            while not self._stop.is_set() and not self.limiter.try_insert(
+                k, self.cfg.insert_wait_s
+            ):
+                pass
+        finally:
+            self._insert_held = False
         if self._stop.is_set():
             self.limiter.insert(k)
         self.m_limiter_wait.labels(op="insert").observe(time.perf_counter() - t0)
