@@ -156,10 +156,10 @@ class SlacAgent:
 
         enc_params = list(self.encoder.parameters())
         # Two groups, encoder first: `latent.encoder_lr` applies to the first.
+        enc_lr, latent_lr = self._model_lrs()
         self.optim_model = torch.optim.Adam(
-            [{"params": enc_params, "lr": self._model_lrs()[0]},
-             {"params": list(self.latent.parameters()), "lr": self._model_lrs()[1]}],
-            fused=True)
+            [{"params": enc_params, "lr": enc_lr},
+             {"params": list(self.latent.parameters()), "lr": latent_lr}], fused=True)
         critic_params = list(self.critic.parameters())
         if cfg.sac.critic_grad_to_encoder:
             critic_params += enc_params
