@@ -194,7 +194,14 @@ def test_learner_reports_a_replay_min_size_below_its_min_steps(tmp_path, caplog)
             time.sleep(0.2)
         assert learner.collect_blocked, f"not reported; replay {replay.status_fields()}"
         assert learner.env_steps < 400 and learner.phase == "collect"
+        # while the learner's prefetchers still draw their first batches the hold comes and
+        # goes; once their queues are full it stays, and the collection never finishes
+        deadline = time.monotonic() + 30
+        while not replay.status_fields()["inserts_blocked"] and time.monotonic() < deadline:
+            time.sleep(0.1)
         assert replay.status_fields()["inserts_blocked"] is True
+        time.sleep(1.0)
+        assert learner.env_steps < 400 and learner.collect_blocked
         text = " ".join(r.getMessage() for r in caplog.records)
         assert "cannot finish" in text and "min_size 40" in text and "400 steps" in text
         assert learner.m.collect_blocked._value.get() == 1
