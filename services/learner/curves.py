@@ -44,30 +44,39 @@ class CurveLog:
     def plot(self, title: str = "", baseline: dict | None = None) -> Path:
         """Redraw the PNG; `baseline` ({"success_rate", "mean_return"} of a random policy on
         the same evaluation episodes) is drawn as a dashed line on both panels."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        rows = self.rows()
-        steps = [r["env_steps"] for r in rows]
-        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.5))
-        ax1.plot(steps, [r["success_rate"] for r in rows], marker="o")
-        ax1.set_xlabel("env steps")
-        ax1.set_ylabel("eval success rate")
-        ax1.set_ylim(-0.05, 1.05)
-        ax2.plot(steps, [r["mean_return"] for r in rows], marker="o", color="tab:orange")
-        ax2.set_xlabel("env steps")
-        ax2.set_ylabel("eval mean return")
-        if baseline is not None:
-            for ax, key in ((ax1, "success_rate"), (ax2, "mean_return")):
-                ax.axhline(baseline[key], color="grey", linestyle="--", label="random policy")
-                ax.legend(loc="best", fontsize=8)
-        if title:
-            fig.suptitle(title)
-        fig.tight_layout()
-        tmp = self.png_path.with_name(f".{self.png_path.name}.tmp.png")
-        fig.savefig(tmp, dpi=80)
-        plt.close(fig)
-        tmp.replace(self.png_path)
+        plot_runs([{"rows": self.rows(), "baseline": baseline}], [None], self.png_path, title)
         return self.png_path
+
+
+def plot_runs(runs: list[dict], labels: list, path: str | Path, title: str = "") -> None:
+    """Success rate and mean return against env steps, one line per run ({"rows": eval rows,
+    "baseline": dict or None}), each run's random baseline dashed in its colour; the PNG is
+    written atomically (a reader never sees half a file)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.5))
+    for i, (run, label) in enumerate(zip(runs, labels, strict=True)):
+        colour = f"C{i % 10}"
+        steps = [r["env_steps"] for r in run["rows"]]
+        for ax, key in ((ax1, "success_rate"), (ax2, "mean_return")):
+            ax.plot(steps, [r[key] for r in run["rows"]], marker="o", color=colour, label=label)
+            if run["baseline"] is not None:
+                ax.axhline(run["baseline"][key], color=colour, linestyle="--", lw=1,
+                           label="random policy" if label is None else None)
+    ax1.set(xlabel="env steps", ylabel="eval success rate", ylim=(-0.05, 1.05))
+    ax2.set(xlabel="env steps", ylabel="eval mean return")
+    if ax1.get_legend_handles_labels()[0]:
+        named = any(label is not None for label in labels)
+        ax1.legend(loc="best", fontsize=8, title_fontsize=8,
+                   title="dashed: random policy" if named else None)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    tmp.replace(path)

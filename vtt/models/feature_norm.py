@@ -22,8 +22,9 @@ across frames ~0.001), so an Adam step on the encoder moves it by many of its ow
 deviations; the running statistics lag and the normalised feature jumps. At encoder lr 1e-3
 a seed's model blew up within 300 steps that way (normalised values past 1,000, loss to
 1e14). The cpu preset therefore trains the encoder at 1e-4 (`LatentConfig.encoder_lr`)
-while the latent model keeps 1e-3, and clips the normalised feature to +-10 (`clip`; an
-observation normaliser's usual guard, Stable-Baselines3's VecNormalize clips at 10 too):
+while the latent model keeps 1e-3, and every preset clips the normalised feature to +-10
+(`clip`, `FusionConfig.feature_norm_clip`; an observation normaliser's usual guard,
+Stable-Baselines3's VecNormalize clips at 10 too):
 with the lower lr alone a learning run's model still blew up once, after 2,548 updates.
 Following the batches faster (`momentum` 0.5) was worse.
 
