@@ -37,6 +37,7 @@ DTYPES = (
 )
 FLOAT_DTYPES = ("float16", "float32", "float64")
 _MAX_DIM = 1 << 31
+_MAX_ARRAY_BYTES = 1 << 40  # no wire array is near this (payloads are at most 1 GiB)
 
 
 def wire_dtype(name: str) -> np.dtype:
@@ -81,15 +82,29 @@ def array_from_wire(obj: Any, name: str) -> np.ndarray:
             "bad_field_type", f"{name}: data must be bin, got {type(data).__name__}"
         )
     dt = wire_dtype(dtype)
+    check_size(shape, dt, name)
     expected = math.prod(shape) * dt.itemsize
     if memoryview(data).nbytes != expected:
         raise ProtocolError(
             "bad_shape",
-            f"{name}: {len(data)} bytes for shape {shape} {dtype} (expected {expected})",
+            f"{name}: {memoryview(data).nbytes} bytes for shape {shape} {dtype} "
+            f"(expected {expected})",
         )
-    a = np.frombuffer(data, dtype=dt).reshape(shape)
+    try:
+        a = np.frombuffer(data, dtype=dt).reshape(shape)
+    except (ValueError, TypeError) as exc:  # any numpy refusal is the sender's shape
+        raise ProtocolError("bad_shape", f"{name}: shape {shape} {dtype}: {exc}") from None
+    if dtype == "bool" and a.size and (a.view(np.uint8) > 1).any():
+        raise ProtocolError("bad_value", f"{name}: bool array bytes must be 0 or 1")
     a.flags.writeable = False  # also when the payload was a writable buffer
     return a
+
+
+def check_size(shape: tuple[int, ...], dt: np.dtype, name: str) -> None:
+    """Refuse a shape numpy cannot build: it rejects shapes whose non-zero dims multiply past
+    its index range even when a zero dim makes the array empty ([0, 2**31-1, 2**31-1, ...])."""
+    if math.prod(max(d, 1) for d in shape) * dt.itemsize > _MAX_ARRAY_BYTES:
+        raise ProtocolError("bad_shape", f"{name}: shape {list(shape)} {dt.name} is too large")
 
 
 def shape_from_wire(shape: Any, name: str) -> tuple[int, ...]:

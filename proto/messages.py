@@ -28,6 +28,7 @@ from proto.codec import (
     PackedLayout,
     Reader,
     array_to_wire,
+    check_size,
     pack,
     shape_from_wire,
     unpack_views,
@@ -407,6 +408,7 @@ class Weights(Message):
             if not isinstance(data, bytes | memoryview):
                 raise ProtocolError("bad_field_type", f"tensor {name}: data must be bin")
             dt = wire_dtype(dtype)
+            check_size(shp, dt, f"tensor {name}")
             if len(data) != math.prod(shp) * dt.itemsize:  # memoryviews here are of bytes
                 raise ProtocolError(
                     "bad_shape", f"tensor {name}: {len(data)} bytes for {shp} {dtype}"

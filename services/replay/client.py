@@ -177,6 +177,12 @@ class Prefetcher:
                 self.errors[reason] = self.errors.get(reason, 0) + 1
                 self._stop.wait(self.retry_s)
                 continue
+            except Exception as e:  # anything else (a closing session, ...): this thread lives
+                log.warning("prefetch %s: %s: %s", self.kind, type(e).__name__, e)
+                reason = type(e).__name__
+                self.errors[reason] = self.errors.get(reason, 0) + 1
+                self._stop.wait(self.retry_s)
+                continue
             while not self._stop.is_set():
                 try:
                     self._out.put(batch, timeout=0.1)

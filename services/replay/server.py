@@ -352,10 +352,17 @@ class ReplayServer:
                 log.exception("replay ingest failed on a group of %d chunks", len(group))
 
     def _ingest_group(self, group: list[tuple[str, bytes, float]]) -> None:
+        """Each chunk on its own: whatever one chunk raises, the others are stored and acked."""
         pending: list[tuple[Ack, float]] = []
         logged = False
         for key, payload, t0 in group:
-            ack, wrote = self._ingest_one(key, payload, pending)
+            try:
+                ack, wrote = self._ingest_one(key, payload, pending)
+            except Exception:  # a defect of ours, not of the chunk's encoding: count it, go on
+                log.exception("replay ingest failed on one chunk from %s", key)
+                self._reject("store_error")
+                ids = self._salvage_ids(key, payload)
+                ack, wrote = (self._nack(*ids, "store_error") if ids else None), True
             logged |= wrote
             if ack is not None:
                 pending.append((ack, t0))

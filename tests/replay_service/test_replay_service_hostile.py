@@ -1,0 +1,89 @@
+"""Replay service against hostile input over real Zenoh: a chunk whose arrays break numpy
+does not cost its neighbours anything, and a learner's prefetcher outlives a rogue reply."""
+
+from __future__ import annotations
+
+import time
+
+import msgpack
+import numpy as np
+import zenoh
+from replay_probe import RUN
+
+from proto import Batch, keys
+from services.replay.client import Prefetcher, ReplayClient
+from services.replay.synthetic import ChunkMaker
+
+HUGE_EMPTY = [0, 2**31 - 1, 2**31 - 1, 2**31 - 1]
+
+
+def counter(server, name, **labels) -> float:
+    v = server.metrics.registry.get_sample_value(f"vtt_replay_{name}", labels or None)
+    return 0.0 if v is None else v
+
+
+def hostile(chunk, field="action") -> bytes:
+    """`chunk` with `field` an empty array of huge dims (passes a naive length check)."""
+    obj = msgpack.unpackb(chunk.encode(), raw=False)
+    obj[field] = {"dtype": obj[field]["dtype"], "shape": HUGE_EMPTY, "data": b""}
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def test_a_chunk_that_breaks_numpy_costs_no_other_chunk(make_replay, probe):
+    srv = make_replay()
+    mk = ChunkMaker(RUN, "a1", chunk_steps=4, episode_steps=40)
+    good = mk.episode_chunks()
+    probe.send_until_acked(good[0])
+    spare = ChunkMaker(RUN, "a1", chunk_steps=4, episode_steps=4)
+    spare.seq = 10_000
+    bad = [hostile(spare.chunk(900 + i, 0, 4), f) for i, f in
+           enumerate(("action", "rgb", "reward", "contact"))]
+    # a burst, so that hostile and valid chunks share ingest groups
+    for i, c in enumerate(good[1:]):
+        probe.send(c)
+        if i % 2 == 0:
+            probe.send(bad[(i // 2) % len(bad)])
+    for c in good[1:]:
+        ack = probe.wait_ack(c.chunk_seq, timeout=10.0)
+        assert ack is not None and ack.status == "stored", (c.chunk_seq, ack)
+    assert srv.store.num_steps == 40
+    assert counter(srv, "rejected_total", reason="bad_shape") == 5
+    # nothing was left half-done: each valid chunk got exactly one ack
+    assert all(len(probe.acks_for(c.chunk_seq)) == 1 for c in good[1:])
+
+
+def test_prefetcher_survives_a_rogue_sample_reply(sessions):
+    """A rogue queryable answers the first requests with a Batch whose arrays break numpy,
+    then with valid batches: the prefetch thread must count the rogue replies and go on."""
+    server_s, client_s = sessions
+    b = ChunkMaker(RUN, "x").chunk(0, 0, 9)
+    arrays = {
+        "rgb": np.stack([b.rgb] * 2), "wrench": np.zeros((2, 9, 6), np.float32),
+        "contact": np.zeros((2, 9), np.float32), "action": np.zeros((2, 8, 3), np.float32),
+        "reward": np.zeros((2, 8), np.float32), "done": np.zeros((2, 8), np.float32),
+    }
+    answered = []
+
+    def on_query(query: zenoh.Query) -> None:
+        from proto import SampleRequest
+
+        req = SampleRequest.decode(query.payload.to_bytes(), run=RUN)
+        good = Batch.from_arrays(RUN, req.kind, arrays, req.request_id).encode()
+        if len(answered) < 3:
+            obj = msgpack.unpackb(good, raw=False)
+            obj["done"] = {"dtype": "float32", "shape": [0, 2**31 - 1, 2**31 - 1], "data": b""}
+            good = msgpack.packb(obj, use_bin_type=True)
+        answered.append(1)
+        query.reply(keys.sample(RUN), good)
+
+    q = server_s.declare_queryable(keys.sample(RUN), on_query)
+    time.sleep(0.3)
+    pf = Prefetcher(ReplayClient(client_s, RUN, slack_s=2.0), "sac", 2, depth=1, timeout=1.0,
+                    retry_s=0.05)
+    try:
+        batch = pf.get(timeout=15.0)
+        assert batch["rgb"].shape == (2, 9, 3, 84, 84)
+        assert pf.errors.get("bad_shape", 0) == 3
+    finally:
+        pf.close()
+        q.undeclare()
