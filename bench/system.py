@@ -77,7 +77,7 @@ class Cluster:
 
     def start_replay(self, *extra: str, data_dir: str | None = None, fsync: bool = False):
         argv = self.vtt("replay", "--run", self.run, "--mode", "client", "--connect",
-                        self.endpoint, *([] if fsync else ["--no-fsync"]), *extra)
+                        self.endpoint, "--task", self.task, *([] if fsync else ["--no-fsync"]), *extra)
         if data_dir:
             argv += ["--data-dir", data_dir]
         return self.spawn("replay", argv)

@@ -241,6 +241,8 @@ def run(args: argparse.Namespace) -> int:
         f"tcp/127.0.0.1:{port}",
         "--capacity-steps",
         str(cap),
+        "--action-dim",
+        "3",
         "--sample-threads",
         "2",
     ]

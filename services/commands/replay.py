@@ -36,10 +36,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="steps kept in memory (FIFO eviction of whole episodes)",
     )
     p.add_argument(
+        "--task",
+        default=None,
+        help="the task whose chunks this replay stores (sets the action size; chunks of "
+        "another task are refused); this or --action-dim is required",
+    )
+    p.add_argument(
         "--action-dim",
         type=int,
         default=None,
-        help="action size; default: taken from the first chunk",
+        help="action size of the chunks stored (any task); this or --task is required",
     )
     p.add_argument("--seq-len", type=int, default=8, help="S: windows hold S+1 frames")
     p.add_argument(
@@ -99,10 +105,14 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    if args.task is None and args.action_dim is None:
+        print("vtt replay: give --task or --action-dim (what the replay stores)", file=sys.stderr)
+        return 2
     cfg = ReplayConfig(
         run=args.run,
         replay_id=args.id,
         capacity_steps=args.capacity_steps,
+        task=args.task,
         action_dim=args.action_dim,
         seq_len=args.seq_len,
         data_dir=args.data_dir,

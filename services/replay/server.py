@@ -64,7 +64,11 @@ class ReplayConfig:
     run: str = "default"
     replay_id: str = "replay"
     capacity_steps: int = 100_000  # memory bound: FIFO eviction of whole oldest episodes
-    action_dim: int | None = None  # None: taken from the first chunk
+    # What the store holds comes from here, never from the first chunk to arrive: the task
+    # (its action size from vtt.envs.ACTION_DIMS; chunks of another task are refused) or an
+    # explicit action_dim (any task; both: they must agree). One of the two is required.
+    task: str | None = None
+    action_dim: int | None = None
     seq_len: int = 8  # S: windows of S+1 frames
     data_dir: str | None = None  # persistence (segment log) when set
     segment_bytes: int = 64 * MiB
@@ -100,6 +104,32 @@ class ReplayConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ReplayConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.task is not None:
+            from vtt.envs import ACTION_DIMS  # a dict: importing vtt.envs loads no env
+
+            keys.check_id(self.task, "task")
+            if self.task not in ACTION_DIMS:
+                raise ValueError(
+                    f"ReplayConfig.task {self.task!r} is not a known task ({sorted(ACTION_DIMS)});"
+                    " give action_dim instead"
+                )
+            if self.action_dim is not None and int(self.action_dim) != ACTION_DIMS[self.task]:
+                raise ValueError(
+                    f"ReplayConfig.action_dim {self.action_dim} differs from task "
+                    f"{self.task!r}'s {ACTION_DIMS[self.task]}"
+                )
+            self.action_dim = ACTION_DIMS[self.task]
+        if self.action_dim is None:
+            raise ValueError(
+                "ReplayConfig needs the task or the action_dim of what it stores "
+                "(it never takes them from the first chunk to arrive)"
+            )
+        if not 1 <= int(self.action_dim) <= self.limits.max_action_dim:
+            raise ValueError(
+                f"ReplayConfig.action_dim must be in 1..{self.limits.max_action_dim}, "
+                f"got {self.action_dim}"
+            )
+        self.action_dim = int(self.action_dim)
         if int(self.shm_pool_bytes) < 0:
             raise ValueError(
                 f"ReplayConfig.shm_pool_bytes must be >= 0 (0: off), got {self.shm_pool_bytes}"
@@ -116,8 +146,11 @@ class ReplayServer:
         self.limits = config.limits
         self.metrics = metrics or ServiceMetrics("replay")
         self._make_metrics()
-        self.store: SequenceStore | None = None
-        self.sampler: WindowSampler | None = None
+        self.store = SequenceStore(
+            config.capacity_steps, config.action_dim, config.seq_len,
+            tuple(self.limits.image_shape),
+        )
+        self.sampler = WindowSampler(self.store, config.seq_len, config.seed)
         spi = config.samples_per_insert or 0.0
         eb = config.error_buffer
         if spi > 0 and eb is None:
@@ -303,6 +336,8 @@ class ReplayServer:
         st = self.store
         lim = self.limiter.state()
         return {
+            "task": self.cfg.task or "",
+            "action_dim": st.action_dim,
             "steps": st.num_steps if st else 0,
             "episodes": st.num_episodes if st else 0,
             "windows": st.num_windows if st else 0,
@@ -441,8 +476,14 @@ class ReplayServer:
         actor, seq, k = chunk.actor_id, chunk.chunk_seq, chunk.num_steps
         if (actor, seq) in self.seen:
             return self._duplicate(chunk), False
-        store = self._ensure_store(int(chunk.action.shape[1]))
-        if store is None:
+        store = self.store
+        if chunk.action.shape[1] != store.action_dim or (
+            self.cfg.task is not None and chunk.task != self.cfg.task
+        ):
+            log.warning(
+                "chunk %s/%d of task %s, action dim %d refused: this replay stores %s",
+                actor, seq, chunk.task, chunk.action.shape[1], self._spec(),
+            )
             self._reject("store_error")
             return self._nack(actor, seq, "store_error"), False
         ep = (actor, chunk.episode_id)
@@ -526,14 +567,9 @@ class ReplayServer:
             self.limiter.insert(k)
         self.m_limiter_wait.labels(op="insert").observe(time.perf_counter() - t0)
 
-    def _ensure_store(self, action_dim: int) -> SequenceStore | None:
-        if self.store is None:
-            a = self.cfg.action_dim or action_dim
-            self.store = SequenceStore(
-                self.cfg.capacity_steps, a, self.cfg.seq_len, tuple(self.limits.image_shape)
-            )
-            self.sampler = WindowSampler(self.store, self.cfg.seq_len, self.cfg.seed)
-        return self.store if self.store.action_dim == action_dim else None
+    def _spec(self) -> str:
+        task = f"task {self.cfg.task}" if self.cfg.task else "any task"
+        return f"{task}, action dim {self.store.action_dim}"
 
     def _reload(self) -> None:
         t0 = time.perf_counter()

@@ -24,7 +24,8 @@ def make_replay(sessions):
     servers = []
 
     def make(**overrides) -> ReplayServer:
-        cfg = ReplayConfig(**{"run": RUN, "capacity_steps": 2000, "sample_threads": 1, **overrides})
+        cfg = ReplayConfig(**{"run": RUN, "capacity_steps": 2000, "action_dim": 3, "sample_threads": 1,
+                              **overrides})
         srv = ReplayServer(sessions[0], cfg).start()
         servers.append(srv)
         return srv

@@ -87,3 +87,47 @@ def test_prefetcher_survives_a_rogue_sample_reply(sessions):
     finally:
         pf.close()
         q.undeclare()
+
+
+# ---------------------------------------------------------------- the store's spec is configured
+def test_replay_spec_comes_from_its_configuration():
+    import pytest
+
+    from services.replay.server import ReplayConfig
+
+    assert ReplayConfig(task="door").action_dim == 5
+    assert ReplayConfig(action_dim=7).action_dim == 7
+    with pytest.raises(ValueError, match="task or the action_dim"):
+        ReplayConfig()
+    with pytest.raises(ValueError, match="differs"):
+        ReplayConfig(task="reach", action_dim=4)
+    with pytest.raises(ValueError, match="not a known task"):
+        ReplayConfig(task="juggling")
+
+
+def test_vtt_replay_needs_task_or_action_dim(capsys):
+    from services.cli import main
+
+    assert main(["replay", "--run", "x", "--duration", "0"]) == 2
+    assert "--task or --action-dim" in capsys.readouterr().err
+
+
+def test_first_chunk_does_not_set_the_action_dim(make_replay, probe):
+    """A publisher whose first chunk has action dim 16 is refused; the task's dim-3 chunks that
+    follow are stored (the first message to arrive used to set the store's dim)."""
+    srv = make_replay(task="reach", action_dim=None)
+    rogue = ChunkMaker(RUN, "a1", action_dim=16, chunk_steps=4, episode_steps=4)
+    rogue.seq = 5000
+    first = rogue.episode_chunks()[0]
+    ack = probe.send_until_acked(first)
+    assert ack.status == "rejected" and ack.reason == "store_error"
+    other_task = ChunkMaker(RUN, "a1", action_dim=3, chunk_steps=4, episode_steps=4, task="door")
+    other_task.seq = 6000
+    ack = probe.send_until_acked(other_task.episode_chunks()[0])
+    assert ack.status == "rejected" and ack.reason == "store_error"
+    for c in ChunkMaker(RUN, "a1", chunk_steps=4, episode_steps=12).episode_chunks():
+        assert probe.send_until_acked(c).status == "stored"
+    assert srv.store.num_steps == 12 and srv.store.action_dim == 3
+    assert counter(srv, "rejected_total", reason="store_error") == 2
+    st = srv.status_fields()
+    assert st["task"] == "reach" and st["action_dim"] == 3

@@ -33,6 +33,8 @@ def start_replay(connect_port: int, data_dir: Path, log_path: Path) -> subproces
         f"tcp/127.0.0.1:{connect_port}",
         "--capacity-steps",
         "4000",
+        "--task",
+        "reach",
         "--data-dir",
         str(data_dir),
         "--segment-mb",

@@ -109,7 +109,7 @@ def test_actor_chunks_are_stored_by_a_real_replay_and_backpressure_holds():
     stepping pauses instead of dropping."""
     session = open_session()
     agent_cfg = agent_config("cpu", "vtt", "reach", overrides=TINY)
-    replay = ReplayServer(session, ReplayConfig(run="t1", capacity_steps=5000)).start()
+    replay = ReplayServer(session, ReplayConfig(run="t1", capacity_steps=5000, task="reach")).start()
     overrides = {"max_episode_steps": 20}
     actor = Actor(session, ActorConfig(run="t1", actor_id="a1", task="reach", num_envs=2,
                                        chunk_steps=8, env_overrides=overrides), agent_cfg)

@@ -159,7 +159,8 @@ def test_robot_actor_against_the_fake_robot_feeds_a_replay(tmp_path, port):
                              f"tcp/127.0.0.1:{fake_port}", "--config", str(fake_cfg)],
                             stdout=subprocess.PIPE, text=True)
     session = open_session(ZenohConfig.loopback_listener(port))
-    replay = ReplayServer(session, ReplayConfig(run="robot", capacity_steps=1000)).start()
+    replay = ReplayServer(session, ReplayConfig(run="robot", capacity_steps=1000,
+                                                task="pushing")).start()
     try:
         deadline = time.monotonic() + 60
         while not fake.stdout.readline().startswith("fake-robot ready"):
