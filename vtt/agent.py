@@ -112,6 +112,21 @@ def random_batch(
     }
 
 
+def real_steps(batch: Mapping[str, Tensor]) -> Tensor:
+    """(B, S) float: 1 where step t of a window happened, 0 where it is padding.
+
+    The store pads a window that starts before its episode's reset frame with that frame
+    repeated and zero action, reward and done (docs/REPLAY.md), as the actor's `Policy` pads
+    its history; a step is padding exactly when it looks like that: the same frame before and
+    after, an all-zero action and a zero reward. (A real step that matched would be a no-op
+    copy of its frame, and masking it loses nothing.)
+    """
+    rgb = batch["rgb"]
+    same_frame = (rgb[:, 1:] == rgb[:, :-1]).flatten(2).all(-1)
+    still = (batch["action"] == 0).all(-1) & (batch["reward"] == 0)
+    return (~(same_frame & still)).float()
+
+
 class SlacAgent:
     """The learner side of VTT-SLAC; see the module docstring."""
 
@@ -279,7 +294,7 @@ class SlacAgent:
             images,
             b["action"],
             b["reward"],
-            b["done"],
+            step_mask=real_steps(b),
             generator=self.generator,
             decoder_autocast=self._decoder_autocast(),
         )

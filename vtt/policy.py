@@ -3,7 +3,9 @@
 The SLAC actor sees the features of the last S frames and the S-1 actions between them. The
 policy keeps that history per env as cached per-frame features, so each step encodes only the
 newest frame of every env, in one batch; a new episode's history is padded as SLAC does (the
-first feature repeated S times, zero actions).
+first feature repeated S times, zero actions). It also keeps the raw frames of the history:
+`load_weights` re-encodes them, all envs in one batch, so the history never mixes the
+features of two encoders.
 
     policy = Policy(cfg, num_envs=E)
     policy.load_weights(agent.actor_weights())       # or the Weights message's tensors
@@ -63,6 +65,10 @@ class Policy:
         self.actor.requires_grad_(False)
         self.generator = torch.Generator().manual_seed(seed)
         self.features = torch.zeros(num_envs, s, f)  # f_{t-S+1} .. f_t
+        # The raw frames behind `features`, re-encoded when new weights arrive.
+        self.rgb_history = torch.zeros(num_envs, s, 3, 84, 84, dtype=torch.uint8)
+        self.wrench_history = torch.zeros(num_envs, s, 6)
+        self.started = torch.zeros(num_envs, dtype=torch.bool)  # a history to re-encode
         self.actions = torch.zeros(num_envs, s - 1, a)  # a_{t-S+1} .. a_{t-1}
         self.last_action = torch.zeros(num_envs, a)  # a_t, enters `actions` at the next act
         self.fresh = torch.ones(num_envs, dtype=torch.bool)  # history starts at the next frame
@@ -84,6 +90,19 @@ class Policy:
                 net.load_state_dict(parts[prefix], strict=True)
             except RuntimeError as exc:
                 raise ValueError(f"{prefix} weights do not fit this policy: {exc}") from exc
+        self._reencode_history()
+
+    @torch.no_grad()
+    def _reencode_history(self) -> None:
+        """Features of every env's history from its raw frames under the current encoder,
+        in one batch: cached features of the old encoder would mix two encoders' features in
+        the actor's input for S steps after every weight swap."""
+        envs = self.started.nonzero()[:, 0]
+        if len(envs) == 0:
+            return
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            feature = self.encoder(self.rgb_history[envs], self.wrench_history[envs]).feature
+        self.features[envs] = feature
 
     # -- episodes --------------------------------------------------------------------------
 
@@ -121,12 +140,13 @@ class Policy:
         rgb, wrench = self._stack(obs_batch)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             feature = self.encoder(rgb, wrench).feature  # (E, F) fp32: only the newest frames
-        fresh = self.fresh.view(-1, 1, 1)
-        shifted = torch.cat([self.features[:, 1:], feature[:, None]], dim=1)
-        padded = feature[:, None].expand_as(self.features)
-        self.features = torch.where(fresh, padded, shifted)
+        self.features = _push(self.features, feature, self.fresh)
+        self.rgb_history = _push(self.rgb_history, rgb, self.fresh)
+        self.wrench_history = _push(self.wrench_history, wrench, self.fresh)
+        self.started[:] = True
         if self.actions.shape[1] > 0:
             shifted_a = torch.cat([self.actions[:, 1:], self.last_action[:, None]], dim=1)
+            fresh = self.fresh.view(-1, 1, 1)
             self.actions = torch.where(fresh, torch.zeros_like(shifted_a), shifted_a)
         self.fresh[:] = False
         x = self.actor_input()
@@ -161,3 +181,11 @@ class Policy:
         if wrench.shape != (e, 6):
             raise ValueError(f"obs wrench must be ({e}, 6), got {wrench.shape}")
         return torch.from_numpy(np.ascontiguousarray(rgb)), torch.from_numpy(wrench)
+
+
+def _push(history: Tensor, newest: Tensor, fresh: Tensor) -> Tensor:
+    """history (E, S, ...) shifted by one with `newest` (E, ...) appended; an env that is
+    `fresh` gets its newest entry repeated S times instead (SLAC's padding)."""
+    shifted = torch.cat([history[:, 1:], newest[:, None]], dim=1)
+    padded = newest[:, None].expand_as(history)
+    return torch.where(fresh.view(-1, *([1] * (history.dim() - 1))), padded, shifted)

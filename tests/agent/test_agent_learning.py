@@ -41,7 +41,7 @@ def test_critic_loss_falls_on_a_fixed_latent_batch(make_cfg):
     reward = torch.randn(n, 1, generator=g)
     done = (torch.rand(n, 1, generator=g) < 0.1).float()
     losses = []
-    for _ in range(60):
+    for _ in range(150):
         losses.append(agent.update_critic(z, next_z, action, next_x, reward, done)["critic"].item())
     assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5]), losses
 

@@ -122,3 +122,29 @@ def test_bf16_policy_holds_bf16_weights_and_acts_close_to_fp32(make_cfg):
     a32, a16 = fp32.act(obs, explore=False), bf16.act(obs, explore=False)
     assert a16.dtype == np.float32
     np.testing.assert_allclose(a16, a32, atol=0.05)
+
+
+def test_weight_swap_reencodes_the_history(make_cfg, make_batch):
+    """After new weights arrive the cached history equals a fresh encode of the last S frames
+    under the new encoder (not the old encoder's features)."""
+    cfg = make_cfg("vtt")
+    agent = SlacAgent(cfg)
+    e, s = 2, cfg.seq_len
+    policy = Policy(cfg, num_envs=e)
+    policy.load_weights(agent.actor_weights())
+    policy.reset()
+    rng = np.random.default_rng(1)
+    seen = []
+    for _ in range(s + 2):  # more frames than the history holds
+        obs = random_obs(rng, e)
+        seen.append(obs)
+        policy.act(obs, explore=True)
+    for _ in range(3):  # the learner moves the encoder on
+        agent.update_model(make_batch(4, cfg.seq_len, cfg.action_dim, seed=len(seen)))
+    policy.load_weights(agent.actor_weights())
+    rgb = torch.from_numpy(np.stack([o["rgb"] for o in seen[-s:]], axis=1))  # (E, S, ...)
+    wrench = torch.from_numpy(np.stack([o["wrench"] for o in seen[-s:]], axis=1))
+    agent.encoder.eval()
+    with torch.no_grad():
+        expected = agent.encoder(rgb, wrench).feature
+    torch.testing.assert_close(policy.features, expected, rtol=1e-5, atol=1e-5)

@@ -60,8 +60,7 @@ def test_image_nll_is_the_gaussian_nll():
     feats, actions = torch.randn(2, 4, 16), torch.rand(2, 3, 3) * 2 - 1
     images = torch.rand(2, 4, 3, 84, 84)
     gen = torch.Generator().manual_seed(1)
-    losses = model.calculate_loss(feats, images, actions, torch.randn(2, 3), torch.zeros(2, 3),
-                                  generator=gen)
+    losses = model.calculate_loss(feats, images, actions, torch.randn(2, 3), generator=gen)
     # The same posterior samples again, and the per-pixel Gaussian NLL written out.
     gen = torch.Generator().manual_seed(1)
     _, _, z1, z2 = model.sample_posterior(feats, actions, gen)

@@ -22,6 +22,7 @@ from vtt.models.fusion import (
     MulTFusion,
     PoEFusion,
 )
+from vtt.models.layers import init_weights
 from vtt.models.vtt import VTT
 
 ENCODERS: dict[str, type[FusionEncoder]] = {
@@ -34,15 +35,19 @@ assert set(ENCODERS) == set(FUSIONS)
 
 
 def make_encoder(cfg: FusionConfig, seed: int | None = None) -> FusionEncoder:
-    """Build the fusion encoder `cfg.name`; with `seed`, initialise from that seed without
-    touching the global RNG state."""
+    """Build the fusion encoder `cfg.name` with the reference's init (`init_weights`: xavier
+    weights, zero biases on every Linear and conv); with `seed`, initialise from that seed
+    without touching the global RNG state.
+
+    Build encoders here, not through their classes: PyTorch's default init leaves the VTT
+    feature's spread across frames about 8x smaller (docs/MODELS.md "Init")."""
     if cfg.name not in ENCODERS:
         raise ValueError(f"unknown fusion {cfg.name!r}; choose one of {sorted(ENCODERS)}")
     if seed is None:
-        return ENCODERS[cfg.name](cfg)
+        return ENCODERS[cfg.name](cfg).apply(init_weights)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return ENCODERS[cfg.name](cfg)
+        return ENCODERS[cfg.name](cfg).apply(init_weights)
 
 
 def count_parameters(module: torch.nn.Module, trainable_only: bool = True) -> int:

@@ -12,7 +12,8 @@ action taken at frame t (t = 0..S-1 for S+1 frames):
 
 The ELBO terms are computed in `calculate_loss`, top to bottom: KL(q(z1) || p(z1)) summed over
 time (the z2 posterior is the prior, so its KL vanishes), the image NLL and the reward NLL
-(masked where the env terminated, as the reference code does). The z1 prior at t is evaluated at
+(terminal steps included: the reference masks them, which hides every success bonus). Steps
+that pad a window before its episode's reset frame are masked out of all three. The z1 prior at t is evaluated at
 the posterior's sample z2_{t-1}, as in slac.pytorch. Losses are means over the batch and sums
 over time and dimensions (the reference's scaling).
 
@@ -28,21 +29,13 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from vtt.models.layers import build_mlp
+from vtt.models.layers import build_mlp, init_weights
 
 LOG_2PI = math.log(2.0 * math.pi)
 
 
 def leaky_relu() -> nn.Module:
     return nn.LeakyReLU(0.2)
-
-
-def init_weights(module: nn.Module) -> None:
-    """Xavier-uniform weights and zero biases for Linear and (transposed) conv layers."""
-    if isinstance(module, nn.Linear | nn.Conv2d | nn.ConvTranspose2d):
-        nn.init.xavier_uniform_(module.weight, gain=1.0)
-        if module.bias is not None:
-            nn.init.zeros_(module.bias)
 
 
 def rsample(
@@ -238,22 +231,33 @@ class LatentModel(nn.Module):
         images: torch.Tensor,
         actions: torch.Tensor,
         rewards: torch.Tensor,
-        dones: torch.Tensor,
+        step_mask: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
         decoder_autocast: torch.autocast | None = None,
     ) -> dict[str, torch.Tensor]:
         """The negative ELBO's three terms for one batch of windows.
 
         features (B, S+1, F) float; images (B, S+1, 3, 84, 84) float in [0, 1];
-        actions (B, S, A); rewards (B, S); dones (B, S). `decoder_autocast`, when given, is
-        the autocast context the decoder runs under (its output is cast back to fp32).
+        actions (B, S, A); rewards (B, S). `step_mask` (B, S), 1 where step t (frame t to
+        t+1) happened and 0 where it is the padding before an episode's reset frame (None: all
+        real): a padded step adds nothing to the KL (entry t+1), the image term (frame t+1, a
+        copy of the reset frame) or the reward term. `decoder_autocast`, when given, is the
+        autocast context the decoder runs under (its output is cast back to fp32).
         """
+        if step_mask is not None and bool(step_mask.all()):
+            step_mask = None  # nothing padded: the unmasked (fused) path
+        frame_mask = None
+        if step_mask is not None:
+            frame_mask = torch.cat([torch.ones_like(step_mask[:, :1]), step_mask], dim=1)
         # Sample from the posterior, evaluate the z1 prior on its z2 samples.
         z1_mean_q, z1_std_q, z1, z2 = self.sample_posterior(features, actions, generator)
         z1_mean_p, z1_std_p = self.sample_prior(z2, actions)
 
         # KL(q(z1_t | ...) || p(z1_t | ...)), summed over t and dims.
-        kld = kl_divergence(z1_mean_q, z1_std_q, z1_mean_p, z1_std_p).mean(dim=0).sum()
+        kld = kl_divergence(z1_mean_q, z1_std_q, z1_mean_p, z1_std_p)
+        if frame_mask is not None:
+            kld = kld * frame_mask.unsqueeze(-1)
+        kld = kld.mean(dim=0).sum()
 
         # Image reconstruction: -log p(x_t | z_t).
         z = torch.cat([z1, z2], dim=-1)
@@ -265,12 +269,22 @@ class LatentModel(nn.Module):
         # Fixed scalar std: sum_t,pixels -log N(x; mean, std^2), mean over the batch, is
         # 0.5 / std^2 * squared error / B + a constant; one fused squared-error kernel.
         std = self.decoder.std
-        squared = F.mse_loss(image_mean.float(), images, reduction="sum")
-        constant = (math.log(std) + 0.5 * LOG_2PI) * images[0].numel()
+        frame_constant = (math.log(std) + 0.5 * LOG_2PI) * images[0, 0].numel()
+        if frame_mask is None:
+            squared = F.mse_loss(image_mean.float(), images, reduction="sum")
+            constant = frame_constant * images.shape[1]
+        else:
+            per_frame = F.mse_loss(image_mean.float(), images, reduction="none").sum((-3, -2, -1))
+            squared = (per_frame * frame_mask).sum()
+            constant = frame_constant * frame_mask.sum() / images.shape[0]
         image = squared * (0.5 / std**2 / images.shape[0]) + constant
 
-        # Reward: -log p(r_t | z_t, a_t, z_{t+1}), masked where the env terminated.
+        # Reward: -log p(r_t | z_t, a_t, z_{t+1}) on every real step. The terminal step is
+        # real (a success's +25 arrives exactly there), so it is fitted; the reference's
+        # (1 - done) mask kept the reward model from ever seeing a success.
         r_mean, r_std = self.reward(torch.cat([z[:, :-1], actions, z[:, 1:]], dim=-1))
-        reward_nll = gaussian_nll(rewards.unsqueeze(-1), r_mean, r_std)
-        reward = reward_nll.mul(1.0 - dones.unsqueeze(-1)).mean(dim=0).sum()
+        reward = gaussian_nll(rewards.unsqueeze(-1), r_mean, r_std)
+        if step_mask is not None:
+            reward = reward * step_mask.unsqueeze(-1)
+        reward = reward.mean(dim=0).sum()
         return {"kld": kld, "image": image, "reward": reward}

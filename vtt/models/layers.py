@@ -24,3 +24,13 @@ def build_mlp(
     if output_activation is not None:
         layers.append(output_activation())
     return nn.Sequential(*layers)
+
+
+def init_weights(module: nn.Module) -> None:
+    """Xavier-uniform weights and zero biases for Linear and (transposed) conv layers: the
+    reference's (and slac.pytorch's) init of every SLAC network, the fusion encoder included.
+    Other parameters (LayerNorms, VTT's learned tokens and position embedding) keep theirs."""
+    if isinstance(module, nn.Linear | nn.Conv2d | nn.ConvTranspose2d):
+        nn.init.xavier_uniform_(module.weight, gain=1.0)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)

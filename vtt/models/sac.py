@@ -13,8 +13,7 @@ import math
 import torch
 from torch import nn
 
-from vtt.models.latent import init_weights
-from vtt.models.layers import build_mlp
+from vtt.models.layers import build_mlp, init_weights
 
 LOG_2PI = math.log(2.0 * math.pi)
 
