@@ -8,8 +8,9 @@
 Works on any zenoh.Session: its own process (`vtt replay`) or inside local mode's one
 in-process session. Threads: Zenoh callbacks only enqueue; one ingest thread decodes,
 dedupes, stores, logs and acks (in small groups sharing one fsync); `sample_threads` threads
-answer sample queries (the rate-limiter wait and the gather are serialised, the payload and
-the transfer are not).
+answer sample queries. A query waiting for the rate limiter holds no thread and no lock: it
+waits in a list that the workers re-check (a query the limiter can never allow, or one past
+its timeout, is answered "rate_limited" with the reason); the gather holds the store's lock.
 
 The batch path (see services/replay/payload.py): the windows are gathered straight into a
 pooled buffer laid out as the encoded Batch (`Batch.layout`: no separate encoding pass), that
@@ -56,6 +57,7 @@ log = logging.getLogger(__name__)
 
 MiB = 1 << 20
 STEP_BYTES = 3 * 84 * 84 + 64  # a rough encoded size of one step, for the default disk bound
+_SAMPLE_POLL_S = 0.02  # a worker re-checks the waiting requests at least this often
 _SKIP_NACK = ("malformed", "oversized", "unknown_schema", "wrong_message", "key_mismatch")
 
 
@@ -168,7 +170,8 @@ class ReplayServer:
             self.segment_log = SegmentLog(config.data_dir, config.segment_bytes, max_disk)
         self._ingest_q: queue.Queue = queue.Queue(maxsize=config.ingest_queue)
         self._sample_q: queue.Queue = queue.Queue(maxsize=config.sample_queue)
-        self._sample_lock = threading.Lock()
+        self._waiting: list[tuple] = []  # (query, t0, request, deadline) waiting on the limiter
+        self._wait_lock = threading.Lock()
         self._buffers = BufferPool(keep=config.sample_threads + 1)
         self._payload = PayloadMaker(config.shm_pool_bytes)
         # wall seconds per stage of serving batches (and thread CPU seconds), summed
@@ -286,6 +289,12 @@ class ReplayServer:
         for t in self._threads:
             t.join(timeout=5.0)
         self._threads.clear()
+        with self._wait_lock:
+            waiting, self._waiting[:] = list(self._waiting), []
+        for w in waiting:  # requests still waiting for the limiter: say so, then finalise
+            self._reply_err(w[0], "busy", "the replay is shutting down")
+            with contextlib.suppress(Exception):
+                w[0].drop()
         for p in self._ack_pubs.values():
             with contextlib.suppress(Exception):
                 p.undeclare()
@@ -313,6 +322,8 @@ class ReplayServer:
 
     def _on_sample_query(self, query: zenoh.Query) -> None:
         try:
+            if self._sample_q.qsize() + len(self._waiting) >= self.cfg.sample_queue:
+                raise queue.Full
             self._sample_q.put_nowait((query, time.perf_counter()))
         except queue.Full:
             self._reject("busy")
@@ -591,18 +602,91 @@ class ReplayServer:
         )
 
     # ------------------------------------------------------------------ sampling
+    # A request never holds anything another request needs while it waits for the rate
+    # limiter: waiting requests sit in `_waiting` (no thread, no lock held for them), and a
+    # worker serves the first one the limiter allows (`try_sample(n, 0)`: check and record
+    # in one step), polling the limiter in short slices while none can go. A request that
+    # can never be served (more windows than the limiter can ever allow at once) fails at
+    # once with "rate_limited" and says why; one that waits past its timeout too.
     def _sample_loop(self) -> None:
         while not self._stop.is_set():
-            try:
-                query, t0 = self._sample_q.get(timeout=0.1)
-            except queue.Empty:
+            self._take_queries(block=not self._waiting)
+            item = self._next_servable()
+            if item is None:
+                with self._wait_lock:
+                    smallest = min((w[2].batch_size for w in self._waiting), default=0)
+                if smallest:
+                    self.limiter.wait_can_sample(smallest, _SAMPLE_POLL_S)
                 continue
-            with query:  # leaving the block finalises the query (its last reply is sent)
-                try:
-                    self._serve(query, t0)
-                except Exception:
-                    log.exception("replay sample request failed")
-                    self._reply_err(query, "store_error", "internal error while sampling")
+            query = item[0]
+            try:
+                self._serve(*item)
+            except Exception:
+                log.exception("replay sample request failed")
+                self._reply_err(query, "store_error", "internal error while sampling")
+            finally:
+                query.drop()  # finalises the query (its last reply is sent)
+
+    def _take_queries(self, block: bool) -> None:
+        """Decode the queries received into `_waiting` (answering bad and hopeless ones)."""
+        while True:
+            try:
+                if block:
+                    query, t0 = self._sample_q.get(timeout=0.1)
+                    block = False
+                else:
+                    query, t0 = self._sample_q.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                req = SampleRequest.decode(payload, self.limits, run=self.run)
+            except ProtocolError as e:
+                self._reject(e.reason)
+                self._reply_err(query, e.reason, e.detail)
+                query.drop()
+                continue
+            most = self.limiter.max_sample
+            if req.batch_size > most:
+                self._reject("rate_limited")
+                self._reply_err(
+                    query,
+                    "rate_limited",
+                    f"{req.batch_size} windows can never be served at once: this replay's "
+                    f"rate limiter allows at most {most:g} per sample (2 x error_buffer)",
+                )
+                query.drop()
+                continue
+            with self._wait_lock:
+                self._waiting.append((query, t0, req, t0 + req.timeout))
+
+    def _next_servable(self) -> tuple | None:
+        """The oldest waiting request the limiter lets through now (recorded); expired ones
+        are answered "rate_limited"."""
+        now = time.perf_counter()
+        expired, chosen = [], None
+        with self._wait_lock:
+            keep = []
+            for w in self._waiting:
+                if chosen is None and self.limiter.try_sample(w[2].batch_size, 0.0):
+                    chosen = w
+                elif now >= w[3]:
+                    expired.append(w)
+                else:
+                    keep.append(w)
+            self._waiting[:] = keep
+        for query, t0, req, _ in expired:
+            self.m_limiter_wait.labels(op="sample").observe(now - t0)
+            self._reject("rate_limited")
+            self._reply_err(
+                query,
+                "rate_limited",
+                f"limiter did not allow {req.batch_size} samples in {req.timeout}s",
+            )
+            query.drop()
+        if chosen is not None:
+            self.m_limiter_wait.labels(op="sample").observe(now - chosen[1])
+        return chosen
 
     def _reply_err(self, query: zenoh.Query, reason: str, detail: str) -> None:
         with contextlib.suppress(Exception):  # the querier may be gone
@@ -610,20 +694,24 @@ class ReplayServer:
                 ErrorReply(self.run, reason, detail[: self.limits.max_text_len]).encode()
             )
 
-    def _serve(self, query: zenoh.Query, t0: float) -> None:
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            req = SampleRequest.decode(payload, self.limits, run=self.run)
-        except ProtocolError as e:
-            self._reject(e.reason)
-            self._reply_err(query, e.reason, e.detail)
-            return
+    def _serve(self, query: zenoh.Query, t0: float, req: SampleRequest, _deadline=None) -> None:
+        """Gather and send the batch of a request the limiter has let through (recorded)."""
         timing: dict[str, float] = {}
-        buf = self._sample_into_buffer(req, timing)
-        if isinstance(buf, ErrorReply):
-            self._reject(buf.reason)
-            self._reply_err(query, buf.reason, buf.detail)
+        holder: dict[str, Any] = {}
+
+        def into(shapes: dict) -> dict[str, np.ndarray]:
+            layout = Batch.layout(self.run, req.kind, req.request_id, shapes)
+            holder["buf"] = buf = self._buffers.take(layout.nbytes)
+            return layout.fill(buf)
+
+        got = self._gather(req.kind, req.batch_size, into, timing)
+        if isinstance(got, ErrorReply):
+            if "buf" in holder:
+                self._buffers.give(holder["buf"])
+            self._reject(got.reason)
+            self._reply_err(query, got.reason, got.detail)
             return
+        buf = holder["buf"]
         t2, c2 = time.perf_counter(), time.thread_time()
         try:
             zbytes = self._payload.zbytes(buf)  # copies buf: it can be reused at once
@@ -641,56 +729,35 @@ class ReplayServer:
             self.stage_seconds[stage] += dt
         self.stage_seconds["batches"] += 1
 
-    def _sample_into_buffer(self, req: SampleRequest, timing: dict) -> bytearray | ErrorReply:
-        """The encoded Batch answering `req`, gathered straight into a pooled buffer."""
-        holder: dict[str, Any] = {}
-
-        def into(shapes: dict) -> dict[str, np.ndarray]:
-            layout = Batch.layout(self.run, req.kind, req.request_id, shapes)
-            holder["buf"] = buf = self._buffers.take(layout.nbytes)
-            return layout.fill(buf)
-
-        got = self._sample(req.kind, req.batch_size, req.timeout, into, timing)
-        if isinstance(got, ErrorReply):
-            if "buf" in holder:
-                self._buffers.give(holder["buf"])
-            return got
-        return holder["buf"]
-
     def sample_arrays(
         self, kind: str, batch_size: int, timeout: float
     ) -> dict[str, np.ndarray] | ErrorReply:
         """A batch honouring the rate limiter (fresh arrays), or an ErrorReply saying why not."""
-        return self._sample(kind, batch_size, timeout, None, {})
+        if batch_size > self.limiter.max_sample:
+            return ErrorReply(self.run, "rate_limited", f"{batch_size} windows can never be served")
+        if not self.limiter.try_sample(batch_size, timeout):
+            return ErrorReply(
+                self.run, "rate_limited", f"limiter did not allow {batch_size} samples in {timeout}s"
+            )
+        return self._gather(kind, batch_size, None, {})
 
-    def _sample(
-        self, kind, batch_size, timeout, into, timing: dict
-    ) -> dict[str, np.ndarray] | ErrorReply:
-        """Wait for the limiter, then gather (`timing["gather"]`: seconds, wait excluded);
-        `into(shapes)` gives the arrays to fill (None: fresh arrays)."""
-        deadline = time.perf_counter() + timeout
-        with self._sample_lock:
-            t0 = time.perf_counter()
-            ok = self.limiter.wait_can_sample(batch_size, max(0.0, deadline - t0))
-            self.m_limiter_wait.labels(op="sample").observe(time.perf_counter() - t0)
-            if not ok:
-                return ErrorReply(
-                    self.run,
-                    "rate_limited",
-                    f"limiter did not allow {batch_size} samples in {timeout}s",
-                )
-            if self.sampler is None:
-                return ErrorReply(self.run, "insufficient_data", "no chunk stored yet")
-            t1, c1 = time.perf_counter(), time.thread_time()
-            try:
-                out = None if into is None else into(self.store.batch_shapes(batch_size))
-                if kind == "misaligned":
-                    arrays = self.sampler.sample_misaligned(batch_size, out=out)
-                else:
-                    arrays = self.sampler.sample(batch_size, out=out)
-            except NotEnoughData as e:
-                return ErrorReply(self.run, "insufficient_data", str(e))
-            self.limiter.sample(batch_size)
-            timing["gather"] = time.perf_counter() - t1
-            self.stage_seconds["gather_cpu"] += time.thread_time() - c1
-            return arrays
+    def _gather(self, kind, batch_size, into, timing: dict) -> dict[str, np.ndarray] | ErrorReply:
+        """Gather a batch the limiter has let through (`timing["gather"]`: seconds);
+        `into(shapes)` gives the arrays to fill (None: fresh arrays). When the store cannot
+        supply it, the recorded samples are taken back."""
+        t1, c1 = time.perf_counter(), time.thread_time()
+        try:
+            out = None if into is None else into(self.store.batch_shapes(batch_size))
+            if kind == "misaligned":
+                arrays = self.sampler.sample_misaligned(batch_size, out=out)
+            else:
+                arrays = self.sampler.sample(batch_size, out=out)
+        except NotEnoughData as e:
+            self.limiter.unsample(batch_size)
+            return ErrorReply(self.run, "insufficient_data", str(e))
+        except BaseException:
+            self.limiter.unsample(batch_size)
+            raise
+        timing["gather"] = time.perf_counter() - t1
+        self.stage_seconds["gather_cpu"] += time.thread_time() - c1
+        return arrays

@@ -131,3 +131,46 @@ def test_first_chunk_does_not_set_the_action_dim(make_replay, probe):
     assert counter(srv, "rejected_total", reason="store_error") == 2
     st = srv.status_fields()
     assert st["task"] == "reach" and st["action_dim"] == 3
+
+
+# ---------------------------------------------------------------- waits hold nothing others need
+def test_a_waiting_sample_request_blocks_no_other_and_a_hopeless_one_fails_fast(
+    make_replay, probe, sessions
+):
+    """Limiter: spi 1, error buffer 100 (at most 200 windows per sample, ever). With 16 steps
+    in, a 150-window request waits (it needs more inserts); a 1-window request meanwhile is
+    served at once, and a 300-window request is refused at once, saying why."""
+    import threading
+
+    import pytest
+
+    from services.replay.client import SampleError
+
+    srv = make_replay(min_size=1, samples_per_insert=1.0, error_buffer=100.0)
+    for c in ChunkMaker(RUN, "a1", chunk_steps=8, episode_steps=16).episode_chunks():
+        probe.send_until_acked(c)
+    client = ReplayClient(sessions[1], RUN, slack_s=5.0)
+    big: dict = {}
+
+    def ask_big():
+        t = time.monotonic()
+        try:
+            client.sample("model", 150, timeout=6.0)
+        except SampleError as e:
+            big["reason"] = e.reason
+        big["s"] = time.monotonic() - t
+
+    th = threading.Thread(target=ask_big)
+    th.start()
+    time.sleep(0.5)  # the big request is waiting on the limiter now
+    t = time.monotonic()
+    assert client.sample("model", 1, timeout=1.0)["rgb"].shape[0] == 1
+    assert time.monotonic() - t < 1.0, "a small request waited behind a big one"
+    t = time.monotonic()
+    with pytest.raises(SampleError) as e:
+        client.sample("sac", 300, timeout=10.0)
+    assert time.monotonic() - t < 1.5 and e.value.reason == "rate_limited"
+    assert "can never be served" in e.value.detail
+    th.join(15)
+    assert big == {"reason": "rate_limited", "s": pytest.approx(6.0, abs=1.5)}
+    assert srv.limiter.samples == 1  # only the served window is recorded

@@ -115,6 +115,21 @@ class RateLimiter:
             self.samples += n
             self._cond.notify_all()
 
+    def unsample(self, n: int = 1) -> None:
+        """Take back n samples recorded (by ``try_sample``) for a batch that was not served."""
+        n = _count(n)
+        with self._cond:
+            self.samples -= min(n, self.samples)
+            self._cond.notify_all()
+
+    @property
+    def max_sample(self) -> float:
+        """The most items one sample can ever take at once: ``2 * error_buffer`` with a ratio
+        (diff never exceeds max_diff, and a sample may not take it below min_diff; only the
+        insert that completes stage 1 can overshoot, once), unbounded without one. A larger
+        request can never be served: fail it at once rather than wait."""
+        return self.max_diff - self.min_diff
+
     # ------------------------------------------------------------------ wait
     def wait_can_insert(self, n: int, timeout: float) -> bool:
         """Wait until inserting n is allowed; False if ``timeout`` seconds pass first."""
