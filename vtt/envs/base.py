@@ -6,18 +6,24 @@
   see `lowpoly_panda_urdf`) standing at the origin on pybullet_data's table, whose top is
   the plane z = 0; PyBullet DIRECT mode, one private physics client per env;
 * control: end-effector position control through IK with the hand pointing down
-  (optionally rolled about the vertical by `roll_target`), at `control_hz` = 240 / `substeps`
-  (default 240 Hz physics, 12 substeps, 20 Hz control); a fixed number of substeps per
-  action, never "iterate until converged";
+  (optionally rolled about the vertical by `roll_target`), as the reference benchmark does
+  it: an action is a displacement of the hand from where it is now (clamped to the task's
+  workspace box), and the physics (240 Hz) runs until the hand is within `move_tolerance`
+  of that target or `max_substeps` physics steps have run (the reference: 0.1 mm, 100).
+  IK is solved once per action and again every `ik_every` substeps while the hand is not
+  there yet (the reference re-solves at every substep; the same motion, several times
+  cheaper);
 * observation: `{"rgb": uint8 (3, 84, 84), "wrench": float32 (6,)}`; the wrench is the
   reaction force (N) and torque (Nm) at the fixed flange joint `panda_joint8` (index 7),
-  averaged over the substeps of the action (a low-pass, as a real F/T sensor filters),
+  averaged over the physics steps of the action (a rest-to-rest move's inertial part
+  averages out, contact forces during the move stay),
   minus the free-space reading of the still hand at the home pose (the hand's static
   weight, about 9.9 N), so it reads ~0 in free space and is large on contact;
 * `info` every step: `contact` (hand/finger links touching any other body), `success`,
   `wrench_norm`, `ee_pos` plus the task's own diagnostics;
 * episodes: `max_episode_steps` (200) actions then `truncated=True`; success ends the
-  episode (`terminated=True`) with a `success_bonus` of +25;
+  episode (`terminated=True`) with a `success_bonus` of +25; a task's `info["failed"]`
+  (e.g. the object left the workspace) ends it too, without the bonus;
 * real seeding: `reset(seed=s)` restores a snapshot of the freshly built scene
   (`restoreState`), then randomises the episode from `self.np_random` only, so the same
   seed gives the same frames and wrenches, step by step.
@@ -47,7 +53,9 @@ Subclass `PandaEnv` (one module per task in `vtt/envs/`, registered in `vtt.envs
             # hand at self._initial_hand_pos(rng) (override it) by IK + resetJointState.
 
         def _task_info(self) -> dict:   # after every reset and step; MUST contain "success"
-            return {"success": ..., "block_pos": ..., "distance": ...}
+            return {"success": ..., "block_pos": ..., "distance": ...,
+                    "object_contact": ...,  # optional: hand touches the task's object
+                    "failed": ...}          # optional: True ends the episode, no bonus
 
         def _reward(self, info) -> float:   # dense part; the base adds success_bonus
             return -info["distance"]
@@ -62,7 +70,8 @@ Subclass `PandaEnv` (one module per task in `vtt/envs/`, registered in `vtt.envs
 Helpers for subclasses: `self.p` (the BulletClient), `self.robot`, `self.table`,
 `spawn_box`, `spawn_visual_box`, `ee_pos()`, `ee_orn()`, `finger_opening()`,
 `hand_contact_points(body=None)`, `in_hand_contact(body=None)`, `move_hand(delta)`,
-`hand_target`, `gripper_target`, `roll_target`, `step_count`, `last_wrench`, `cfg`.
+`hand_target`, `gripper_target`, `roll_target`, `step_count`, `last_wrench`, `cfg`,
+`last_substeps` (physics steps the last action ran), `contact_during_action(body)`.
 Constants: `HAND_LINKS`, `FINGER_LINKS`, `EE_LINK`, `TABLE_TOP_Z`, `GRIPPER_OPEN`.
 """
 
@@ -93,7 +102,6 @@ FINGER_JOINTS = (9, 10)
 EE_LINK = 11  # panda_grasptarget: between the fingertips, 0.105 m below the flange
 TABLE_TOP_Z = 0.0
 GRIPPER_OPEN = 0.04  # per-finger opening at the joint limit, metres
-ARM_FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 HOME_JOINTS = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785)
 JOINT_LOWER = (-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671)
 JOINT_UPPER = (2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671)
@@ -102,17 +110,29 @@ JOINT_RANGE = tuple(u - lo for lo, u in zip(JOINT_LOWER, JOINT_UPPER, strict=Tru
 
 @dataclass
 class EnvConfig:
-    """Options shared by every sim task; every field can be overridden via `make(**kw)`."""
+    """Options shared by every sim task; every field can be overridden via `make(**kw)`.
+
+    Defaults are the reference benchmark's (the VTT authors' MiniTouch `PandaHaptics`):
+    6 cm of hand motion per step at |a| = 1 from the measured hand position, executed until
+    the hand is within 0.1 mm of the target or 100 physics steps have run, 500 N m arm
+    motors. Tasks set their own workspace, camera and start state.
+    """
 
     image_size: int = 84  # square RGB observation, pixels
     time_step: float = 1.0 / 240.0  # physics step, seconds
-    substeps: int = 12  # physics steps per action: 240 / 12 = 20 Hz control
+    max_substeps: int = 100  # cap on physics steps per action (reference: 100)
+    move_tolerance: float = 1e-4  # m: the action ends once the hand is this close (ref 1e-4)
+    ik_every: int = 10  # re-solve IK every this many substeps while not there yet
+    ik_iterations: int = 100  # max iterations of each IK solve (from the current pose)
+    arm_force: float = 500.0  # max motor force of each arm joint (reference: 500)
+    arm_gain: float = 0.3  # position gain of the arm's joint motors
+    finger_forces: tuple[float, float] = (25.0, 20.0)  # left, right finger motor forces, N
     max_episode_steps: int = 200  # truncation
-    action_scale: float = 0.03  # metres of hand motion per step at |a| = 1
-    max_lead: float = 0.04  # the hand target may run at most this far ahead of the hand
+    action_scale: float = 0.06  # metres of hand motion per step at |a| = 1 (reference 0.06)
     workspace_low: tuple[float, float, float] = (0.25, -0.35, 0.005)  # hand target box, m
     workspace_high: tuple[float, float, float] = (0.80, 0.35, 0.45)
     home_pos: tuple[float, float, float] = (0.5, 0.0, 0.2)  # hand position after reset
+    hand_yaw: float = -np.pi / 2  # hand about the vertical; -pi/2: fingers open along x (ref)
     success_bonus: float = 25.0
     terminate_on_success: bool = True
     contact_from_wrench: bool = False  # info["contact"] = |F| > threshold instead of sim contacts
@@ -120,7 +140,12 @@ class EnvConfig:
     renderer: str = "tiny"  # "tiny" (CPU, ER_TINY_RENDERER) or "egl" (eglRenderer plugin)
     camera_eye: tuple[float, float, float] = (1.1, 0.0, 0.6)
     camera_target: tuple[float, float, float] = (0.5, 0.0, 0.18)
+    # set: the view is pybullet's computeViewMatrixFromYawPitchRoll(camera_target,
+    # camera_distance, yaw, pitch, roll, z up), as the reference's; camera_eye is ignored
+    camera_ypr: tuple[float, float, float] | None = None  # degrees
+    camera_distance: float = 0.7
     camera_fov: float = 50.0  # vertical field of view, degrees
+    camera_near: float = 0.05  # near clipping plane, m
     randomize: bool = True  # False: every reset gives the task's nominal layout
     extra: dict[str, Any] = field(default_factory=dict)  # free-form task options
 
@@ -136,8 +161,13 @@ def config_from_overrides(cls: type[EnvConfig], overrides: dict[str, Any]) -> En
     cfg = cls(**overrides)
     if cfg.renderer not in ("tiny", "egl"):
         raise ValueError(f"renderer must be 'tiny' or 'egl', got {cfg.renderer!r}")
-    if cfg.substeps < 1 or cfg.max_episode_steps < 1 or cfg.image_size < 8:
-        raise ValueError("substeps >= 1, max_episode_steps >= 1 and image_size >= 8 required")
+    if cfg.max_substeps < 1 or cfg.max_episode_steps < 1 or cfg.image_size < 8:
+        raise ValueError("max_substeps >= 1, max_episode_steps >= 1 and image_size >= 8 required")
+    if cfg.ik_every < 1 or cfg.move_tolerance <= 0 or cfg.action_scale <= 0:
+        raise ValueError("ik_every >= 1, move_tolerance > 0 and action_scale > 0 required")
+    if any(lo > hi for lo, hi in zip(cfg.workspace_low, cfg.workspace_high, strict=True)):
+        raise ValueError(f"workspace_low {cfg.workspace_low} must be <= workspace_high "
+                         f"{cfg.workspace_high} in every axis")
     return cfg
 
 
@@ -201,7 +231,7 @@ class PandaEnv(gym.Env):
         self.cfg = config_from_overrides(self.config_cls, overrides)
         cfg = self.cfg
         self.max_episode_steps = cfg.max_episode_steps
-        self.control_hz = 1.0 / (cfg.time_step * cfg.substeps)
+        self.last_substeps = 0  # physics steps the last action (or reset) ran
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.action_dim,), np.float32)
         s = cfg.image_size
         self.observation_space = gym.spaces.Dict(
@@ -256,10 +286,17 @@ class PandaEnv(gym.Env):
         self._build_scene()
         self._place_hand(np.asarray(self.cfg.home_pos, np.float64), GRIPPER_OPEN, 0.0)
         self._step_contact: bool | None = None
+        self._touched: set[int] | None = None
         self._wrench_offset = self._calibrate_wrench()
         self._snapshot = p.saveState()
-        self._view = p.computeViewMatrix(self.cfg.camera_eye, self.cfg.camera_target, (0, 0, 1))
-        self._proj = p.computeProjectionMatrixFOV(self.cfg.camera_fov, 1.0, 0.05, 5.0)
+        cfg = self.cfg
+        if cfg.camera_ypr is not None:
+            yaw, pitch, roll = cfg.camera_ypr
+            self._view = p.computeViewMatrixFromYawPitchRoll(cfg.camera_target, cfg.camera_distance,
+                                                             yaw, pitch, roll, 2)
+        else:
+            self._view = p.computeViewMatrix(cfg.camera_eye, cfg.camera_target, (0, 0, 1))
+        self._proj = p.computeProjectionMatrixFOV(cfg.camera_fov, 1.0, cfg.camera_near, 100.0)
 
     def _load_egl(self) -> None:
         try:
@@ -276,7 +313,7 @@ class PandaEnv(gym.Env):
     def _calibrate_wrench(self) -> np.ndarray:
         """Free-space flange reading of the still hand at home: the static weight to remove."""
         self._command_joints(self._ik(self.hand_target, self.roll_target))
-        for _ in range(2 * self.cfg.substeps):
+        for _ in range(24):
             self.p.stepSimulation()
         return self._raw_wrench()
 
@@ -353,12 +390,17 @@ class PandaEnv(gym.Env):
         return len(self.hand_contact_points(body)) > 0
 
     def move_hand(self, delta) -> None:
-        """Shift the hand target by delta * action_scale (delta in [-1, 1]^3), kept in the
-        workspace and at most `max_lead` ahead of the measured hand."""
-        target = self.hand_target + np.asarray(delta, np.float64) * self.cfg.action_scale
-        ee = self.ee_pos()
-        target = np.clip(target, ee - self.cfg.max_lead, ee + self.cfg.max_lead)
+        """Set the hand target to the measured hand + delta * action_scale (delta in
+        [-1, 1]^3), clamped to the workspace box: the reference's action."""
+        target = self.ee_pos() + np.asarray(delta, np.float64) * self.cfg.action_scale
         self.hand_target = np.clip(target, self._ws_low, self._ws_high)
+
+    def contact_during_action(self, body: int) -> bool:
+        """Whether the hand/fingers touched `body` at any physics step of the last action
+        (right after a reset: whether they touch it now)."""
+        if self._touched is None:
+            return self.in_hand_contact(body)
+        return body in self._touched
 
     @property
     def last_wrench(self) -> np.ndarray:
@@ -366,25 +408,27 @@ class PandaEnv(gym.Env):
 
     # ------------------------------------------------------------------ control
     def _hand_orn(self, roll: float):
+        """The hand's orientation: pointing down, turned by hand_yaw + roll about the vertical."""
         return self.p.getQuaternionFromEuler((_HAND_DOWN_EULER[0], _HAND_DOWN_EULER[1],
-                                              _HAND_DOWN_EULER[2] + roll))
+                                              _HAND_DOWN_EULER[2] + self.cfg.hand_yaw + roll))
 
     def _ik(self, pos, roll: float, iterations: int = 20) -> list[float]:
         q = self.p.calculateInverseKinematics(
             self.robot, EE_LINK, pos, self._hand_orn(roll),
             lowerLimits=JOINT_LOWER, upperLimits=JOINT_UPPER, jointRanges=JOINT_RANGE,
-            restPoses=HOME_JOINTS, maxNumIterations=iterations, residualThreshold=1e-4,
+            restPoses=HOME_JOINTS, maxNumIterations=iterations, residualThreshold=1e-5,
         )
         return list(q[:7])
 
     def _command_joints(self, q) -> None:
         p = self.p
+        cfg = self.cfg
         p.setJointMotorControlArray(self.robot, ARM_JOINTS, p.POSITION_CONTROL,
-                                    targetPositions=q, forces=ARM_FORCES,
-                                    positionGains=[0.3] * 7)
+                                    targetPositions=q, forces=[cfg.arm_force] * 7,
+                                    positionGains=[cfg.arm_gain] * 7)
         p.setJointMotorControlArray(self.robot, FINGER_JOINTS, p.POSITION_CONTROL,
                                     targetPositions=[self.gripper_target] * 2,
-                                    forces=[40.0, 40.0], positionGains=[0.3, 0.3])
+                                    forces=list(cfg.finger_forces), positionGains=[0.3, 0.3])
 
     def _place_hand(self, pos: np.ndarray, opening: float, roll: float) -> None:
         """Teleport the arm so the hand is at pos (IK + resetJointState), velocities zero."""
@@ -434,6 +478,7 @@ class PandaEnv(gym.Env):
         if sim_contact is None:  # right after reset: the current contacts
             sim_contact = self.in_hand_contact()
         self._step_contact = None
+        info["failed"] = bool(info.get("failed", False)) and not info["success"]
         info["sim_contact"] = bool(sim_contact)
         if self.cfg.contact_from_wrench:
             info["contact"] = force > self.cfg.contact_force_threshold
@@ -442,6 +487,7 @@ class PandaEnv(gym.Env):
         info["wrench_norm"] = force
         info["ee_pos"] = self.ee_pos()
         info["step"] = self.step_count
+        info["substeps"] = self.last_substeps
         return info
 
     # ------------------------------------------------------------------ gymnasium API
@@ -462,27 +508,57 @@ class PandaEnv(gym.Env):
         self._wrench = np.zeros(6)
         self.step_count = 0
         self._needs_reset = False
-        # one still control period so that the sensor reading is settled and real
-        self._simulate()
+        # a still hand for `settle_substeps` so that the sensor reading is settled and real
+        self._simulate(settle=True)
         obs = self._observe()
         return obs, self._info()
 
-    def _simulate(self) -> None:
+    settle_substeps: ClassVar[int] = 12  # physics steps of the still hand after a reset
+
+    def _simulate(self, settle: bool = False) -> None:
+        """Run the physics until the hand is within move_tolerance of hand_target (at most
+        max_substeps steps; exactly settle_substeps with settle=True), re-solving IK every
+        ik_every steps; wrench = mean over the steps, contact = at any step."""
         t0 = time.perf_counter()
-        self._command_joints(self._ik(self.hand_target, self.roll_target, iterations=5))
+        cfg, p = self.cfg, self.p
+        target = self.hand_target
+        its = cfg.ik_iterations
+        self._command_joints(self._ik(target, self.roll_target, iterations=its))
         total = np.zeros(6)
-        contact = False
-        for _ in range(self.cfg.substeps):
-            self.p.stepSimulation()
+        touched: set[int] = set()
+        tol2 = cfg.move_tolerance ** 2
+        n = self.settle_substeps if settle else cfg.max_substeps
+        k = 0
+        while k < n:
+            p.stepSimulation()
+            k += 1
             total += self._raw_wrench()
-            # a push is often intermittent: the block slides ahead between substeps, so
-            # contact counts if it happened at any substep of the control period
-            contact = contact or self.in_hand_contact()
-        self._step_contact = contact
-        # mean over the control period: like a real F/T sensor's low-pass filter, it cancels
-        # the hand's acceleration and deceleration within one action
-        self._wrench = total / self.cfg.substeps - self._wrench_offset
+            # a push is often intermittent: the block slides ahead between steps, so contact
+            # counts if it happened at any physics step of the action
+            touched |= self._touching()
+            if settle:
+                continue
+            d = self.ee_pos() - target
+            if float(d @ d) < tol2:
+                break
+            if k % cfg.ik_every == 0 and k < n:
+                self._command_joints(self._ik(target, self.roll_target, iterations=its))
+        self.last_substeps = k
+        self._touched = touched
+        self._step_contact = self._contact_from(touched)
+        # mean over the action: a rest-to-rest move's inertial force averages out, contact
+        # forces during the move stay
+        self._wrench = total / k - self._wrench_offset
         self.physics_time = time.perf_counter() - t0
+
+    def _touching(self) -> set[int]:
+        """Bodies the hand or fingers touch now (peg insertion adds the held peg's)."""
+        return {c[2] for c in self.p.getContactPoints(bodyA=self.robot)
+                if c[3] in HAND_LINKS and c[2] != self.robot}
+
+    def _contact_from(self, touched: set[int]) -> bool:
+        """The step's contact flag from the bodies the hand touched (override: see peg)."""
+        return len(touched) > 0
 
     def step(self, action):
         if self._needs_reset:
@@ -501,7 +577,7 @@ class PandaEnv(gym.Env):
         obs = self._observe()
         info = self._info()
         reward = float(self._reward(info))
-        terminated = False
+        terminated = info["failed"]
         if info["success"]:
             reward += self.cfg.success_bonus
             terminated = self.cfg.terminate_on_success

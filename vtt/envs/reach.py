@@ -27,6 +27,8 @@ class ReachConfig(EnvConfig):
     block_low: tuple[float, float] = (0.40, -0.20)  # xy box the block is placed in, m
     block_high: tuple[float, float] = (0.65, 0.20)
     max_episode_steps: int = 50  # the expert needs ~5 steps; 200 let a random walk succeed
+    action_scale: float = 0.03  # reach keeps its own scale and hand orientation
+    hand_yaw: float = 0.0  # fingers open along y
     workspace_low: tuple[float, float, float] = (0.35, -0.25, 0.005)
     workspace_high: tuple[float, float, float] = (0.72, 0.25, 0.22)
     camera_eye: tuple[float, float, float] = (1.0, 0.0, 0.8)
