@@ -1,4 +1,9 @@
-"""`vtt eval`: deterministic evaluation episodes of a checkpoint (its run's config) in a fresh env."""
+"""`vtt eval`: deterministic evaluation episodes of a checkpoint (its run's config) in a fresh env.
+
+A run folder resolves to its best checkpoint (`checkpoints/best.pt`, the best periodic
+evaluation) when it has one, else to `latest.pt`; `--which` picks one explicitly. `--random`
+adds the uniform random policy on the same episodes.
+"""
 
 from __future__ import annotations
 
@@ -10,43 +15,50 @@ HELP = "evaluate a learner checkpoint: deterministic episodes, success rate and 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("checkpoint", help="a checkpoint file or a run folder (its checkpoints/latest.pt)")
+    p.add_argument("checkpoint", help="a checkpoint file, or a run folder (its checkpoints/best.pt "
+                                      "when present, else latest.pt; see --which)")
+    p.add_argument("--which", choices=("best", "latest"), default=None,
+                   help="for a run folder: the best-eval or the latest checkpoint "
+                        "(default: best when present)")
     p.add_argument("--task", default=None, help="default: the checkpoint's learner task")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=20_000, help="reset seed of the first episode")
+    p.add_argument("--random", action="store_true",
+                   help="also run the uniform random policy on the same episodes")
+    p.add_argument("--progress", action="store_true", help="a line on stderr every 10 episodes")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+
+
+def progress_printer(out, every: int = 10):
+    """A progress callback for `evaluate_checkpoint`: one line every `every` episodes."""
+    def show(label: str, done: int, episodes: int, successes: int) -> None:
+        if done % every == 0 or done == episodes:
+            print(f"eval {label}: {done}/{episodes} episodes, success {successes / done:.2f}",
+                  file=out, flush=True)
+    return show
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
-    from pathlib import Path
 
-    from services.learner.checkpoint import load_checkpoint
-    from services.learner.evaluation import Evaluator
-    from vtt.agent import SlacAgent
-    from vtt.config import from_dict
+    from services.learner.evaluation import evaluate_checkpoint
 
-    path = Path(args.checkpoint)
-    if path.is_dir() and (path / "checkpoints").is_dir():
-        path = path / "checkpoints"
-    state = load_checkpoint(path)
-    agent_cfg = from_dict(state["config"])
-    agent_cfg.device = "cpu"
-    task = args.task or state.get("learner", {}).get("task")
-    if not task:
-        raise SystemExit("the checkpoint names no task; pass --task")
-    agent = SlacAgent(agent_cfg)
-    agent.load_state_dict(state["agent"])
-    ev = Evaluator(task, agent_cfg, episodes=args.episodes, seed=args.seed)
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
     try:
-        result = ev.evaluate(agent.actor_weights())
-    finally:
-        ev.close()
-    result |= {"task": task, "checkpoint": str(path),
-               "learner_step": int(state["counters"]["learner_step"]),
-               "weights_version": int(state["counters"]["weights_version"])}
-    print(f"eval {task}: success {result['success_rate']:.2f} over {args.episodes} episodes, "
-          f"mean return {result['mean_return']:.2f}", file=sys.stderr)
+        result = evaluate_checkpoint(
+            args.checkpoint, which=args.which, task=args.task, episodes=args.episodes,
+            seed=args.seed, random=args.random,
+            progress=progress_printer(sys.stderr) if args.progress else None)
+    except (FileNotFoundError, ValueError) as exc:
+        raise SystemExit(f"vtt eval: {exc}") from exc
+    line = (f"eval {result['task']} ({result['which']} checkpoint {result['checkpoint']}): "
+            f"success {result['success_rate']:.2f} over {args.episodes} episodes, "
+            f"mean return {result['mean_return']:.2f}")
+    if args.random:
+        line += (f"; random policy: success {result['random_success_rate']:.2f}, "
+                 f"return {result['random_return']:.2f}")
+    print(line, file=sys.stderr)
     if args.json:
         print(json.dumps(result), flush=True)
     return 0

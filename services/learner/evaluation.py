@@ -6,6 +6,11 @@
 Each evaluation replays the same `episodes` start states (reset seeds seed, seed+1, ...),
 acting with the policy's mean (explore=False), so two evaluations of the same weights give
 the same numbers. Tasks with a training curriculum (door) are evaluated without it.
+`progress(done, episodes, successes)` (optional) is called after every episode.
+
+`evaluate_checkpoint(path, ...)` is the whole of `vtt eval` and of `vtt local`'s final
+evaluation: load a checkpoint (a file, or a run folder's best.pt / latest.pt), evaluate it,
+and optionally the random policy on the same episodes.
 """
 
 from __future__ import annotations
@@ -33,25 +38,25 @@ class Evaluator:
         self.seed = seed
         self.max_steps = max_steps or self.env.max_episode_steps
 
-    def evaluate(self, weights) -> dict:
+    def evaluate(self, weights, progress=None) -> dict:
         """Run the evaluation episodes with `weights` ({'encoder.*', 'actor.*': tensor})."""
         self.policy.load_weights(weights)
 
         def act(obs, _rng):
             return self.policy.act([obs], explore=False)[0]
 
-        return self._episodes(act, reset_policy=True)
+        return self._episodes(act, reset_policy=True, progress=progress)
 
-    def evaluate_random(self) -> dict:
+    def evaluate_random(self, progress=None) -> dict:
         """The same episodes with uniform random actions: the baseline to beat."""
         shape = self.env.action_space.shape
 
         def act(_obs, rng):
             return rng.uniform(-1.0, 1.0, shape).astype(np.float32)
 
-        return self._episodes(act, reset_policy=False)
+        return self._episodes(act, reset_policy=False, progress=progress)
 
-    def _episodes(self, act, reset_policy: bool) -> dict:
+    def _episodes(self, act, reset_policy: bool, progress=None) -> dict:
         t0 = time.perf_counter()
         returns, successes, lengths = [], [], []
         for k in range(self.episodes):
@@ -69,6 +74,8 @@ class Evaluator:
             returns.append(total)
             successes.append(float(success))
             lengths.append(steps)
+            if progress is not None:
+                progress(k + 1, self.episodes, int(sum(successes)))
         return {
             "success_rate": float(np.mean(successes)),
             "mean_return": float(np.mean(returns)),
@@ -79,3 +86,53 @@ class Evaluator:
 
     def close(self) -> None:
         self.env.close()
+
+
+def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
+                        episodes: int = 10, seed: int = 20_000, random: bool = False,
+                        progress=None) -> dict:
+    """Evaluate a checkpoint (a file, or a run folder: `which` = "best", "latest" or None,
+    best when present) over `episodes` deterministic episodes from reset seed `seed` on, in a
+    fresh env of its task; with `random`, the uniform random policy on the same episodes too.
+
+    `progress(label, done, episodes, successes)` is called after every episode (label
+    "policy" or "random"). Returns {"success_rate", "mean_return", "mean_length", "episodes",
+    "eval_s", "task", "checkpoint", "which", "seed", "learner_step", "weights_version",
+    "env_steps", "best_eval"} and, with `random`, "random_success_rate", "random_return".
+    """
+    from services.learner.checkpoint import BEST, LATEST, load_checkpoint, resolve
+    from vtt.agent import SlacAgent
+    from vtt.config import from_dict
+
+    file = resolve(path, which)
+    state = load_checkpoint(file)
+    agent_cfg = from_dict(state["config"])
+    agent_cfg.device = "cpu"
+    task = task or state.get("learner", {}).get("task")
+    if not task:
+        raise ValueError(f"checkpoint {file} names no task; pass one")
+    agent = SlacAgent(agent_cfg)
+    agent.load_state_dict(state["agent"])
+
+    def report(label):
+        return None if progress is None else (lambda d, n, s: progress(label, d, n, s))
+
+    ev = Evaluator(task, agent_cfg, episodes=episodes, seed=seed)
+    try:
+        result = ev.evaluate(agent.actor_weights(), progress=report("policy"))
+        if random:
+            base = ev.evaluate_random(progress=report("random"))
+            result |= {"random_success_rate": base["success_rate"],
+                       "random_return": base["mean_return"]}
+    finally:
+        ev.close()
+    best = state.get("best")
+    return result | {
+        "task": task, "checkpoint": str(file),
+        "which": {BEST: "best", LATEST: "latest"}.get(file.name, "file"),
+        "seed": int(seed),
+        "learner_step": int(state["counters"]["learner_step"]),
+        "weights_version": int(state["counters"]["weights_version"]),
+        "env_steps": int(state.get("env_steps", 0)),
+        "best_eval": None if best is None else dict(best),
+    }

@@ -24,7 +24,13 @@ in the run folder. `stop` (SIGINT/SIGTERM in `vtt learner`) ends the loop after 
 update; `close()` then checkpoints.
 
 Counters that survive a resume: `learner_step` (every update of any kind), `iterations`,
-`pretrain_done`, `weights_version`, `next_eval_steps`.
+`pretrain_done`, `weights_version`, `next_eval_steps`; so do the best evaluation so far and
+the worst model loss after pre-training.
+
+Best checkpoint: after every evaluation that beats the best so far (`checkpoint.better_eval`:
+higher success, then higher return, then the later one) the state just evaluated is written
+to `checkpoints/best.pt` beside `latest.pt`. `deadline` (a `time.monotonic()` value, set by
+`vtt local --minutes`) ends the run like a reached budget: the final evaluation still runs.
 """
 
 from __future__ import annotations
@@ -41,7 +47,13 @@ from pathlib import Path
 import zenoh
 
 from proto import keys
-from services.learner.checkpoint import find_latest, load_checkpoint, save_checkpoint
+from services.learner.checkpoint import (
+    better_eval,
+    find_latest,
+    load_checkpoint,
+    save_best,
+    save_checkpoint,
+)
 from services.learner.curves import CurveLog
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
@@ -135,6 +147,9 @@ class Learner:
         self._evaluator = None
         self.baseline: dict | None = None
         self._eval_step = -1  # learner_step of the last evaluation
+        self.best: dict | None = None  # the best evaluation so far, the one in best.pt
+        self.worst_model_loss: float | None = None  # max model/total after pre-training
+        self.deadline: float | None = None  # time.monotonic() at which the budget ends
         self.started = False
         self.closed = False
         if cfg.resume:
@@ -151,6 +166,9 @@ class Learner:
         self.counters.update({k: int(v) for k, v in state["counters"].items()
                               if k in self.counters})
         self._resumed_steps = int(state.get("env_steps", 0))
+        self.best = state.get("best")
+        worst = state.get("worst_model_loss_after_pretrain")
+        self.worst_model_loss = None if worst is None else float(worst)
         self.env_steps = self._resumed_steps
         log.info("resumed from %s: %s", path, self.counters)
 
@@ -253,7 +271,8 @@ class Learner:
     def _budget_reached(self) -> bool:
         mu = self.cfg.max_updates
         return self.env_steps >= self.cfg.env_steps or (
-            mu is not None and self.counters["iterations"] >= mu)
+            mu is not None and self.counters["iterations"] >= mu) or (
+            self.deadline is not None and time.monotonic() >= self.deadline)
 
     def _batch(self, kind: str, stop: threading.Event):
         """The next prefetched batch of `kind`; None when stopped first."""
@@ -294,6 +313,11 @@ class Learner:
                 continue
             self.last_losses[k] = v
             self.m.loss.labels(term=k).set(v)
+        if "model/total" in out:  # NaN counts as the worst (a blow-up stays visible)
+            v = out["model/total"]
+            v = float("inf") if v != v else float(v)
+            self.worst_model_loss = v if self.worst_model_loss is None else max(
+                self.worst_model_loss, v)
         if "sac/alpha" in out:
             self.m.alpha.set(out["sac/alpha"])
         if "sac/q" in out:
@@ -360,7 +384,7 @@ class Learner:
         self.m.version.set(version)
         return version
 
-    def checkpoint(self) -> Path:
+    def _state(self) -> dict:
         from vtt.config import to_dict
 
         state = {
@@ -370,7 +394,14 @@ class Learner:
             "learner": asdict(self.cfg),
             "env_steps": int(self.env_steps),
         }
-        return save_checkpoint(self.ckpt_dir, state)
+        if self.best is not None:
+            state["best"] = dict(self.best)
+        if self.worst_model_loss is not None:
+            state["worst_model_loss_after_pretrain"] = float(self.worst_model_loss)
+        return state
+
+    def checkpoint(self) -> Path:
+        return save_checkpoint(self.ckpt_dir, self._state())
 
     def evaluate(self) -> dict:
         from services.learner.evaluation import Evaluator
@@ -394,6 +425,12 @@ class Learner:
             "wall_s": round(time.monotonic() - self.t_start, 2),
         })
         self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})", self.baseline)
+        if better_eval(result, self.best):
+            self.best = {"success_rate": float(result["success_rate"]),
+                         "mean_return": float(result["mean_return"]),
+                         "env_steps": int(self.env_steps),
+                         "learner_step": int(self.counters["learner_step"])}
+            save_best(self.ckpt_dir, self._state())
         return result
 
     def _random_baseline(self) -> dict:
@@ -425,4 +462,6 @@ class Learner:
             "eval_success": None if self.last_eval is None else self.last_eval["success_rate"],
             "eval_return": None if self.last_eval is None else self.last_eval["mean_return"],
             "losses": dict(self.last_losses),
+            "best_eval": None if self.best is None else dict(self.best),
+            "worst_model_loss_after_pretrain": self.worst_model_loss,
         }

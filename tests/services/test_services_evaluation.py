@@ -19,3 +19,95 @@ def test_random_baseline_is_deterministic_and_differs_from_the_policy():
         assert policy["mean_return"] != first["mean_return"]
     finally:
         ev.close()
+
+
+def test_better_eval_rule_success_then_return_then_later():
+    from services.learner.checkpoint import better_eval
+
+    assert better_eval({"success_rate": 0.0, "mean_return": -50.0}, None)
+    best = {"success_rate": 0.4, "mean_return": -3.0}
+    assert better_eval({"success_rate": 0.6, "mean_return": -90.0}, best)  # success first
+    assert not better_eval({"success_rate": 0.2, "mean_return": 20.0}, best)
+    assert better_eval({"success_rate": 0.4, "mean_return": -2.0}, best)  # then return
+    assert not better_eval({"success_rate": 0.4, "mean_return": -4.0}, best)
+    assert better_eval(dict(best), best)  # a tie on both: the later evaluation
+
+
+def test_resolve_picks_best_when_present_and_names_what_is_missing(tmp_path):
+    import pytest
+    import torch
+
+    from services.learner.checkpoint import resolve, save_best, save_checkpoint
+
+    run = tmp_path / "run"
+    state = {"agent": {"w": torch.zeros(1)}, "counters": {"learner_step": 7}, "config": {}}
+    save_checkpoint(run / "checkpoints", state)
+    assert resolve(run).name == "latest.pt"  # no evaluation yet: the latest
+    with pytest.raises(FileNotFoundError, match="best.pt"):
+        resolve(run, "best")
+    with pytest.raises(ValueError, match="best"):
+        save_best(run / "checkpoints", state)  # a best checkpoint needs its evaluation record
+    save_best(run / "checkpoints", {**state, "best": {"success_rate": 0.5, "mean_return": 1.0}})
+    assert resolve(run).name == resolve(run / "checkpoints").name == "best.pt"
+    assert resolve(run, "latest").name == "latest.pt"
+    with pytest.raises(ValueError, match="--which"):
+        resolve(run / "checkpoints" / "latest.pt", "best")
+    with pytest.raises(ValueError, match="which"):
+        resolve(run, "newest")
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        resolve(tmp_path / "nothing")
+
+
+def test_learner_keeps_the_best_evaluation_and_vtt_eval_reproduces_it(tmp_path, capsys):
+    """Real evaluations of different actor weights: best.pt holds the best by the rule, a
+    tie goes to the later one, and `vtt eval` of best.pt (same episodes) scores exactly it."""
+    import json
+
+    import torch
+
+    from bench.system import TINY
+    from services.builder import agent_config, parse_overrides
+    from services.cli import main
+    from services.learner import Learner, LearnerConfig
+
+    cfg = agent_config("cpu", "vtt", "reach", overrides=parse_overrides(TINY))
+    learner = Learner(None, LearnerConfig(run="t", task="reach", run_dir=str(tmp_path),
+                                          eval_episodes=1, eval_seed=10_000), cfg)
+    results = []
+    try:
+        for k in range(4):  # a different actor each time, at a later learner step
+            torch.manual_seed(k)
+            for p in learner.agent.actor.parameters():
+                p.data.normal_(0.0, 0.3)
+            learner.counters["learner_step"] += 10
+            r = learner.evaluate()
+            results.append((r["success_rate"], r["mean_return"], learner.counters["learner_step"]))
+        assert len({r[:2] for r in results}) > 1  # the actors differ in what they score
+        expected = results[0]
+        for r in results[1:]:
+            if r[:2] >= expected[:2]:
+                expected = r
+        best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=True)
+        assert best["counters"]["learner_step"] == best["best"]["learner_step"] == expected[2]
+        assert (best["best"]["success_rate"], best["best"]["mean_return"]) == expected[:2]
+        assert learner.summary()["best_eval"]["learner_step"] == expected[2]
+        # the best weights again, later: a tie on both, so the later evaluation becomes best
+        learner.agent.load_state_dict(best["agent"])
+        learner.counters["learner_step"] += 10
+        again = learner.evaluate()
+        assert (again["success_rate"], again["mean_return"]) == expected[:2]
+        best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=True)
+        assert best["best"]["learner_step"] == learner.counters["learner_step"]
+        learner.checkpoint()  # latest.pt, which also carries the best record (resume)
+    finally:
+        learner.close()
+    assert main(["eval", str(tmp_path), "--episodes", "1", "--seed", "10000", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert got["which"] == "best" and (got["success_rate"], got["mean_return"]) == expected[:2]
+    latest = torch.load(tmp_path / "checkpoints" / "latest.pt", weights_only=True)
+    assert latest["best"] == best["best"]
+    assert main(["eval", str(tmp_path), "--which", "latest", "--episodes", "1", "--random",
+                 "--json"]) == 0
+    got = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert got["which"] == "latest" and got["learner_step"] == latest["counters"]["learner_step"]
+    assert 0.0 <= got["random_success_rate"] <= 1.0
