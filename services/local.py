@@ -8,8 +8,18 @@ processes (encode, Zenoh, decode). Threads: the actor's env loop, the learner's 
 calling thread, so that SIGINT reaches it between updates), the replay's ingest and sample
 threads, the learner's prefetchers, and a progress line on stderr every few seconds. One
 Prometheus endpoint serves the three registries. The run folder
-`runs/<task>-<fusion>-<timestamp>/` holds config.json, checkpoints/, eval.csv, eval.png and
-summary.json.
+`runs/<task>-<fusion>-<timestamp>/` holds config.json, checkpoints/ (latest.pt, best.pt),
+eval.csv, eval.png, baseline.json and summary.json.
+
+Wall-clock budget: with `minutes`, training ends once that many minutes have passed since
+`run_local` began (initial collection and pre-training included; the learner's `deadline`),
+or at the env-step budget, whichever comes first; the learner's last evaluation still runs.
+Final evaluation: with `final_eval_episodes` > 0 (the command's default with `--minutes`:
+100), a completed run then evaluates its best checkpoint (best.pt; latest.pt if none) over
+that many deterministic episodes from reset seed `final_eval_seed` on (held out: they must
+not overlap the periodic evaluation's seeds), beside the random policy on the same episodes,
+and writes `final_eval.json`; its figures become the summary's `final_eval_*` keys (without
+it those are the last periodic evaluation's).
 
 Memory stays bounded: the replay holds at most `replay_capacity` steps (FIFO eviction of whole
 episodes), the actor's outbox at most `outbox_capacity` chunks, every prefetch queue a few
@@ -26,6 +36,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 log = logging.getLogger(__name__)
+
+FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
 
 
 @dataclass
@@ -55,6 +67,28 @@ class LocalConfig:
     progress_every_s: float = 5.0
     max_updates: int | None = None
     agent_overrides: dict = field(default_factory=dict)  # e.g. {"sac": {"batch_size": 16}}
+    minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
+    final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
+    final_eval_seed: int = FINAL_EVAL_SEED
+
+    def __post_init__(self) -> None:
+        if self.minutes is not None and not self.minutes > 0:
+            raise ValueError(f"minutes must be > 0, got {self.minutes}")
+        if self.final_eval_episodes < 0:
+            raise ValueError(f"final_eval_episodes must be >= 0, got {self.final_eval_episodes}")
+        periodic = range(self.eval_seed, self.eval_seed + self.eval_episodes)
+        final = range(self.final_eval_seed, self.final_eval_seed + self.final_eval_episodes)
+        if final and periodic and max(periodic.start, final.start) < min(periodic.stop,
+                                                                        final.stop):
+            raise ValueError(
+                f"the final evaluation's seeds {final.start}..{final.stop - 1} overlap the "
+                f"periodic evaluation's {periodic.start}..{periodic.stop - 1}; they must be "
+                f"held out (choose another final_eval_seed)")
+
+    @property
+    def eval_seed(self) -> int:
+        """Reset seed of the periodic evaluation's first episode."""
+        return 10_000 + self.seed
 
 
 def _progress_line(t0: float, learner, actor, replay, last: dict | None = None) -> str:
@@ -140,43 +174,50 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         pretrain_updates=cfg.pretrain_updates, env_steps=cfg.env_steps,
         max_updates=cfg.max_updates, publish_every=cfg.publish_every,
         checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
-        eval_episodes=cfg.eval_episodes, eval_seed=10_000 + cfg.seed, resume=cfg.resume),
+        eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume),
         agent_cfg, registries["learner"])
+    if cfg.minutes is not None:
+        learner.deadline = t0 + 60.0 * cfg.minutes
     actor = Actor(session, ActorConfig(
         run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
         chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity), agent_cfg,
         metrics=registries["actor"])
     print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
-          f"env_steps={cfg.env_steps} run_dir={folder}"
+          f"env_steps={cfg.env_steps}"
+          + (f" minutes={cfg.minutes:g}" if cfg.minutes is not None else "")
+          + f" run_dir={folder}"
           + (f" metrics={http.url}" if http else ""), file=out, flush=True)
 
     actor_done = threading.Event()
     actor_error: list[BaseException] = []
+    halt = threading.Event()  # ends the actor and the progress line; `stop` stays the caller's
+    failed = threading.Event()  # the actor failed: the learner stops too
 
     def actor_main() -> None:
         try:
-            actor.run(stop)
+            actor.run(halt)
         except BaseException as exc:  # surfaced below; the learner is stopped too
             actor_error.append(exc)
-            stop.set()
+            failed.set()
         finally:
             actor_done.set()
 
     def progress_main() -> None:
         last = {"t": time.monotonic(), "steps": 0}
-        while not stop.wait(cfg.progress_every_s):
+        while not halt.wait(cfg.progress_every_s):
             print(_progress_line(t0, learner, actor, replay, last), file=out, flush=True)
 
     threads = [threading.Thread(target=actor_main, name="local-actor", daemon=True),
                threading.Thread(target=progress_main, name="local-progress", daemon=True)]
     summary: dict = {}
+    learner_stop = _either(stop, failed)
     try:
         replay.start()
         learner.start()
         actor.start()
         for t in threads:
             t.start()
-        result = learner.run(stop)
+        result = learner.run(learner_stop)
         summary = {
             "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset,
             "env_steps": result["env_steps"], "actor_steps": actor.steps,
@@ -184,10 +225,15 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
             "weights_version": result["weights_version"],
             "final_eval_success": result["eval_success"],
             "final_eval_return": result["eval_return"],
+            "last_eval_success": result["eval_success"],
+            "last_eval_return": result["eval_return"],
             "completed": result["phase"] == "done",
+            "best_eval": result["best_eval"],
+            "worst_model_loss_after_pretrain": result["worst_model_loss_after_pretrain"],
         }
     finally:
-        stop.set()
+        halt.set()
+        learner_stop.set()  # ends its watcher
         actor_done.wait(timeout=30)
         actor.close()
         learner.close()  # the final checkpoint
@@ -197,11 +243,93 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         session.close()
     if actor_error:
         raise RuntimeError(f"the actor failed: {actor_error[0]!r}") from actor_error[0]
-    summary["wall_s"] = round(time.monotonic() - t0, 1)
+    summary["wall_s"] = summary["train_wall_s"] = round(time.monotonic() - t0, 1)
     summary["run_dir"] = str(folder)
     summary["checkpoint"] = str(folder / "checkpoints" / "latest.pt")
+    best = folder / "checkpoints" / "best.pt"
+    summary["best_checkpoint"] = str(best) if best.exists() else None
     summary["eval_csv"] = str(folder / "eval.csv")
     summary["plot"] = str(folder / "eval.png")
-    write_json(folder / "summary.json", summary)
+    summary["minutes"] = cfg.minutes
     print(_progress_line(t0, learner, actor, replay), file=out, flush=True)
+    if cfg.final_eval_episodes > 0 and summary["completed"] and not stop.is_set():
+        final = final_evaluation(cfg, folder, summary, stop, out)
+        if final is not None:
+            summary.update({k: final[k] for k in FINAL_KEYS})
+            summary["final_eval"] = str(folder / "final_eval.json")
+    summary["wall_s"] = round(time.monotonic() - t0, 1)
+    write_json(folder / "summary.json", summary)
     return summary
+
+
+FINAL_KEYS = ("final_eval_success", "random_success", "final_eval_return", "random_return",
+              "final_eval_episodes", "final_eval_seed", "best_checkpoint")
+
+
+class _Stopped(Exception):
+    pass
+
+
+def _either(a: threading.Event, b: threading.Event) -> threading.Event:
+    """An event set as soon as `a` or `b` is (checked by a small watcher thread)."""
+    both = threading.Event()
+
+    def watch() -> None:
+        while not both.is_set():
+            if a.wait(0.1) or b.is_set():
+                both.set()
+
+    threading.Thread(target=watch, name="local-stop", daemon=True).start()
+    return both
+
+
+def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict,
+                     stop: threading.Event, out=sys.stderr) -> dict | None:
+    """Evaluate the run's best checkpoint (latest.pt if it has none) over
+    `cfg.final_eval_episodes` held-out episodes beside the random policy on the same ones;
+    writes and returns final_eval.json (None when `stop` interrupts it)."""
+    from services.builder import write_json
+    from services.learner.evaluation import evaluate_checkpoint
+
+    t0 = time.monotonic()
+    n = cfg.final_eval_episodes
+    print(f"final eval: the best checkpoint and the random policy over {n} episodes each "
+          f"(seeds {cfg.final_eval_seed}..{cfg.final_eval_seed + n - 1})", file=out, flush=True)
+    every = max(1, min(10, n // 10))
+
+    def progress(label: str, done: int, episodes: int, successes: int) -> None:
+        if stop.is_set():
+            raise _Stopped
+        if done % every == 0 or done == episodes:
+            print(f"[{time.monotonic() - t0:6.0f}s] final eval {label:6s} {done:>4d}/{episodes} "
+                  f"episodes | success {successes / done:.2f}", file=out, flush=True)
+
+    try:
+        result = evaluate_checkpoint(folder, task=cfg.task, episodes=n, seed=cfg.final_eval_seed,
+                                     random=True, progress=progress)
+    except _Stopped:
+        print("final eval interrupted: no final_eval.json", file=out, flush=True)
+        return None
+    final = {
+        "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset, "seed": cfg.seed,
+        "final_eval_success": result["success_rate"],
+        "random_success": result["random_success_rate"],
+        "final_eval_return": result["mean_return"],
+        "random_return": result["random_return"],
+        "final_eval_episodes": n, "final_eval_seed": cfg.final_eval_seed,
+        "final_eval_mean_length": result["mean_length"],
+        "env_steps": summary["env_steps"], "updates": summary["updates"],
+        "best_checkpoint": result["checkpoint"], "checkpoint_which": result["which"],
+        "best_eval": result["best_eval"],
+        "checkpoint_env_steps": result["env_steps"],
+        "minutes": cfg.minutes, "train_wall_s": summary["train_wall_s"],
+        "final_eval_s": round(time.monotonic() - t0, 1),
+        "worst_model_loss_after_pretrain": summary["worst_model_loss_after_pretrain"],
+        "run_dir": str(folder),
+    }
+    write_json(folder / "final_eval.json", final)
+    print(f"final eval: success {final['final_eval_success']:.2f} (random "
+          f"{final['random_success']:.2f}), return {final['final_eval_return']:.2f} (random "
+          f"{final['random_return']:.2f}) over {n} episodes in {final['final_eval_s']:.0f}s",
+          file=out, flush=True)
+    return final

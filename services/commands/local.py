@@ -1,4 +1,11 @@
-"""`vtt local`: replay, learner and actor envs in one process (one in-process Zenoh session)."""
+"""`vtt local`: replay, learner and actor envs in one process (one in-process Zenoh session).
+
+`--minutes M` trains for M minutes of wall clock (from the start, collection and pre-training
+included), then evaluates the best checkpoint over `--final-eval-episodes` (default 100)
+held-out episodes beside the random policy, and prints one JSON line on stdout with
+final_eval_success, random_success, final_eval_return, random_return, env_steps, updates and
+best_checkpoint (also in the run folder's final_eval.json and summary.json).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +13,7 @@ import argparse
 import json
 
 COMMAND = ("local",)
+UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 HELP = "train in one process: replay + learner + actor envs on an in-process Zenoh session"
 
 
@@ -14,7 +22,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
     p.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
     p.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
-    p.add_argument("--steps", type=int, default=4000, help="env-step budget (default 4000)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="env-step budget (default 4000; with --minutes: none)")
+    p.add_argument("--minutes", type=float, default=None,
+                   help="wall-clock budget in minutes from the start; then the final evaluation "
+                        "and one JSON line on stdout")
+    p.add_argument("--final-eval-episodes", type=int, default=None,
+                   help="held-out episodes for the best checkpoint and the random policy at the "
+                        "end (default: 100 with --minutes, else none)")
+    p.add_argument("--final-eval-seed", type=int, default=None,
+                   help="reset seed of the final evaluation's first episode (default 1000000; "
+                        "must not overlap the periodic evaluation's 10000+seed...)")
     p.add_argument("--num-envs", type=int, default=2, help="envs in the actor")
     p.add_argument("--min-steps", type=int, default=None,
                    help="random initial collection before updates (default: min(500, steps/4))")
@@ -23,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--updates-per-step", type=float, default=0.05,
                    help="SLAC iterations per env step, held by the replay's rate limiter")
     p.add_argument("--eval-every", type=int, default=None,
-                   help="env steps between evaluations (default: steps/4)")
+                   help="env steps between evaluations (default: steps/4; with --minutes "
+                        "and no --steps: 1000)")
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--max-updates", type=int, default=None, help="stop after this many iterations")
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
@@ -50,27 +69,46 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if args.steps < 100:
+    if args.steps is not None and args.steps < 100:
         raise SystemExit("--steps must be >= 100")
-    cfg = LocalConfig(
-        task=args.task, fusion=args.fusion, preset=args.preset, env_steps=args.steps,
-        num_envs=args.num_envs,
-        min_env_steps=args.min_steps if args.min_steps is not None else min(500, args.steps // 4),
-        pretrain_updates=args.pretrain if args.pretrain is not None else min(50, args.steps // 40),
-        updates_per_step=args.updates_per_step,
-        eval_every_steps=args.eval_every if args.eval_every is not None else max(1, args.steps // 4),
-        eval_episodes=args.eval_episodes, max_updates=args.max_updates,
-        run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
-        metrics_port=None if args.metrics_port < 0 else args.metrics_port,
-        threads=args.threads, device=args.device, seed=args.seed,
-        progress_every_s=args.progress_every, agent_overrides=parse_overrides(args.overrides),
-    )
+    if args.minutes is not None and not args.minutes > 0:
+        raise SystemExit(f"--minutes must be > 0, got {args.minutes}")
+    if args.final_eval_episodes is not None and args.final_eval_episodes < 0:
+        raise SystemExit(f"--final-eval-episodes must be >= 0, got {args.final_eval_episodes}")
+    timed = args.minutes is not None
+    steps = args.steps if args.steps is not None else (UNLIMITED_STEPS if timed else 4000)
+    default_eval_every = 1000 if timed and args.steps is None else max(1, steps // 4)
+    final_episodes = (args.final_eval_episodes if args.final_eval_episodes is not None
+                      else 100 if timed else 0)
+    extra = {} if args.final_eval_seed is None else {"final_eval_seed": args.final_eval_seed}
+    try:
+        cfg = LocalConfig(
+            task=args.task, fusion=args.fusion, preset=args.preset, env_steps=steps,
+            num_envs=args.num_envs,
+            min_env_steps=args.min_steps if args.min_steps is not None else min(500, steps // 4),
+            pretrain_updates=args.pretrain if args.pretrain is not None else min(50, steps // 40),
+            updates_per_step=args.updates_per_step,
+            eval_every_steps=args.eval_every if args.eval_every is not None
+            else default_eval_every,
+            eval_episodes=args.eval_episodes, max_updates=args.max_updates,
+            run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
+            metrics_port=None if args.metrics_port < 0 else args.metrics_port,
+            threads=args.threads, device=args.device, seed=args.seed,
+            progress_every_s=args.progress_every, agent_overrides=parse_overrides(args.overrides),
+            minutes=args.minutes, final_eval_episodes=final_episodes, **extra,
+        )
+    except ValueError as exc:
+        raise SystemExit(f"vtt local: {exc}") from exc
     stop = install_stop_signals()
     summary = run_local(cfg, stop)
+    final = "final_eval" in summary
     print(f"done in {summary['wall_s']:.0f}s: env_steps={summary['env_steps']} "
-          f"updates={summary['updates']} final eval success={summary['final_eval_success']}\n"
-          f"outputs in {summary['run_dir']}: config.json, checkpoints/latest.pt, eval.csv, "
-          f"eval.png, baseline.json, summary.json", file=sys.stderr, flush=True)
-    if args.json:
+          f"updates={summary['updates']} "
+          f"{'held-out' if final else 'last'} eval success={summary['final_eval_success']}"
+          + (f" (random {summary['random_success']})" if final else "") + "\n"
+          f"outputs in {summary['run_dir']}: config.json, checkpoints/latest.pt and best.pt, "
+          f"eval.csv, eval.png, baseline.json, summary.json"
+          + (", final_eval.json" if final else ""), file=sys.stderr, flush=True)
+    if args.json or timed:
         print(json.dumps(summary), flush=True)
     return 0

@@ -38,3 +38,63 @@ def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path)
     assert 0.0 <= baseline["success_rate"] <= 1.0 and baseline["mean_return"] < 25.0
     config = json.loads((run_dir / "config.json").read_text())
     assert config["agent"]["fusion"]["embed_dim"] == 32
+
+
+def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seeds(
+        tmp_path, capsys):
+    from services.cli import main
+
+    cmd = [sys.executable, "-m", "services.cli", "local", "--minutes", "0.25",
+           "--final-eval-episodes", "2", "--min-steps", "60", "--pretrain", "2",
+           "--eval-every", "60", "--eval-episodes", "1", "--runs", str(tmp_path),
+           "--metrics-port", "-1", "--threads", "1", "--progress-every", "2",
+           *[a for s in TINY for a in ("--set", s)]]  # no --json: --minutes prints the line
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1, lines
+    out = json.loads(lines[0])
+    for key in ("final_eval_success", "random_success", "final_eval_return", "random_return",
+                "env_steps", "updates", "best_checkpoint", "worst_model_loss_after_pretrain"):
+        assert key in out, key
+    assert out["completed"] and out["env_steps"] >= 60 and out["updates"] >= 1
+    assert 15.0 <= out["train_wall_s"] < 15.0 + 60.0  # the clock, not a step count, ended it
+    assert "final eval policy    2/2" in proc.stderr and "final eval random    2/2" in proc.stderr
+    run_dir = Path(out["run_dir"])
+    final = json.loads((run_dir / "final_eval.json").read_text())
+    assert {k: final[k] for k in ("final_eval_success", "random_success", "best_checkpoint")} \
+        == {k: out[k] for k in ("final_eval_success", "random_success", "best_checkpoint")}
+    assert final["final_eval_seed"] >= 10_000 + 1  # periodic: seed 10000 only (1 episode)
+    assert json.loads((run_dir / "summary.json").read_text())["random_success"] \
+        == out["random_success"]
+    # best.pt holds the best row of eval.csv: success, then return, then the later one
+    with open(run_dir / "eval.csv") as f:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    expected = rows[0]
+    for r in rows[1:]:
+        if (r["success_rate"], r["mean_return"]) >= (expected["success_rate"],
+                                                        expected["mean_return"]):
+            expected = r
+    best = torch.load(run_dir / "checkpoints" / "best.pt", weights_only=True)
+    assert out["best_checkpoint"] == str(run_dir / "checkpoints" / "best.pt")
+    assert best["best"]["learner_step"] == best["counters"]["learner_step"] \
+        == int(expected["learner_step"]) == out["best_eval"]["learner_step"]
+    # vtt eval: a run folder means its best checkpoint
+    assert main(["eval", str(run_dir), "--episodes", "1", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert got["which"] == "best" and got["learner_step"] == best["counters"]["learner_step"]
+
+
+def test_final_eval_seeds_must_be_held_out():
+    import pytest
+
+    from services.local import LocalConfig
+
+    cfg = LocalConfig(seed=1, eval_episodes=20, final_eval_episodes=100)
+    assert cfg.final_eval_seed >= cfg.eval_seed + cfg.eval_episodes
+    with pytest.raises(ValueError, match="overlap"):
+        LocalConfig(seed=1, eval_episodes=20, final_eval_episodes=100, final_eval_seed=9_950)
+    LocalConfig(seed=1, eval_episodes=20, final_eval_episodes=100, final_eval_seed=9_901)
+    with pytest.raises(ValueError, match="minutes"):
+        LocalConfig(minutes=0)
+
