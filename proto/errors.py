@@ -35,7 +35,7 @@ REASONS: tuple[str, ...] = (
     # sampling
     "insufficient_data",  # the store has too few windows for the request
     "rate_limited",  # the rate limiter did not allow the sample within the timeout
-    "busy",  # the sample server's queue is full
+    "busy",  # the sample queue, or the ingest queue (chunk left unacked: resent), is full
 )
 
 _REASON_SET = frozenset(REASONS)

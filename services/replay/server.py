@@ -43,6 +43,7 @@ from proto.limits import DEFAULT_LIMITS, Limits
 from proto.messages import Ack, Batch, ErrorReply, SampleRequest, Status, StepChunk
 from services.metrics import ServiceMetrics
 from services.replay.dedupe import SeenChunks
+from services.replay.ingest_queue import IngestQueue
 from services.replay.payload import BufferPool, PayloadMaker
 from vtt.replay import (
     NotEnoughData,
@@ -80,7 +81,10 @@ class ReplayConfig:
     samples_per_insert: float = 0.0  # windows sampled per step inserted; 0 = no ratio limit
     error_buffer: float | None = None  # default: large enough that neither side deadlocks
     insert_wait_s: float = 0.25  # one bounded wait slice while inserts are rate limited
-    ingest_queue: int = 1024  # chunks received, not yet processed (then Zenoh blocks)
+    ingest_queue: int = 1024  # chunks received, not yet processed ...
+    ingest_queue_bytes: int = 256 * MiB  # ... and their bytes (at least the chunk byte limit)
+    ingest_put_wait_s: float = 1.0  # a full queue holds the Zenoh callback this long, then
+    # the chunk is dropped unacked and counted "busy" (the actor resends it)
     ingest_group: int = 64  # chunks processed per fsync
     sample_queue: int = 32  # sample queries waiting (then "busy")
     sample_threads: int = 2
@@ -132,6 +136,11 @@ class ReplayConfig:
                 f"got {self.action_dim}"
             )
         self.action_dim = int(self.action_dim)
+        if int(self.ingest_queue_bytes) < self.limits.max_chunk_bytes:
+            raise ValueError(
+                f"ReplayConfig.ingest_queue_bytes ({self.ingest_queue_bytes}) must be at least "
+                f"the chunk byte limit ({self.limits.max_chunk_bytes})"
+            )
         if int(self.shm_pool_bytes) < 0:
             raise ValueError(
                 f"ReplayConfig.shm_pool_bytes must be >= 0 (0: off), got {self.shm_pool_bytes}"
@@ -168,7 +177,7 @@ class ReplayServer:
                 2 * config.capacity_steps * STEP_BYTES, 2 * config.segment_bytes
             )
             self.segment_log = SegmentLog(config.data_dir, config.segment_bytes, max_disk)
-        self._ingest_q: queue.Queue = queue.Queue(maxsize=config.ingest_queue)
+        self._ingest_q = IngestQueue(config.ingest_queue, config.ingest_queue_bytes)
         self._sample_q: queue.Queue = queue.Queue(maxsize=config.sample_queue)
         self._waiting: list[tuple] = []  # (query, t0, request, deadline) waiting on the limiter
         self._wait_lock = threading.Lock()
@@ -234,6 +243,12 @@ class ReplayServer:
         )
         m.gauge("disk", "bytes", "bytes of the segment log on disk").set_function(
             lambda: self.segment_log.nbytes_on_disk if self.segment_log else 0
+        )
+        m.gauge("ingest_queue", "bytes", "bytes of chunks received, not yet ingested").set_function(
+            lambda: self._ingest_q.nbytes
+        )
+        m.gauge("ingest_queue", "chunks", "chunks received, not yet ingested").set_function(
+            lambda: len(self._ingest_q)
         )
         m.gauge("actors_alive", "actors", "actors with a liveliness token").set_function(
             lambda: len(self._actors_alive)
@@ -312,13 +327,16 @@ class ReplayServer:
 
     # ------------------------------------------------------------------ zenoh callbacks
     def _on_chunk(self, sample: zenoh.Sample) -> None:
+        n = len(sample.payload)
+        if n > self.limits.max_chunk_bytes:  # refused before it is copied or queued
+            self._reject("oversized")
+            return
         item = (str(sample.key_expr), sample.payload.to_bytes(), time.perf_counter())
-        while not self._stop.is_set():  # a full queue blocks Zenoh: backpressure to the actor
-            try:
-                self._ingest_q.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                continue
+        # a full queue holds this callback (backpressure) for a bounded time, then the chunk
+        # is left unacked for the actor to resend
+        if not self._ingest_q.put(item, n, self.cfg.ingest_put_wait_s, self._stop):
+            if not self._stop.is_set():
+                self._reject("busy")
 
     def _on_sample_query(self, query: zenoh.Query) -> None:
         try:

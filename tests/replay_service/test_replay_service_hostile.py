@@ -174,3 +174,56 @@ def test_a_waiting_sample_request_blocks_no_other_and_a_hopeless_one_fails_fast(
     th.join(15)
     assert big == {"reason": "rate_limited", "s": pytest.approx(6.0, abs=1.5)}
     assert srv.limiter.samples == 1  # only the served window is recorded
+
+
+# ---------------------------------------------------------------- the ingest queue is bounded in bytes
+def test_oversized_refused_before_queueing_and_queue_bounded_in_bytes(make_replay, probe):
+    """Inserts held by the limiter (spi 1, error buffer 8: a second 8-step chunk waits), the
+    ingest thread is stuck on that chunk. Oversized junk is refused in the subscriber callback
+    all the same (counted at once, never queued); valid chunks queue up to the byte bound
+    (1 MiB here), the rest wait, then are counted busy and left unacked. Once the limiter lets
+    go, the actor's resends of the unacked ones are stored: every chunk exactly once."""
+    from proto import Limits
+
+    mib = 1 << 20
+    srv = make_replay(min_size=1, samples_per_insert=1.0, error_buffer=8.0,
+                      limits=Limits(max_chunk_bytes=mib), ingest_queue_bytes=mib,
+                      ingest_put_wait_s=0.3)
+    mk = ChunkMaker(RUN, "a1", chunk_steps=8, episode_steps=8 * 14)
+    chunks = mk.episode_chunks()
+    size = len(chunks[1].encode())
+    probe.send_until_acked(chunks[0])
+    probe.send(chunks[1])  # held by the limiter
+    deadline = time.monotonic() + 5
+    while not srv.status_fields()["inserts_blocked"] and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert srv.status_fields()["inserts_blocked"]
+    junk = bytes(3 * mib)
+    for _ in range(5):
+        probe.send(junk)
+    deadline = time.monotonic() + 5
+    while counter(srv, "rejected_total", reason="oversized") < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert counter(srv, "rejected_total", reason="oversized") == 5, "refused only after queueing"
+    for c in chunks[2:]:
+        probe.send(c)
+    fits = mib // size
+    deadline = time.monotonic() + 10
+    while (counter(srv, "rejected_total", reason="busy") + len(srv._ingest_q) < len(chunks) - 2
+           and time.monotonic() < deadline):
+        time.sleep(0.05)
+    assert srv._ingest_q.peak_bytes <= mib
+    assert len(srv._ingest_q) == fits
+    assert counter(srv, "rejected_total", reason="busy") == len(chunks) - 2 - fits
+    srv.limiter.close()  # let every insert through
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        missing = [c for c in chunks if not any(a.status == "stored" for a in
+                                                probe.acks_for(c.chunk_seq))]
+        if not missing:
+            break
+        for c in missing[:4]:  # the actor's resends, oldest first
+            probe.send(c)
+        time.sleep(0.3)
+    assert not missing, [c.chunk_seq for c in missing]
+    assert srv.store.num_steps == 8 * 14 and srv.counts["stored"] == 14
