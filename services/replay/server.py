@@ -334,9 +334,9 @@ class ReplayServer:
         item = (str(sample.key_expr), sample.payload.to_bytes(), time.perf_counter())
         # a full queue holds this callback (backpressure) for a bounded time, then the chunk
         # is left unacked for the actor to resend
-        if not self._ingest_q.put(item, n, self.cfg.ingest_put_wait_s, self._stop):
-            if not self._stop.is_set():
-                self._reject("busy")
+        queued = self._ingest_q.put(item, n, self.cfg.ingest_put_wait_s, self._stop)
+        if not queued and not self._stop.is_set():
+            self._reject("busy")
 
     def _on_sample_query(self, query: zenoh.Query) -> None:
         try:
