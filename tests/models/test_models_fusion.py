@@ -142,6 +142,26 @@ def test_gradients_reach_every_parameter(name):
 
 
 @pytest.mark.parametrize("name", FUSIONS)
+def test_encoders_get_the_reference_init(name):
+    """make_encoder gives every Linear and conv xavier-uniform weights and zero biases (the
+    reference's init of its whole latent model, encoder included), not PyTorch's default."""
+    enc = make_encoder(cpu_cfg(name), seed=0)
+    layers = [m for m in enc.modules() if isinstance(m, torch.nn.Linear | torch.nn.Conv2d)]
+    assert layers
+    for m in layers:
+        fan_out, fan_in = m.weight.shape[0], m.weight[0].numel()
+        if isinstance(m, torch.nn.Conv2d):
+            fan_out *= m.weight[0, 0].numel()
+        bound = (6.0 / (fan_in + fan_out)) ** 0.5
+        w = m.weight.detach()
+        assert w.abs().max() <= bound
+        # uniform on [-bound, bound]: std bound / sqrt(3) (PyTorch's default is ~1/sqrt(3 fan_in))
+        assert abs(w.std().item() / (bound / 3**0.5) - 1.0) < 0.25, m
+        if m.bias is not None:
+            assert torch.count_nonzero(m.bias) == 0
+
+
+@pytest.mark.parametrize("name", FUSIONS)
 def test_same_seed_same_parameters(name):
     cfg = cpu_cfg(name)
     a, b, c = make_encoder(cfg, seed=3), make_encoder(cfg, seed=3), make_encoder(cfg, seed=4)
