@@ -204,8 +204,10 @@ class Reader:
             raise ProtocolError("bad_value", f"{name}={v} outside [{lo}, {hi}]")
         return v
 
-    def number(self, name: str, lo: float, hi: float) -> float:
-        v = self._get(name, False)
+    def number(self, name: str, lo: float, hi: float, optional: bool = False) -> float | None:
+        v = self._get(name, optional)
+        if v is None:
+            return None
         if type(v) not in (int, float):
             raise ProtocolError(
                 "bad_field_type", f"{name} must be a number, got {type(v).__name__}"

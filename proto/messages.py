@@ -39,7 +39,8 @@ from proto.keys import ROLES
 from proto.limits import DEFAULT_LIMITS, Limits
 
 SAMPLE_KINDS = ("model", "sac", "misaligned")
-ACK_STATUSES = ("stored", "duplicate", "rejected")
+ACK_STATUSES = ("stored", "duplicate", "rejected", "held")
+MAX_RETRY_AFTER_S = 3600.0
 BATCH_KEYS = ("rgb", "wrench", "contact", "action", "reward", "done")
 _BATCH_DTYPES = {"rgb": "uint8", **{k: "float32" for k in BATCH_KEYS[1:]}}
 _I63 = (1 << 63) - 1
@@ -166,7 +167,9 @@ class StepChunk(Message):
 
 @dataclass
 class Ack(Message):
-    """The replay's answer to one chunk: stored (durably), a duplicate, or rejected for good."""
+    """The replay's answer to one chunk: stored (durably), a duplicate, or rejected for good;
+    or `held`: received and held (e.g. its insert waits on the rate limiter), a final answer
+    follows, do not resend before `retry_after` seconds pass without further word."""
 
     TYPE: ClassVar[str] = "ack"
     run: str
@@ -175,6 +178,7 @@ class Ack(Message):
     status: str  # one of ACK_STATUSES
     reason: str = ""  # a REASONS code when status == "rejected", else ""
     replay_id: str = "replay"
+    retry_after: float | None = None  # seconds; with (and only with) status "held"
 
     @classmethod
     def _read(cls, r: Reader) -> Ack:
@@ -185,10 +189,15 @@ class Ack(Message):
             status=r.choice("status", ACK_STATUSES),
             reason=r.choice("reason", ("", *REASONS)),
             replay_id=r.ident("replay_id"),
+            retry_after=r.number("retry_after", 0.0, MAX_RETRY_AFTER_S, optional=True),
         )
         if (msg.status == "rejected") != (msg.reason != ""):
             raise ProtocolError(
                 "bad_value", "reason is required for, and only for, a rejected chunk"
+            )
+        if (msg.status == "held") != (msg.retry_after is not None):
+            raise ProtocolError(
+                "bad_value", "retry_after is required for, and only for, a held chunk"
             )
         return msg
 

@@ -335,6 +335,9 @@ class Actor:
             self._count_reject(exc.reason)
             return
         self.m.acks.labels(status=ack.status).inc()
+        if ack.status == "held":  # the replay holds it (rate limiter): no resend meanwhile
+            self.outbox.hold(ack.chunk_seq, ack.retry_after or self.cfg.resend_after_s)
+            return
         if ack.status != "rejected":
             self.outbox.ack(ack.chunk_seq)
             return

@@ -4,8 +4,12 @@ Invariant: every chunk handed to `put` is either acknowledged (`ack`) or still h
 nothing is dropped. `put` blocks while the outbox holds `capacity` chunks, which pauses the
 env loop (backpressure) instead of losing data. `due` returns the chunks whose last send is
 older than `resend_after_s` (doubling for each resend of the same chunk, up to
-`max_backoff` times, so a replay held back by its rate limiter is not flooded), so a replay restart or a network cut is covered by resends; the
-replay drops the duplicates this may cause by (actor_id, chunk_seq).
+`max_backoff` times), so a replay restart or a network cut is covered by resends; the
+replay drops the duplicates this may cause by (actor_id, chunk_seq). A chunk the replay says
+it holds (`hold(seq, retry_after)`, from a `held` ack: its insert waits on the replay's rate
+limiter) is not resent until `retry_after` seconds pass without further word from the
+replay (each `held` ack restarts that time), so a limiter that holds inserts causes no
+resends; if the replay dies meanwhile, the resends start once the hold runs out.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ class _Entry:
     sent_at: float
     sends: int
     episode: int | None
+    hold_until: float = 0.0  # the replay holds it: no resend before this (monotonic seconds)
 
 
 class Outbox:
@@ -40,6 +45,7 @@ class Outbox:
         self.resends = 0  # chunks sent again after a timeout
         self.acked = 0  # chunks acknowledged
         self.blocked_s = 0.0  # seconds `put` waited for room (backpressure)
+        self.holds = 0  # held acks taken
 
     def __len__(self) -> int:
         with self._cond:
@@ -72,12 +78,26 @@ class Outbox:
                 self._cond.notify_all()
             return found
 
+    def hold(self, seq: int, retry_after: float, now: float | None = None) -> bool:
+        """The replay holds `seq`: no resend for `retry_after` seconds; True if it is held here."""
+        now = time.monotonic() if now is None else now
+        with self._cond:
+            entry = self._entries.get(seq)
+            if entry is None:  # acked already (a held ack may trail the final one)
+                return False
+            entry.hold_until = now + max(0.0, float(retry_after))
+            entry.sent_at = now
+            self.holds += 1
+            return True
+
     def due(self, now: float | None = None) -> list[tuple[int, bytes]]:
         """Chunks to send again now (oldest first); marks them as sent."""
         now = time.monotonic() if now is None else now
         out = []
         with self._cond:
             for seq, entry in self._entries.items():
+                if now < entry.hold_until:
+                    continue
                 wait = self.resend_after_s * min(2 ** (entry.sends - 1), self.max_backoff)
                 if now - entry.sent_at >= wait:
                     entry.sent_at = now

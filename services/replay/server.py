@@ -38,9 +38,18 @@ import numpy as np
 import zenoh
 
 from proto import keys
+from proto.codec import unpack_views
 from proto.errors import ProtocolError
 from proto.limits import DEFAULT_LIMITS, Limits
-from proto.messages import Ack, Batch, ErrorReply, SampleRequest, Status, StepChunk
+from proto.messages import (
+    MAX_RETRY_AFTER_S,
+    Ack,
+    Batch,
+    ErrorReply,
+    SampleRequest,
+    Status,
+    StepChunk,
+)
 from services.metrics import ServiceMetrics
 from services.replay.dedupe import SeenChunks
 from services.replay.ingest_queue import IngestQueue
@@ -81,6 +90,10 @@ class ReplayConfig:
     samples_per_insert: float = 0.0  # windows sampled per step inserted; 0 = no ratio limit
     error_buffer: float | None = None  # default: large enough that neither side deadlocks
     insert_wait_s: float = 0.25  # one bounded wait slice while inserts are rate limited
+    # while inserts are rate limited, the chunks waiting are acked "held" with this
+    # retry_after (seconds the actor waits before resending without further word), renewed
+    # every held_retry_s / 3
+    held_retry_s: float = 10.0
     ingest_queue: int = 1024  # chunks received, not yet processed ...
     ingest_queue_bytes: int = 256 * MiB  # ... and their bytes (at least the chunk byte limit)
     ingest_put_wait_s: float = 1.0  # a full queue holds the Zenoh callback this long, then
@@ -136,6 +149,11 @@ class ReplayConfig:
                 f"got {self.action_dim}"
             )
         self.action_dim = int(self.action_dim)
+        if not 0 < float(self.held_retry_s) <= MAX_RETRY_AFTER_S:
+            raise ValueError(
+                f"ReplayConfig.held_retry_s must be in (0, {MAX_RETRY_AFTER_S}], "
+                f"got {self.held_retry_s}"
+            )
         if int(self.ingest_queue_bytes) < self.limits.max_chunk_bytes:
             raise ValueError(
                 f"ReplayConfig.ingest_queue_bytes ({self.ingest_queue_bytes}) must be at least "
@@ -170,6 +188,8 @@ class ReplayServer:
             )
         self.limiter = RateLimiter(config.min_size, spi or None, eb)
         self._insert_held = False
+        self._held_sent: dict[tuple[str, int], float] = {}  # chunk -> when last acked held
+        self._queued_ids: dict = {}  # (key, arrival time) of a queued chunk -> its ids
         self.seen = SeenChunks()
         self.segment_log: SegmentLog | None = None
         if config.data_dir:
@@ -207,6 +227,9 @@ class ReplayServer:
         m = self.metrics
         self.m_steps = m.counter("steps_inserted", "steps stored in the replay")
         self.m_chunks = m.counter("chunks_inserted", "chunks stored in the replay")
+        self.m_held = m.counter(
+            "chunks_held", "held acks sent: chunks waiting on the rate limiter (no resend)"
+        )
         self.m_dedup = m.counter(
             "chunks_deduplicated", "chunks received again and re-acked, not stored"
         )
@@ -438,6 +461,7 @@ class ReplayServer:
             self.segment_log.flush(sync=self.cfg.fsync)
         for ack, t0 in pending:
             self._publish_ack(ack)
+            self._held_sent.pop((ack.actor_id, ack.chunk_seq), None)
             self.m_ingest.observe(time.perf_counter() - t0)
         pending.clear()
 
@@ -468,13 +492,12 @@ class ReplayServer:
         return chunk
 
     def _salvage_ids(self, key: str | None, payload: bytes) -> tuple[str, int] | None:
-        """(actor_id, chunk_seq) of an invalid chunk when they can be trusted, for a nack."""
+        """(actor_id, chunk_seq) of a chunk not (yet) decoded, when they can be trusted (the
+        actor id matches the key): for a nack, or a held ack. Copies no array data."""
         if key is None:
             return None
         try:
-            import msgpack
-
-            obj = msgpack.unpackb(payload, raw=False)
+            obj = unpack_views(payload, self.limits.max_chunk_bytes)
             pk = keys.parse(key)
             actor, seq = obj.get("actor_id"), obj.get("chunk_seq")
             if (
@@ -534,7 +557,7 @@ class ReplayServer:
             return self._nack(actor, seq, "overlap"), False
 
         if not reloading:
-            self._wait_insert(k, pending)
+            self._wait_insert(k, pending, (actor, seq))
         wrote = False
         if self.segment_log is not None and not reloading:
             try:
@@ -572,24 +595,53 @@ class ReplayServer:
             None if reloading else Ack(self.run, actor, seq, "stored", "", self.cfg.replay_id)
         ), wrote
 
+    def _send_held(self, blocked: tuple[str, int]) -> None:
+        """Ack `held` the chunk the limiter holds and those queued behind it (not more often
+        than every held_retry_s / 3 per chunk)."""
+        now = time.monotonic()
+        refresh = self.cfg.held_retry_s / 3
+        ids_of: dict[tuple[str, float], tuple[str, int] | None] = {}
+        targets = [blocked]
+        for key, payload, t_in in self._ingest_q.snapshot():
+            k = (key, t_in)
+            ids = self._queued_ids[k] if k in self._queued_ids else self._salvage_ids(key, payload)
+            ids_of[k] = ids
+            if ids is not None:
+                targets.append(ids)
+        self._queued_ids = ids_of  # forget the chunks no longer queued
+        for actor, seq in targets:
+            last = self._held_sent.get((actor, seq))
+            if last is not None and now - last < refresh:
+                continue
+            self._held_sent[(actor, seq)] = now
+            self._publish_ack(Ack(self.run, actor, seq, "held", "", self.cfg.replay_id,
+                                  retry_after=self.cfg.held_retry_s))
+            self.m_held.inc()
+        if len(self._held_sent) > 2 * self.cfg.ingest_queue + 64:
+            old = [i for i, t in self._held_sent.items() if now - t > 2 * self.cfg.held_retry_s]
+            for i in old:
+                del self._held_sent[i]
+
     def _duplicate(self, chunk: StepChunk) -> Ack:
         self.seen.add(chunk.actor_id, chunk.chunk_seq)
         self.counts["duplicate"] += 1
         self.m_dedup.inc()
         return Ack(self.run, chunk.actor_id, chunk.chunk_seq, "duplicate", "", self.cfg.replay_id)
 
-    def _wait_insert(self, k: int, pending: list) -> None:
-        """Record k inserted steps, waiting (in bounded slices) while the limiter says no."""
+    def _wait_insert(self, k: int, pending: list, ids: tuple[str, int]) -> None:
+        """Record k inserted steps, waiting (in bounded slices) while the limiter says no.
+        Meanwhile the chunk waiting and every chunk queued behind it are acked `held` (and
+        again every held_retry_s / 3), so their actors do not resend them."""
         if self.limiter.try_insert(k, 0.0):
             return
         self._commit(pending, self.segment_log is not None)  # do not hold acks while blocked
         t0 = time.perf_counter()
         self._insert_held = True  # status: an insert waits on the limiter right now
         try:
-            while not self._stop.is_set() and not self.limiter.try_insert(
-                k, self.cfg.insert_wait_s
-            ):
-                pass
+            while not self._stop.is_set():
+                self._send_held(ids)
+                if self.limiter.try_insert(k, self.cfg.insert_wait_s):
+                    break
         finally:
             self._insert_held = False
         if self._stop.is_set():
