@@ -2,7 +2,9 @@
 
 The CSV (`eval.csv` in the run folder) gets one row per evaluation and is appended to, so a
 resumed run continues the same file. The plot is redrawn from the CSV with matplotlib's Agg
-backend (no display needed).
+backend (no display needed). `plot_runs` draws several runs on one figure (`vtt viz curves`);
+`plot_bands` draws the experiment figure (`vtt experiment`): one panel per task, a mean line
+and a std band per fusion.
 """
 
 from __future__ import annotations
@@ -78,5 +80,48 @@ def plot_runs(runs: list[dict], labels: list, path: str | Path, title: str = "")
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def plot_bands(panels: list[dict], path: str | Path, title: str = "") -> None:
+    """Success rate against env steps, one panel per entry of `panels` ({"title", "lines":
+    [{"label", "env_steps", "mean", "std", "seeds"}], "baseline": random success or None}):
+    each line its mean with a +-1 std band, the baseline dashed; written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if not panels:
+        raise ValueError("plot_bands needs at least one panel")
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.6), squeeze=False)
+    labels = sorted({line["label"] for p in panels for line in p["lines"]})
+    colours = {label: f"C{i % 10}" for i, label in enumerate(labels)}
+    for ax, panel in zip(axes[0], panels, strict=True):
+        for line in panel["lines"]:
+            if not line["env_steps"]:
+                continue
+            x, m, s = (np.asarray(line[k], dtype=float) for k in ("env_steps", "mean", "std"))
+            c = colours[line["label"]]
+            ax.plot(x, m, color=c, marker="o", ms=3,
+                    label=f"{line['label']} ({line['seeds']} seed{'s' if line['seeds'] != 1 else ''})")
+            ax.fill_between(x, np.clip(m - s, 0, 1), np.clip(m + s, 0, 1), color=c, alpha=0.2,
+                            lw=0)
+        if panel.get("baseline") is not None:
+            ax.axhline(panel["baseline"], color="grey", linestyle="--", lw=1,
+                       label="random policy")
+        ax.set(title=panel["title"], xlabel="env steps", ylabel="eval success rate",
+               ylim=(-0.05, 1.05))
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=90)
     plt.close(fig)
     tmp.replace(path)

@@ -1,0 +1,71 @@
+"""`vtt experiment SPEC.toml`: a grid of `vtt local --minutes` runs, then its table and figure.
+
+The spec (TOML; format in `services/experiment.py`, examples in `experiments/`) names tasks,
+fusions, seeds, ablation variants and a budget. The runs go to `<out>/runs/`, `--jobs` at a
+time (each child with one torch thread when jobs > 1); finished runs (with final_eval.json)
+are skipped on a restart. Then `<out>/table.md`, `table.json` and `success_vs_steps.png`
+are written from every finished run. `--report` only writes those; `--dry-run` lists the
+commands. Exit status 1 if a run failed (the report covers the others).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+COMMAND = ("experiment",)
+HELP = "run a TOML grid of vtt local runs (tasks x fusions x ablations x seeds); table + figure"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help="the experiment spec, e.g. experiments/reach_vtt.toml")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="runs at once (default 1; 0: one per CPU core); with more than one, "
+                        "each run gets one torch thread")
+    p.add_argument("--out", default=None, help="the experiment folder (default: the spec's out)")
+    p.add_argument("--report", action="store_true",
+                   help="run nothing: write the table and figure from the finished runs")
+    p.add_argument("--dry-run", action="store_true", help="print the runs and their commands")
+    p.add_argument("--status-every", type=float, default=60.0,
+                   help="seconds between status lines of the running runs")
+    p.add_argument("--json", action="store_true", help="end with a JSON line: runs and outputs")
+
+
+def run(args: argparse.Namespace) -> int:
+    import os
+    import sys
+    from pathlib import Path
+
+    from services.experiment import SpecError, load_spec, plan, report, run_grid
+
+    try:
+        spec = load_spec(args.spec)
+    except SpecError as exc:
+        raise SystemExit(f"vtt experiment: {exc}") from exc
+    if args.out:
+        spec.out = Path(args.out)
+    cores = os.cpu_count() or 1
+    jobs = cores if args.jobs == 0 else args.jobs
+    if jobs < 1:
+        raise SystemExit(f"--jobs must be >= 0, got {args.jobs}")
+    if jobs > cores:
+        print(f"note: --jobs {jobs} on {cores} cores: the runs will share them", file=sys.stderr)
+    runs = plan(spec, jobs)
+    if args.dry_run:
+        for r in runs:
+            state = "finished, skipped" if r.finished else "to run"
+            print(f"{r.name} ({state}): vtt local {' '.join(r.argv)}")
+        return 0
+    status = {"skipped": [r.name for r in runs if r.finished], "finished": [], "failed": []}
+    if not args.report:
+        status = run_grid(spec, runs, jobs=jobs, status_every_s=args.status_every)
+    paths = report(spec, runs)
+    if args.json:
+        print(json.dumps({"name": spec.name, "out": str(spec.out), **status,
+                          **{k: v for k, v in paths.items() if k != "rows"},
+                          "rows": paths["rows"]}), flush=True)
+    if status["failed"]:
+        print(f"vtt experiment: {len(status['failed'])} run(s) failed: "
+              f"{', '.join(status['failed'])}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,587 @@
+"""Experiment grids: tasks x fusions x ablations x seeds as `vtt local --minutes` processes.
+
+    spec = load_spec("experiments/reach_vtt.toml")       # SpecError names a bad key
+    runs = plan(spec)                                    # one Run per grid cell and seed
+    run_grid(spec, runs, jobs=1)                         # skips finished runs
+    report(spec, runs)                                   # table.md, table.json, figure
+
+A spec is a TOML file (read with `tomllib`):
+
+    name = "pushing_vtt_concat"        # optional: the file's stem
+    out = "runs/experiments/pushing"   # optional: runs/experiments/<name>
+    description = "free text"          # optional
+    tasks = ["pushing"]
+    fusions = ["vtt", "concat"]
+    seeds = [0, 1]
+    preset = "cpu"                     # optional: cpu
+
+    [budget]
+    minutes = 150                      # the wall-clock budget of every run (`--minutes`)
+    final_eval_episodes = 100          # optional: 100 (`--final-eval-episodes`)
+    args = ["--min-steps", "1000"]     # optional: more `vtt local` arguments for every run
+    set = ["sac.batch_size=64"]        # optional: `--set` overrides for every run
+
+    [ablations.no_contact]             # optional: one variant "full" with no switch
+    contact_loss = false
+
+Ablation switches, each mapped onto the agent config through `vtt local --set`:
+`contact_loss = false` -> `contact_loss=false` (no BCE on the contact token);
+`alignment_loss = false` -> `alignment_loss=false` (no alignment token loss, no misaligned
+step); `compression = N` -> `fusion.compression=N` (VTT's per-token compression d -> d/N;
+1 = none); `param_matched = true` -> `fusion.cnn_channels=<width>`, the concat / PoE CNN
+width whose encoder parameter count is closest to the VTT's at the same preset and overrides
+(`vtt.models.match_parameters`; a no-op for vtt and mult); `set = [...]` -> more overrides.
+
+Every run is a folder `<out>/runs/<task>-<fusion>-<ablation>-s<seed>/` (the `vtt local`
+run folder, with its `local.log` and the `command.json` that launched it). A run is finished
+when its `final_eval.json` exists; a restart skips finished runs and starts unfinished ones
+afresh (their partial folder is replaced). Results, in `<out>/`: `table.md` and `table.json`
+(per task x fusion x ablation: final success mean and std over seeds, the std with ddof=1, 0
+for one seed; final return; the random policy on the same held-out episodes; env steps to
+50% and 80% eval success, the first periodic evaluation of each seed at or above the
+threshold, averaged over the seeds that got there, with how many did) and
+`success_vs_steps.png` (the paper's figure: periodic eval success against env steps, mean and
+a +-1 std band over seeds per fusion, one panel per task; the dashed line is the random
+policy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+TOP_KEYS = {"name", "out", "description", "tasks", "fusions", "seeds", "preset", "budget",
+            "ablations"}
+BUDGET_KEYS = {"minutes", "final_eval_episodes", "args", "set"}
+ABLATION_KEYS = {"contact_loss", "alignment_loss", "compression", "param_matched", "set"}
+# `vtt local` options the runner sets itself, refused in budget.args
+RUNNER_OPTIONS = {"--task", "--fusion", "--seed", "--preset", "--minutes",
+                  "--final-eval-episodes", "--run-dir", "--runs", "--resume", "--json"}
+THRESHOLDS = (0.5, 0.8)
+FIGURE = "success_vs_steps.png"
+
+
+class SpecError(ValueError):
+    """A bad experiment spec; the message names the key."""
+
+
+@dataclass
+class Spec:
+    name: str
+    out: Path
+    tasks: list[str]
+    fusions: list[str]
+    seeds: list[int]
+    minutes: float
+    preset: str = "cpu"
+    final_eval_episodes: int = 100
+    args: list[str] = field(default_factory=list)
+    sets: list[str] = field(default_factory=list)
+    ablations: dict[str, dict] = field(default_factory=lambda: {"full": {}})
+    description: str = ""
+    path: Path | None = None
+
+
+@dataclass
+class Run:
+    task: str
+    fusion: str
+    ablation: str
+    seed: int
+    folder: Path
+    argv: list[str]  # the `vtt local` arguments, after `python -m services.cli local`
+
+    @property
+    def name(self) -> str:
+        return self.folder.name
+
+    @property
+    def finished(self) -> bool:
+        return (self.folder / "final_eval.json").exists()
+
+
+# ---------------------------------------------------------------------------------- the spec
+def _type_name(value) -> str:
+    return type(value).__name__
+
+
+def _check_list(where: str, value, kind, allowed=None) -> list:
+    if not isinstance(value, list) or not value:
+        raise SpecError(f"{where} must be a non-empty list, got {value!r}")
+    for item in value:
+        if not isinstance(item, kind) or (kind is int and isinstance(item, bool)):
+            raise SpecError(f"{where} must hold {kind.__name__}s, got {item!r} "
+                            f"({_type_name(item)})")
+        if allowed is not None and item not in allowed:
+            raise SpecError(f"{where}: unknown value {item!r}; choose from {sorted(allowed)}")
+    if len(set(value)) != len(value):
+        raise SpecError(f"{where} repeats a value: {value!r}")
+    return list(value)
+
+
+def _check_keys(where: str, table: dict, known: set) -> None:
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise SpecError(f"unknown key{'s' if len(unknown) > 1 else ''} "
+                        f"{', '.join(repr(f'{where}{k}') for k in unknown)}; "
+                        f"known: {', '.join(sorted(known))}")
+
+
+def _check_sets(where: str, value) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise SpecError(f"{where} must be a list of 'section.field=value' strings, got {value!r}")
+    for v in value:
+        key, sep, _ = v.partition("=")
+        if not sep or not key:
+            raise SpecError(f"{where}: {v!r} must look like section.field=value")
+    return list(value)
+
+
+def _number(where: str, value, minimum: float, integer: bool = False):
+    kinds = (int,) if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kinds):
+        raise SpecError(f"{where} must be {'an integer' if integer else 'a number'}, "
+                        f"got {value!r} ({_type_name(value)})")
+    if not value >= minimum:
+        raise SpecError(f"{where} must be >= {minimum}, got {value!r}")
+    return value
+
+
+def parse_spec(data: dict, path: Path | None = None) -> Spec:
+    """Validate a spec's TOML tables; SpecError names the first bad key."""
+    from vtt.config import FUSIONS, PRESETS
+    from vtt.envs import TASKS
+
+    _check_keys("", data, TOP_KEYS)
+    for key in ("tasks", "fusions", "seeds", "budget"):
+        if key not in data:
+            raise SpecError(f"missing key {key!r}")
+    name = data.get("name", path.stem if path is not None else None)
+    if not isinstance(name, str) or not name or "/" in name:
+        raise SpecError(f"name must be a non-empty string without '/', got {name!r}")
+    out = data.get("out", f"runs/experiments/{name}")
+    if not isinstance(out, str) or not out:
+        raise SpecError(f"out must be a path string, got {out!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise SpecError(f"description must be a string, got {description!r}")
+    preset = data.get("preset", "cpu")
+    if preset not in PRESETS:
+        raise SpecError(f"preset: unknown value {preset!r}; choose from {sorted(PRESETS)}")
+    tasks = _check_list("tasks", data["tasks"], str, set(TASKS))
+    fusions = _check_list("fusions", data["fusions"], str, set(FUSIONS))
+    seeds = _check_list("seeds", data["seeds"], int)
+
+    budget = data["budget"]
+    if not isinstance(budget, dict):
+        raise SpecError(f"budget must be a table ([budget]), got {budget!r}")
+    _check_keys("budget.", budget, BUDGET_KEYS)
+    if "minutes" not in budget:
+        raise SpecError("missing key 'budget.minutes'")
+    minutes = _number("budget.minutes", budget["minutes"], 1e-3)
+    episodes = _number("budget.final_eval_episodes", budget.get("final_eval_episodes", 100), 1,
+                       integer=True)
+    args = budget.get("args", [])
+    if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
+        raise SpecError(f"budget.args must be a list of strings, got {args!r}")
+    for a in args:
+        if a.split("=", 1)[0] in RUNNER_OPTIONS:
+            raise SpecError(f"budget.args: {a.split('=', 1)[0]} is set by the runner from the "
+                            f"spec (tasks, fusions, seeds, preset, budget.minutes, "
+                            f"budget.final_eval_episodes); remove it")
+        if a in ("--set",):
+            raise SpecError("budget.args: put overrides in budget.set, not --set")
+    sets = _check_sets("budget.set", budget.get("set", []))
+
+    ablations = data.get("ablations", {"full": {}})
+    if not isinstance(ablations, dict) or not ablations:
+        raise SpecError(f"ablations must be a table of named variants, got {ablations!r}")
+    checked = {}
+    for label, switches in ablations.items():
+        where = f"ablations.{label}"
+        if not label.replace("_", "").replace("-", "").isalnum():
+            raise SpecError(f"{where}: a variant name may hold letters, digits, - and _ only")
+        if not isinstance(switches, dict):
+            raise SpecError(f"{where} must be a table of switches, got {switches!r}")
+        _check_keys(f"{where}.", switches, ABLATION_KEYS)
+        for key in ("contact_loss", "alignment_loss", "param_matched"):
+            if key in switches and not isinstance(switches[key], bool):
+                raise SpecError(f"{where}.{key} must be true or false, got {switches[key]!r}")
+        if "compression" in switches:
+            _number(f"{where}.compression", switches["compression"], 1, integer=True)
+        if "set" in switches:
+            _check_sets(f"{where}.set", switches["set"])
+        checked[label] = dict(switches)
+    spec = Spec(name=name, out=Path(out), tasks=tasks, fusions=fusions, seeds=seeds,
+                minutes=float(minutes), preset=preset, final_eval_episodes=int(episodes),
+                args=list(args), sets=sets, ablations=checked, description=description,
+                path=path)
+    _check_local_args(spec)
+    return spec
+
+
+def load_spec(path: str | Path) -> Spec:
+    """Read and validate a spec file; SpecError names a bad key or a TOML syntax error."""
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(f"no spec file at {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path}: not valid TOML: {exc}") from exc
+    try:
+        return parse_spec(data, path)
+    except SpecError as exc:
+        raise SpecError(f"{path}: {exc}") from exc
+
+
+class _RaisingParser(argparse.ArgumentParser):
+    def error(self, message: str):
+        raise SpecError(f"budget.args: vtt local refuses them: {message}")
+
+
+def _check_local_args(spec: Spec) -> None:
+    """Parse budget.args with `vtt local`'s own parser, so that a typo fails now."""
+    from services.commands import local
+
+    parser = _RaisingParser(prog="vtt local", add_help=False, allow_abbrev=False)
+    local.add_arguments(parser)
+    parser.parse_args(list(spec.args))
+
+
+# --------------------------------------------------------------------------------- the grid
+def ablation_sets(spec: Spec, fusion: str, task: str, switches: dict) -> list[str]:
+    """The `--set` overrides of one run: budget.set, then the ablation's switches."""
+    sets = list(spec.sets)
+    if switches.get("contact_loss") is False:
+        sets.append("contact_loss=false")
+    if switches.get("alignment_loss") is False:
+        sets.append("alignment_loss=false")
+    if "compression" in switches:
+        sets.append(f"fusion.compression={int(switches['compression'])}")
+    sets += list(switches.get("set", []))
+    if switches.get("param_matched") and fusion in ("concat", "poe"):
+        sets.append(f"fusion.cnn_channels={matched_width(spec.preset, fusion, task, sets)}")
+    return sets
+
+
+def matched_width(preset: str, fusion: str, task: str, sets: list[str]) -> int:
+    """The CNN width of `fusion` whose encoder is closest in parameters to the VTT's under the
+    same preset and overrides."""
+    from services.builder import agent_config, parse_overrides
+    from vtt.models import match_parameters
+
+    over = parse_overrides(sets)
+    vtt_cfg = agent_config(preset, "vtt", task, device="cpu", overrides=over).fusion
+    cfg = agent_config(preset, fusion, task, device="cpu", overrides=over).fusion
+    return int(match_parameters(cfg, vtt_cfg).cnn_channels)
+
+
+def plan(spec: Spec, jobs: int = 1) -> list[Run]:
+    """Every run of the grid, in order task, fusion, ablation, seed."""
+    runs = []
+    for task in spec.tasks:
+        for fusion in spec.fusions:
+            for label, switches in spec.ablations.items():
+                sets = ablation_sets(spec, fusion, task, switches)
+                for seed in spec.seeds:
+                    folder = spec.out / "runs" / f"{task}-{fusion}-{label}-s{seed}"
+                    argv = ["--task", task, "--fusion", fusion, "--preset", spec.preset,
+                            "--seed", str(seed), "--minutes", f"{spec.minutes:g}",
+                            "--final-eval-episodes", str(spec.final_eval_episodes),
+                            "--run-dir", str(folder)]
+                    if "--metrics-port" not in spec.args:
+                        argv += ["--metrics-port", "-1"]
+                    if jobs > 1 and "--threads" not in spec.args:
+                        argv += ["--threads", "1"]
+                    argv += list(spec.args)
+                    for s in sets:
+                        argv += ["--set", s]
+                    runs.append(Run(task, fusion, label, seed, folder, argv))
+    return runs
+
+
+def _child_env(jobs: int) -> dict:
+    env = dict(os.environ)
+    if jobs > 1:  # one torch/OpenMP thread per child: the children share the cores
+        env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    return env
+
+
+def _last_line(path: Path) -> str:
+    try:
+        with path.open("rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().decode(errors="replace").strip().splitlines()
+        return lines[-1] if lines else ""
+    except OSError:
+        return ""
+
+
+def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
+             python: str = sys.executable, status_every_s: float = 60.0) -> dict:
+    """Run the unfinished runs as `vtt local` processes, `jobs` at a time; returns
+    {"skipped", "finished", "failed"} run names. Ctrl-C (or SIGTERM) stops the children
+    (they checkpoint and exit; they stay unfinished) and re-raises."""
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    spec.out.mkdir(parents=True, exist_ok=True)
+    if spec.path is not None:
+        shutil.copyfile(spec.path, spec.out / "spec.toml")
+    result: dict[str, list[str]] = {"skipped": [], "finished": [], "failed": []}
+    pending = []
+    for run in runs:
+        if run.finished:
+            result["skipped"].append(run.name)
+            _warn_if_changed(run, out)
+        else:
+            pending.append(run)
+    print(f"experiment {spec.name}: {len(runs)} runs, {len(result['skipped'])} finished "
+          f"(skipped), {len(pending)} to run, {jobs} at a time, {spec.minutes:g} min each "
+          f"-> {spec.out}", file=out, flush=True)
+    running: dict[str, tuple[Run, subprocess.Popen, object, float]] = {}
+    t0 = time.monotonic()
+    last_status = t0
+    done = 0
+    total = len(pending)
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                run = pending.pop(0)
+                if run.folder.exists():  # an unfinished run starts afresh
+                    shutil.rmtree(run.folder)
+                run.folder.mkdir(parents=True)
+                cmd = [python, "-m", "services.cli", "local", *run.argv]
+                (run.folder / "command.json").write_text(json.dumps(
+                    {"argv": ["vtt", "local", *run.argv], "task": run.task,
+                     "fusion": run.fusion, "ablation": run.ablation, "seed": run.seed},
+                    indent=1))
+                log = (run.folder / "local.log").open("w")
+                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                        env=_child_env(jobs))
+                running[run.name] = (run, proc, log, time.monotonic())
+                print(f"[{time.monotonic() - t0:7.0f}s] start  {run.name}: vtt local "
+                      f"{' '.join(run.argv)}", file=out, flush=True)
+            time.sleep(0.5)
+            for name, (run, proc, log, started) in list(running.items()):
+                rc = proc.poll()
+                if rc is None:
+                    continue
+                log.close()
+                del running[name]
+                done += 1
+                took = time.monotonic() - started
+                if rc == 0 and run.finished:
+                    final = json.loads((run.folder / "final_eval.json").read_text())
+                    result["finished"].append(name)
+                    print(f"[{time.monotonic() - t0:7.0f}s] done   {name} ({done}/{total}) in "
+                          f"{took:.0f}s: success {final['final_eval_success']:.2f} (random "
+                          f"{final['random_success']:.2f}), env_steps {final['env_steps']}",
+                          file=out, flush=True)
+                else:
+                    result["failed"].append(name)
+                    tail = (run.folder / "local.log").read_text(errors="replace")
+                    tail = "\n".join(tail.strip().splitlines()[-15:])
+                    print(f"[{time.monotonic() - t0:7.0f}s] FAILED {name} ({done}/{total}): "
+                          f"exit {rc}, {'no final_eval.json' if rc == 0 else 'see'} "
+                          f"{run.folder / 'local.log'}; its tail:\n{tail}", file=out,
+                          flush=True)
+            if running and time.monotonic() - last_status >= status_every_s:
+                last_status = time.monotonic()
+                for run, _, _, _ in running.values():
+                    print(f"[{last_status - t0:7.0f}s] {run.name}: "
+                          f"{_last_line(run.folder / 'local.log')}", file=out, flush=True)
+    except BaseException:
+        for _, proc, _, _ in running.values():
+            proc.send_signal(signal.SIGTERM)
+        for run, proc, log, _ in running.values():
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            log.close()
+            print(f"stopped {run.name} (unfinished; a restart runs it again)", file=out,
+                  flush=True)
+        raise
+    return result
+
+
+def _warn_if_changed(run: Run, out) -> None:
+    path = run.folder / "command.json"
+    if not path.exists():
+        return
+    before = json.loads(path.read_text()).get("argv")
+    if before != ["vtt", "local", *run.argv]:
+        print(f"note: {run.name} finished under another command ({' '.join(before or [])}); "
+              f"kept as it is (delete its folder to run it again)", file=out, flush=True)
+
+
+# ---------------------------------------------------------------------------------- results
+def steps_to(rows: list[dict], threshold: float) -> float | None:
+    """Env steps of the first evaluation at or above `threshold` success (None: never)."""
+    for r in sorted(rows, key=lambda r: r["env_steps"]):
+        if r["success_rate"] >= threshold:
+            return float(r["env_steps"])
+    return None
+
+
+def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
+    import numpy as np
+
+    if not values:
+        return None, None
+    a = np.asarray(values, dtype=float)
+    return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0
+
+
+def mean_curve(curves: list[list[dict]]) -> dict:
+    """Success against env steps, mean and std over seeds: each seed's periodic evaluations
+    linearly interpolated onto the steps of all seeds within the range they all cover."""
+    import numpy as np
+
+    curves = [sorted(c, key=lambda r: r["env_steps"]) for c in curves if c]
+    if not curves:
+        return {"env_steps": [], "mean": [], "std": [], "seeds": 0}
+    lo = max(c[0]["env_steps"] for c in curves)
+    hi = min(c[-1]["env_steps"] for c in curves)
+    grid = sorted({r["env_steps"] for c in curves for r in c if lo <= r["env_steps"] <= hi})
+    ys = np.array([np.interp(grid, [r["env_steps"] for r in c], [r["success_rate"] for r in c])
+                   for c in curves])
+    std = ys.std(axis=0, ddof=1) if len(curves) > 1 else np.zeros(len(grid))
+    return {"env_steps": [float(x) for x in grid], "mean": ys.mean(axis=0).tolist(),
+            "std": std.tolist(), "seeds": len(curves)}
+
+
+def collect(runs: list[Run]) -> list[dict]:
+    """Per-run results of the finished runs: final_eval.json and the eval.csv rows."""
+    from services.learner.curves import CurveLog
+
+    out = []
+    for run in runs:
+        if not run.finished:
+            continue
+        final = json.loads((run.folder / "final_eval.json").read_text())
+        csv_path = run.folder / "eval.csv"
+        rows = CurveLog.read(csv_path) if csv_path.exists() else []
+        out.append({"task": run.task, "fusion": run.fusion, "ablation": run.ablation,
+                    "seed": run.seed, "run_dir": str(run.folder), "final": final, "rows": rows})
+    return out
+
+
+def table(results: list[dict], runs: list[Run]) -> list[dict]:
+    """One row per task x fusion x ablation (in grid order) with the seeds' statistics."""
+    groups: dict[tuple, list[dict]] = {}
+    planned: dict[tuple, int] = {}
+    for run in runs:
+        key = (run.task, run.fusion, run.ablation)
+        groups.setdefault(key, [])
+        planned[key] = planned.get(key, 0) + 1
+    for r in results:
+        groups[(r["task"], r["fusion"], r["ablation"])].append(r)
+    rows = []
+    for (task, fusion, ablation), rs in groups.items():
+        success = [r["final"]["final_eval_success"] for r in rs]
+        ret = [r["final"]["final_eval_return"] for r in rs]
+        rand = [r["final"]["random_success"] for r in rs]
+        row = {"task": task, "fusion": fusion, "ablation": ablation,
+               "seeds": [r["seed"] for r in rs], "runs_planned": planned[(task, fusion,
+                                                                          ablation)],
+               "final_success_per_seed": success, "env_steps_per_seed":
+               [r["final"]["env_steps"] for r in rs],
+               "final_eval_episodes": sorted({r["final"]["final_eval_episodes"] for r in rs})}
+        row["final_success_mean"], row["final_success_std"] = _mean_std(success)
+        row["final_return_mean"], row["final_return_std"] = _mean_std(ret)
+        row["random_success_mean"], _ = _mean_std(rand)
+        for th in THRESHOLDS:
+            per_seed = [steps_to(r["rows"], th) for r in rs]
+            reached = [s for s in per_seed if s is not None]
+            tag = f"steps_to_{round(th * 100)}"
+            row[f"{tag}_per_seed"] = per_seed
+            row[f"{tag}_mean"] = _mean_std(reached)[0]
+            row[f"{tag}_reached"] = len(reached)
+        rows.append(row)
+    return rows
+
+
+def _fmt(mean, std, digits=2) -> str:
+    return "-" if mean is None else f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def markdown(spec: Spec, rows: list[dict]) -> str:
+    lines = [f"# {spec.name}", ""]
+    if spec.description:
+        lines += [spec.description, ""]
+    lines += [f"Budget: {spec.minutes:g} min per run (`vtt local --minutes`), preset "
+              f"{spec.preset}; final success = the best checkpoint over "
+              f"{spec.final_eval_episodes} held-out episodes; mean ± std over seeds (ddof=1). "
+              f"Steps to 50% / 80%: the first periodic evaluation at or above that success, "
+              f"averaged over the seeds that reached it (reached/seeds).", "",
+              "| task | fusion | ablation | seeds | final success | random | final return "
+              "| steps to 50% | steps to 80% |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        n = len(r["seeds"])
+        cells = [r["task"], r["fusion"], r["ablation"], f"{n}/{r['runs_planned']}",
+                 _fmt(r["final_success_mean"], r["final_success_std"]),
+                 "-" if r["random_success_mean"] is None else f"{r['random_success_mean']:.2f}",
+                 _fmt(r["final_return_mean"], r["final_return_std"], 1)]
+        for th in THRESHOLDS:
+            tag = f"steps_to_{round(th * 100)}"
+            m = r[f"{tag}_mean"]
+            cells.append(f"{'-' if m is None else f'{m:,.0f}'} ({r[f'{tag}_reached']}/{n})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def report(spec: Spec, runs: list[Run], out=sys.stderr) -> dict:
+    """Write table.md, table.json and the figure from the finished runs; returns the paths
+    and the table."""
+    from services.builder import write_json
+    from services.learner.curves import plot_bands
+
+    spec.out.mkdir(parents=True, exist_ok=True)
+    results = collect(runs)
+    rows = table(results, runs)
+    md = markdown(spec, rows)
+    tmp = spec.out / ".table.md.tmp"
+    tmp.write_text(md)
+    tmp.replace(spec.out / "table.md")
+    several = len(spec.ablations) > 1
+    panels = []
+    for task in spec.tasks:
+        lines = []
+        for row in rows:
+            if row["task"] != task:
+                continue
+            curves = [r["rows"] for r in results if (r["task"], r["fusion"], r["ablation"])
+                      == (task, row["fusion"], row["ablation"])]
+            label = f"{row['fusion']} ({row['ablation']})" if several else row["fusion"]
+            lines.append({"label": label, **mean_curve(curves)})
+        randoms = [r["final"]["random_success"] for r in results if r["task"] == task]
+        panels.append({"title": task, "lines": lines,
+                       "baseline": sum(randoms) / len(randoms) if randoms else None})
+    plot_bands(panels, spec.out / FIGURE,
+               f"{spec.name}: eval success (mean ± std over seeds)")
+    write_json(spec.out / "table.json", {
+        "name": spec.name, "minutes": spec.minutes, "preset": spec.preset,
+        "final_eval_episodes": spec.final_eval_episodes, "rows": rows,
+        "runs": [{k: r[k] for k in ("task", "fusion", "ablation", "seed", "run_dir")}
+                 | {"final": r["final"]} for r in results],
+        "curves": panels})
+    print(md, file=out, flush=True)
+    paths = {"table_md": str(spec.out / "table.md"), "table_json": str(spec.out / "table.json"),
+             "figure": str(spec.out / FIGURE)}
+    print(f"wrote {paths['table_md']}, {paths['table_json']}, {paths['figure']}", file=out,
+          flush=True)
+    return paths | {"rows": rows}

@@ -1,0 +1,216 @@
+"""`vtt experiment`: spec validation, the grid's commands, the table and figure, and a real
+tiny grid that skips its finished run when started again."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench.system import TINY
+from services.experiment import (
+    SpecError,
+    load_spec,
+    mean_curve,
+    parse_spec,
+    plan,
+    report,
+    steps_to,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _spec(**over) -> dict:
+    data = {"tasks": ["reach"], "fusions": ["vtt"], "seeds": [0, 1],
+            "budget": {"minutes": 1}, "name": "t"}
+    for key, value in over.items():
+        if value is None:
+            data.pop(key, None)
+        else:
+            data[key] = value
+    return data
+
+
+@pytest.mark.parametrize("data, match", [
+    (_spec(colour="red"), "unknown key 'colour'"),
+    (_spec(budget={"minutes": 1, "minute": 2}), "'budget.minute'"),
+    (_spec(budget={"final_eval_episodes": 5}), "budget.minutes"),
+    (_spec(budget={"minutes": "30"}), r"budget.minutes must be a number, got '30' \(str\)"),
+    (_spec(budget={"minutes": True}), "budget.minutes must be a number"),
+    (_spec(budget={"minutes": 0}), "budget.minutes must be >="),
+    (_spec(budget={"minutes": 1, "final_eval_episodes": 2.5}), "final_eval_episodes must be an"),
+    (_spec(budget={"minutes": 1, "args": ["--task", "pushing"]}), "--task is set by the runner"),
+    (_spec(budget={"minutes": 1, "args": ["--min-step", "5"]}), "vtt local refuses"),
+    (_spec(budget={"minutes": 1, "args": "--pretrain 5"}), "budget.args must be a list"),
+    (_spec(budget={"minutes": 1, "set": ["sac.batch_size"]}), "budget.set"),
+    (_spec(seeds=["0"]), "seeds must hold ints"),
+    (_spec(seeds=[]), "seeds must be a non-empty list"),
+    (_spec(seeds=[1, 1]), "seeds repeats"),
+    (_spec(tasks=["reaching"]), "tasks: unknown value 'reaching'"),
+    (_spec(fusions=["transformer"]), "fusions: unknown value"),
+    (_spec(fusions=None), "missing key 'fusions'"),
+    (_spec(preset="gpu"), "preset: unknown value"),
+    (_spec(ablations={"a": {"contact": False}}), "'ablations.a.contact'"),
+    (_spec(ablations={"a": {"contact_loss": "no"}}), "ablations.a.contact_loss must be true"),
+    (_spec(ablations={"a": {"compression": 0}}), "ablations.a.compression must be >= 1"),
+    (_spec(ablations={"a": 3}), "ablations.a must be a table"),
+])
+def test_bad_specs_are_refused_naming_the_key(data, match):
+    with pytest.raises(SpecError, match=match):
+        parse_spec(data)
+
+
+def test_spec_file_errors_name_the_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("tasks = [reach]\n")
+    with pytest.raises(SpecError, match="bad.toml: not valid TOML"):
+        load_spec(bad)
+    bad.write_text('tasks = ["reach"]\nfusions = ["vtt"]\nseeds = [0]\n[budget]\nminutes = 1\n'
+                   'episodes = 3\n')
+    with pytest.raises(SpecError, match=r"bad.toml: unknown key 'budget.episodes'"):
+        load_spec(bad)
+    with pytest.raises(SpecError, match="no spec file"):
+        load_spec(tmp_path / "none.toml")
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "experiment", str(bad)],
+                          capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert proc.returncode != 0 and "budget.episodes" in proc.stderr
+
+
+def test_the_shipped_specs_plan_their_grids():
+    reach = load_spec(REPO / "experiments" / "reach_vtt.toml")
+    runs = plan(reach)
+    assert [(r.task, r.fusion, r.seed) for r in runs] == [("reach", "vtt", 0), ("reach", "vtt", 1)]
+    assert reach.minutes == 30 and all("--minutes" in r.argv for r in runs)
+    push = load_spec(REPO / "experiments" / "pushing_vtt_concat.toml")
+    runs = plan(push)
+    assert sorted((r.fusion, r.seed) for r in runs) == [("concat", 0), ("concat", 1),
+                                                        ("vtt", 0), ("vtt", 1)]
+    assert push.minutes == 150 and {r.task for r in runs} == {"pushing"}
+    assert len({r.folder for r in runs}) == 4
+
+
+def test_ablation_switches_map_onto_config_overrides(tmp_path):
+    from services.builder import agent_config
+    from vtt.models import encoder_parameters
+
+    spec = parse_spec(_spec(
+        fusions=["vtt", "concat"], seeds=[3], out=str(tmp_path),
+        budget={"minutes": 1, "set": ["sac.batch_size=16"]},
+        ablations={"full": {}, "no_contact": {"contact_loss": False},
+                   "no_align": {"alignment_loss": False}, "flat": {"compression": 1},
+                   "matched": {"param_matched": True}}))
+    runs = {(r.fusion, r.ablation): r for r in plan(spec, jobs=2)}
+    assert len(runs) == 10
+
+    def sets(run):
+        return [run.argv[i + 1] for i, a in enumerate(run.argv) if a == "--set"]
+
+    assert sets(runs["vtt", "full"]) == ["sac.batch_size=16"]
+    assert "contact_loss=false" in sets(runs["concat", "no_contact"])
+    assert "alignment_loss=false" in sets(runs["vtt", "no_align"])
+    assert "fusion.compression=1" in sets(runs["vtt", "flat"])
+    assert not any(s.startswith("fusion.cnn_channels") for s in sets(runs["vtt", "matched"]))
+    width = [int(s.split("=")[1]) for s in sets(runs["concat", "matched"])
+             if s.startswith("fusion.cnn_channels=")]
+    assert len(width) == 1
+    vtt = encoder_parameters(agent_config("cpu", "vtt", "reach", device="cpu").fusion)
+    default = agent_config("cpu", "concat", "reach", device="cpu").fusion
+    matched = agent_config("cpu", "concat", "reach", device="cpu",
+                           overrides={"fusion": {"cnn_channels": width[0]}}).fusion
+    assert width[0] != default.cnn_channels
+    assert abs(encoder_parameters(matched) - vtt) < abs(encoder_parameters(default) - vtt)
+    run = runs["concat", "no_contact"]
+    assert run.folder == tmp_path / "runs" / "reach-concat-no_contact-s3"
+    assert run.argv[run.argv.index("--threads") + 1] == "1"  # jobs > 1: one thread each
+
+
+def test_steps_to_and_the_mean_curve_over_seeds():
+    a = [{"env_steps": 0, "success_rate": 0.0}, {"env_steps": 1000, "success_rate": 0.6},
+         {"env_steps": 2000, "success_rate": 0.9}]
+    b = [{"env_steps": 10, "success_rate": 0.2}, {"env_steps": 1010, "success_rate": 0.4},
+         {"env_steps": 1900, "success_rate": 0.5}]
+    assert steps_to(a, 0.5) == 1000 and steps_to(a, 0.8) == 2000
+    assert steps_to(b, 0.5) == 1900 and steps_to(b, 0.8) is None
+    curve = mean_curve([a, b])
+    assert curve["env_steps"] == [10, 1000, 1010, 1900] and curve["seeds"] == 2
+    assert curve["mean"][1] == pytest.approx((0.6 + (0.2 + 0.2 * 990 / 1000)) / 2)
+    assert curve["std"][0] > 0.0
+    one = mean_curve([a])
+    assert one["std"] == [0.0, 0.0, 0.0] and one["mean"] == [0.0, 0.6, 0.9]
+
+
+def _fake_finished(run, success: float, curve: list[tuple[int, float]]) -> None:
+    """A run folder as vtt local leaves it: final_eval.json and eval.csv."""
+    from services.learner.curves import CurveLog
+
+    log = CurveLog(run.folder)
+    for steps, rate in curve:
+        log.append({"env_steps": steps, "learner_step": steps // 10, "weights_version": 1,
+                    "success_rate": rate, "mean_return": rate * 10, "episodes": 5, "wall_s": 1})
+    (run.folder / "final_eval.json").write_text(json.dumps({
+        "final_eval_success": success, "random_success": 0.2, "final_eval_return": success * 10,
+        "random_return": -3.0, "env_steps": curve[-1][0], "final_eval_episodes": 100}))
+
+
+def test_report_writes_the_table_and_the_figure(tmp_path):
+    spec = parse_spec(_spec(fusions=["vtt", "concat"], out=str(tmp_path)))
+    runs = {(r.fusion, r.seed): r for r in plan(spec)}
+    _fake_finished(runs["vtt", 0], 0.9, [(0, 0.1), (1000, 0.5), (2000, 0.8)])
+    _fake_finished(runs["vtt", 1], 0.7, [(0, 0.0), (1000, 0.3), (2000, 0.6)])
+    _fake_finished(runs["concat", 0], 0.4, [(0, 0.1), (1000, 0.2), (2000, 0.4)])
+    out = report(spec, list(runs.values()))  # concat seed 1 has not finished
+    rows = {r["fusion"]: r for r in json.loads(Path(out["table_json"]).read_text())["rows"]}
+    assert rows["vtt"]["final_success_mean"] == pytest.approx(0.8)
+    assert rows["vtt"]["final_success_std"] == pytest.approx(0.1414, abs=1e-3)  # ddof=1
+    assert rows["vtt"]["steps_to_50_per_seed"] == [1000, 2000]
+    assert rows["vtt"]["steps_to_50_mean"] == 1500 and rows["vtt"]["steps_to_80_reached"] == 1
+    assert rows["concat"]["seeds"] == [0] and rows["concat"]["final_success_std"] == 0.0
+    assert rows["concat"]["steps_to_50_mean"] is None
+    md = Path(out["table_md"]).read_text()
+    assert "| reach | vtt | full | 2/2 | 0.80 ± 0.14 | 0.20 |" in md
+    assert "| reach | concat | full | 1/2 | 0.40 ± 0.00 |" in md and "- (0/1)" in md
+    assert Path(out["figure"]).read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.slow
+def test_vtt_experiment_runs_a_tiny_grid_and_skips_it_when_restarted(tmp_path):
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(f"""
+name = "tiny"
+out = "{tmp_path / 'out'}"
+tasks = ["reach"]
+fusions = ["vtt"]
+seeds = [0]
+[budget]
+minutes = 0.1
+final_eval_episodes = 2
+args = ["--min-steps", "40", "--pretrain", "1", "--eval-every", "40", "--eval-episodes", "1",
+        "--threads", "1"]
+set = {json.dumps(TINY)}
+""")
+    run_dir = tmp_path / "out" / "runs" / "reach-vtt-full-s0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "eval.csv").write_text("left by an interrupted run\n")  # unfinished: replaced
+    cmd = [sys.executable, "-m", "services.cli", "experiment", str(spec), "--json"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert first["finished"] == ["reach-vtt-full-s0"] and first["skipped"] == []
+    assert "interrupted" not in (run_dir / "eval.csv").read_text()
+    final = json.loads((run_dir / "final_eval.json").read_text())
+    assert final["final_eval_episodes"] == 2 and "final eval" in (run_dir / "local.log").read_text()
+    row = first["rows"][0]
+    assert row["seeds"] == [0] and row["final_success_mean"] == final["final_eval_success"]
+    assert "| reach | vtt | full | 1/1 |" in Path(first["table_md"]).read_text()
+    assert Path(first["figure"]).read_bytes()[:4] == b"\x89PNG"
+    stamp = (run_dir / "final_eval.json").stat().st_mtime_ns
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    again = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert again["skipped"] == ["reach-vtt-full-s0"] and again["finished"] == []
+    assert (run_dir / "final_eval.json").stat().st_mtime_ns == stamp  # not run again
+    assert "start  reach-vtt-full-s0" not in proc.stderr
