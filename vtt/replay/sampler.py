@@ -4,8 +4,10 @@
 likely, with replacement). ``sample_misaligned(B)`` draws B (vision, tactile) pairs for the
 VTT alignment loss: rgb, action, reward and done from one window, wrench and contact from
 another window that shares no frame with it (from another episode whenever two or more
-episodes have windows, otherwise starting more than S frames apart in the same episode; in
-that one-episode case a vision window with no disjoint partner at all is redrawn).
+episodes have windows, otherwise ending more than S frames apart in the same episode; in
+that one-episode case a vision window with no disjoint partner at all is redrawn), drawn
+exactly uniformly among the admissible partners with a fixed number of random draws
+(no rejection loop). A store that cannot supply any pair raises NotEnoughData saying why.
 
 Both return the batch contract (numpy arrays, fresh copies):
   rgb uint8 (B,S+1,*image), wrench float32 (B,S+1,6), contact float32 (B,S+1),
@@ -17,8 +19,6 @@ from __future__ import annotations
 import numpy as np
 
 from vtt.replay.store import NotEnoughData, SequenceStore
-
-_REJECTION_ROUNDS = 8
 
 
 class WindowSampler:
@@ -65,54 +65,49 @@ class WindowSampler:
 
     # ------------------------------------------------------------------ internals
     def _disjoint_partners(self, vision: np.ndarray) -> np.ndarray:
-        """A tactile window for each vision window, sharing no frame with it. Changes
-        ``vision`` in place only where a vision window has no admissible partner at all."""
-        store, s = self.store, self.seq_len
-        other_episode = store.num_episodes_with_windows >= 2
-
-        def conflicts(v: np.ndarray, t: np.ndarray) -> np.ndarray:
-            uid_v, pos_v = store._window_meta(v)
-            uid_t, pos_t = store._window_meta(t)
-            same = uid_t == uid_v
-            if other_episode:
-                return same
-            return same & (np.abs(pos_t - pos_v) <= s)
-
-        tactile = store._draw_ends(self.rng, len(vision))
-        bad = np.flatnonzero(conflicts(vision, tactile))
-        for _ in range(_REJECTION_ROUNDS):
-            if len(bad) == 0:
-                return tactile
-            tactile[bad] = store._draw_ends(self.rng, len(bad))
-            bad = bad[conflicts(vision[bad], tactile[bad])]
-        if len(bad) == 0:
-            return tactile
-        # Rare fallback (one episode holds nearly every window): draw exactly among the
-        # admissible partners of each remaining row.
-        valid = store._valid_ends()
-        uid_all, pos_all = store._window_meta(valid)
-        if not other_episode:
-            # One episode: its windows have consecutive positions lo..hi; a window has a
-            # disjoint partner iff it lies more than S from one end.
-            lo, hi = pos_all.min(), pos_all.max()
-            eligible = valid[(pos_all - lo > s) | (hi - pos_all > s)]
-            if len(eligible) == 0:
-                raise NotEnoughData(
-                    "misaligned pairs need two windows that share no frame; the store holds "
-                    f"{store.num_windows} overlapping windows of one episode"
-                )
-        for i in bad:
-            uid_v, pos_v = store._window_meta(vision[i : i + 1])
-            ok = uid_all != uid_v[0]
-            if not other_episode:
-                ok |= np.abs(pos_all - pos_v[0]) > s
-                if not ok.any():  # this vision window has no partner: redraw it
-                    vision[i] = eligible[self.rng.integers(0, len(eligible))]
-                    _, pos_v = store._window_meta(vision[i : i + 1])
-                    ok = np.abs(pos_all - pos_v[0]) > s
-            choices = valid[ok]
-            tactile[i] = choices[self.rng.integers(0, len(choices))]
-        return tactile
+        """A tactile window for each vision window, sharing no frame with it, drawn exactly
+        uniformly among its admissible partners in O(B) draws (no rejection): with two or more
+        episodes holding windows, an index into the windows of every OTHER episode (the
+        vision window's own episode cut out of the running count), mapped to (episode,
+        position) by a binary search over the per-episode window counts. With one, a
+        position more than S away in that episode; a vision window with no such partner is
+        redrawn among those that have one (so vision is uniform over those). Changes
+        ``vision`` in place only then."""
+        store, s, rng = self.store, self.seq_len, self.rng
+        uid_v, pos_v = store._window_meta(vision)
+        if store.num_episodes_with_windows >= 2:
+            lo, counts = store._episode_windows()
+            cum = np.cumsum(counts)  # windows of episodes lo..lo+i, inclusive
+            start = cum - counts
+            own = uid_v - lo
+            c_u, s_u = counts[own], start[own]
+            r = rng.integers(0, cum[-1] - c_u)  # an index among the other episodes' windows
+            r = r + c_u * (r >= s_u)  # ... skipping the vision window's own episode
+            row = np.searchsorted(cum, r, side="right")
+            return store._window_ends_at(lo + row, 1 + (r - start[row]))
+        # one episode holds every window: positions 1..T; a partner lies more than S away
+        uid = int(uid_v[0])
+        t = int(store._ep_windows[uid % store.capacity_frames])
+        side = t - s - 1  # windows at 1..T-S-1 have partners above, at S+2..T below
+        if side < 1:
+            raise NotEnoughData(
+                "misaligned pairs need two windows that share no frame: the store holds one "
+                f"episode with windows ({t} steps; it needs at least {s + 2}, or a second "
+                "episode)"
+            )
+        left = np.maximum(0, pos_v - s - 1)
+        right = np.maximum(0, t - pos_v - s)
+        lonely = (left + right) == 0
+        if lonely.any():  # only when T < 2S+2: eligible positions are [1, side] + [S+2, T]
+            r = rng.integers(0, 2 * side, size=int(lonely.sum()))
+            pos_v = pos_v.copy()
+            pos_v[lonely] = np.where(r < side, 1 + r, s + 2 + (r - side))
+            vision[lonely] = store._window_ends_at(np.full(len(r), uid), pos_v[lonely])
+            left = np.maximum(0, pos_v - s - 1)
+            right = np.maximum(0, t - pos_v - s)
+        r = rng.integers(0, left + right)
+        pos_t = np.where(r < left, 1 + r, pos_v + s + 1 + (r - left))
+        return store._window_ends_at(np.full(len(vision), uid), pos_t)
 
 
 def _check_batch(batch_size: int) -> None:

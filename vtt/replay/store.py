@@ -121,6 +121,10 @@ class SequenceStore:
         self._valid_at = np.full(f, -1, dtype=np.int64)  # slot -> index in _valid, or -1
         self._n_valid = 0
         self._head = 0  # next ring slot to write
+        # windows held by each resident episode, at uid % capacity_frames: resident uids are
+        # always one contiguous range (episodes leave in begin order), never more than the
+        # frame slots, so the ring never folds two resident episodes onto one entry
+        self._ep_windows = np.zeros(f, dtype=np.int64)
 
         self._episodes: OrderedDict[int, _Episode] = OrderedDict()  # begin order
         self._by_key: dict[Hashable, _Episode] = {}
@@ -203,6 +207,7 @@ class SequenceStore:
             self._pos[slot] = 0
             ep.push(slots)
             self._episodes[ep.uid] = ep
+            self._ep_windows[ep.uid % self.capacity_frames] = 0
             self._by_key[key] = ep
             self._evicted.pop(key, None)
 
@@ -300,6 +305,7 @@ class SequenceStore:
         if ep.length > 1:
             self._remove_windows(slots[1:])
             self._episodes_with_windows -= 1
+        self._ep_windows[ep.uid % self.capacity_frames] = 0
         self._num_steps -= ep.length - 1
         del self._by_key[ep.key]
         self._evicted[ep.key] = None
@@ -327,6 +333,7 @@ class SequenceStore:
         self._valid[n : n + m] = ends
         self._valid_at[ends] = np.arange(n, n + m)
         self._n_valid = n + m
+        self._ep_windows[ep.uid % self.capacity_frames] += m
 
     def _remove_windows(self, ends: np.ndarray) -> None:
         """Remove window ends from the flat valid array, filling holes from its tail."""
@@ -403,6 +410,32 @@ class SequenceStore:
 
     def _valid_ends(self) -> np.ndarray:
         return self._valid[: self._n_valid]
+
+    def _episode_windows(self) -> tuple[int, np.ndarray]:
+        """(uid of the oldest resident episode, windows of each resident episode in begin
+        order): entry i is episode uid lo + i."""
+        if not self._episodes:
+            return self._next_uid, np.zeros(0, dtype=np.int64)
+        lo = next(iter(self._episodes))
+        idx = np.arange(lo, self._next_uid, dtype=np.int64) % self.capacity_frames
+        return lo, self._ep_windows[idx]
+
+    def _window_ends_at(self, uids: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Slots of the windows ending at frame `positions[i]` (1..T) of episode `uids[i]`:
+        one vectorised lookup per distinct episode (at most len(uids) of them)."""
+        n = len(uids)
+        if n == 0:
+            return np.empty(0, dtype=np.int64)
+        order = np.argsort(uids, kind="stable")
+        su, sp = uids[order], positions[order]
+        cuts = (np.flatnonzero(su[1:] != su[:-1]) + 1).tolist()
+        found = np.empty(n, dtype=np.int64)
+        eps = self._episodes
+        for a, b in zip([0, *cuts], [*cuts, n], strict=True):
+            found[a:b] = eps[int(su[a])].slots[sp[a:b]]
+        out = np.empty(n, dtype=np.int64)
+        out[order] = found
+        return out
 
 
 # --------------------------------------------------------------------- validation
