@@ -170,6 +170,9 @@ class Learner:
         worst = state.get("worst_model_loss_after_pretrain")
         self.worst_model_loss = None if worst is None else float(worst)
         self.env_steps = self._resumed_steps
+        self.m.step.set(self.counters["learner_step"])  # not 0 until the first update
+        self.m.version.set(self.counters["weights_version"])
+        self.m.env_steps.set(self.env_steps)
         log.info("resumed from %s: %s", path, self.counters)
 
     def start(self) -> Learner:
@@ -179,8 +182,11 @@ class Learner:
 
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.client = ReplayClient(self.session, self.cfg.run, slack_s=self.cfg.transfer_slack_s)
-        self.publisher = WeightsPublisher(self.session, self.cfg.run).start()
-        self.publisher.version = self.counters["weights_version"]
+        # versions never repeat across restarts: the publisher starts above every version
+        # it ever announced from this run folder (recorded before each announce)
+        self.publisher = WeightsPublisher(self.session, self.cfg.run,
+                                          state_path=self.run_dir / "weights_version.json").start()
+        self.publisher.floor(self.counters["weights_version"])
         self._entities.append(self.session.liveliness().declare_token(
             keys.alive(self.cfg.run, "learner", "learner")))
         sizes = {"model": self.agent_cfg.latent.batch_size,
@@ -332,6 +338,8 @@ class Learner:
             try:
                 fields = self.client.status(self.cfg.replay_id, timeout=2.0)
                 self._count_steps(int(fields["steps_inserted"]))
+                # chunks acted on a version: ours must come after it (a lost run folder)
+                self.publisher.floor(int(fields.get("max_policy_version", 0)))
                 self._check_collect(fields)
             except Exception as exc:  # the replay away for a while: keep the last count
                 log.debug("replay status failed: %s", exc)
@@ -377,7 +385,7 @@ class Learner:
         """Publish the actor's weights as the next version; returns it."""
         from vtt.weights import to_numpy
 
-        version = self.counters["weights_version"] + 1
+        version = max(self.counters["weights_version"], self.publisher.version) + 1
         self.publisher.publish(version, self.counters["learner_step"],
                                to_numpy(self.agent.actor_weights()))
         self.counters["weights_version"] = version

@@ -1,0 +1,97 @@
+"""Weight versions never repeat across learner restarts, and a resumed learner's gauges
+start from its checkpoint (real learners, real Zenoh sessions, a real replay)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from replay_probe import RUN
+
+from proto import WeightsAnnounce, keys
+from services.builder import agent_config, parse_overrides
+from services.learner import Learner, LearnerConfig
+from services.replay.synthetic import ChunkMaker
+
+TINY = parse_overrides(["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2",
+                        "fusion.feature_dim=32", "latent.z2_dim=32", "latent.hidden=64",
+                        "latent.decoder_channels=32", "latent.batch_size=8", "sac.hidden=64",
+                        "sac.batch_size=8"])
+
+
+def learner(session, run_dir, resume=False) -> Learner:
+    cfg = LearnerConfig(run=RUN, run_dir=str(run_dir), resume=resume, eval_every_steps=0,
+                        status_every_s=0.2, sample_timeout_s=0.5, transfer_slack_s=1.0)
+    return Learner(session, cfg, agent_config("cpu", "vtt", "reach", overrides=TINY))
+
+
+class Announces:
+    """What an actor hears on weights/announce."""
+
+    def __init__(self, session):
+        self.versions: list[int] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.weights_announce(RUN), self._on)
+
+    def _on(self, sample):
+        a = WeightsAnnounce.decode(sample.payload.to_bytes(), run=RUN)
+        with self._lock:
+            self.versions.append(a.version)
+
+    def wait(self, n: int, timeout: float = 10.0) -> list[int]:
+        deadline = time.monotonic() + timeout
+        while len(self.versions) < n and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return list(self.versions)
+
+    def close(self):
+        self._sub.undeclare()
+
+
+def test_versions_never_repeat_after_a_crash_and_resume(sessions, tmp_path):
+    """Learner A announces v1, v2, checkpoints (at v2, step 123), announces v3 and dies
+    without a final checkpoint (kill -9). B resumes from that checkpoint: its first version
+    must be above v3, not a second v3 naming other weights; its step gauge reads 123."""
+    server_s, client_s = sessions
+    heard = Announces(client_s)
+    a = learner(server_s, tmp_path).start()
+    try:
+        a.publish()
+        a.publish()
+        a.counters["learner_step"] = 123
+        a.checkpoint()
+        a.publish()
+        assert heard.wait(3) == [1, 2, 3]
+    finally:
+        a.close(checkpoint=False)  # the crash: nothing written after v3
+    b = learner(server_s, tmp_path, resume=True)
+    reg = b.metrics.registry
+    assert reg.get_sample_value("vtt_learner_step_count") == 123  # before any update
+    assert reg.get_sample_value("vtt_learner_weights_version") == 2
+    try:
+        b.start()  # a resumed learner serves its weights right away
+        versions = heard.wait(4)
+        assert versions[3:] == [4], versions
+        assert b.publish() == 5
+    finally:
+        b.close(checkpoint=False)
+        heard.close()
+
+
+def test_a_learner_without_its_run_folder_starts_above_the_replays_versions(
+    sessions, tmp_path, make_replay, probe
+):
+    """The run folder is lost: the replay still holds chunks acted on v7, so the new
+    learner's versions start above 7."""
+    make_replay()
+    c = ChunkMaker(RUN, "a1", chunk_steps=4, episode_steps=4).episode_chunks()[0]
+    c.policy_version = 7
+    probe.send_until_acked(c)
+    fresh = learner(sessions[1], tmp_path / "new").start()
+    try:
+        deadline = time.monotonic() + 10
+        while fresh.publisher.version < 7 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert fresh.publish() == 8
+    finally:
+        fresh.close(checkpoint=False)
