@@ -188,6 +188,8 @@ class ReplayServer:
             )
         self.limiter = RateLimiter(config.min_size, spi or None, eb)
         self._insert_held = False
+        self._unsynced = False  # records appended to the log since its last fsync
+        self.max_policy_version = 0  # newest weights version in a stored chunk
         self._held_sent: dict[tuple[str, int], float] = {}  # chunk -> when last acked held
         self._queued_ids: dict = {}  # (key, arrival time) of a queued chunk -> its ids
         self.seen = SeenChunks()
@@ -402,6 +404,7 @@ class ReplayServer:
             "actors_alive": len(self._actors_alive),
             "memory_bytes": st.nbytes if st else 0,
             "disk_bytes": self.segment_log.nbytes_on_disk if self.segment_log else 0,
+            "max_policy_version": self.max_policy_version,
             "limiter_inserts": int(lim["inserts"]),
             "limiter_samples": int(lim["samples"]),
             "limiter_min_size": self.limiter.min_size,
@@ -456,9 +459,22 @@ class ReplayServer:
         self._commit(pending, logged)
 
     def _commit(self, pending: list[tuple[Ack, float]], logged: bool) -> None:
-        """Make what was logged durable, then publish the acks (in arrival order)."""
-        if logged and self.segment_log is not None:
-            self.segment_log.flush(sync=self.cfg.fsync)
+        """Make everything logged so far durable, then publish the acks (in arrival order).
+
+        Any ack (`stored` or `duplicate`) waits for the fsync of every record appended before
+        it, so a `duplicate` never acknowledges a chunk whose record is not on disk yet (its
+        first ack may have been lost to a failed fsync). When the fsync fails, no ack goes
+        out: the actors resend, and the next commit tries the fsync again."""
+        if self.segment_log is not None and self._unsynced and (logged or pending):
+            try:
+                self.segment_log.flush(sync=self.cfg.fsync)
+                self._unsynced = False
+            except (OSError, ValueError) as e:
+                log.error("replay log flush failed (%d acks withheld): %s", len(pending), e)
+                for _ in pending:
+                    self._reject("disk_error")
+                pending.clear()
+                return
         for ack, t0 in pending:
             self._publish_ack(ack)
             self._held_sent.pop((ack.actor_id, ack.chunk_seq), None)
@@ -561,6 +577,7 @@ class ReplayServer:
         wrote = False
         if self.segment_log is not None and not reloading:
             try:
+                self._unsynced = True  # set first: a failed append may leave bytes behind
                 self.segment_log.append(payload, sync=False)
                 wrote = True
             except (OSError, ValueError) as e:
@@ -588,6 +605,7 @@ class ReplayServer:
         if reloading:
             self.limiter.insert(k)
         self.seen.add(actor, seq)
+        self.max_policy_version = max(self.max_policy_version, chunk.policy_version)
         self.counts["stored"] += 1
         self.m_chunks.inc()
         self.m_steps.inc(k)

@@ -227,3 +227,60 @@ def test_oversized_refused_before_queueing_and_queue_bounded_in_bytes(make_repla
         time.sleep(0.3)
     assert not missing, [c.chunk_seq for c in missing]
     assert srv.store.num_steps == 8 * 14 and srv.counts["stored"] == 14
+
+
+# ---------------------------------------------------------------- no ack before the fsync
+def test_duplicate_ack_waits_for_the_fsync_of_what_it_acknowledges(sessions, probe, tmp_path):
+    """The disk fails one fsync (EIO) right after a chunk was logged: its `stored` ack is
+    withheld (counted disk_error). The actor's resend must not be acked `duplicate` until
+    the log has been fsynced again: a duplicate ack promises the chunk is durable too."""
+    import errno
+
+    from services.replay.server import ReplayConfig, ReplayServer
+    from vtt.replay import SegmentLog
+
+    class FailingOnce(SegmentLog):
+        """The real segment log on a disk whose next fsync fails once."""
+
+        fail_next = False
+        ok = 0
+
+        def flush(self, sync: bool = True) -> None:
+            if self.fail_next:
+                self.fail_next = False
+                raise OSError(errno.EIO, "injected fsync failure")
+            super().flush(sync)
+            self.ok += 1
+
+    srv = ReplayServer(sessions[0], ReplayConfig(run=RUN, action_dim=3, capacity_steps=2000,
+                                                 data_dir=str(tmp_path), sample_threads=1))
+    srv.segment_log.close()
+    srv.segment_log = FailingOnce(str(tmp_path))
+    srv.start()
+    try:
+        first, second = ChunkMaker(RUN, "a1", chunk_steps=4, episode_steps=8).episode_chunks()
+        probe.send_until_acked(first)
+        srv.segment_log.fail_next = True
+        ok_before = srv.segment_log.ok
+        probe.send(second)
+        deadline = time.monotonic() + 5
+        while counter(srv, "rejected_total", reason="disk_error") < 1 and (
+            time.monotonic() < deadline
+        ):
+            time.sleep(0.02)
+        assert counter(srv, "rejected_total", reason="disk_error") == 1
+        assert probe.wait_ack(second.chunk_seq, timeout=0.5) is None  # withheld
+        probe.send(second)  # the actor's resend
+        ack = probe.wait_ack(second.chunk_seq, timeout=5.0)
+        assert ack is not None and ack.status == "duplicate"
+        assert srv.segment_log.ok > ok_before, "duplicate acked before any fsync"
+    finally:
+        srv.close()
+    # and the record is there after a restart
+    again = ReplayServer(sessions[0], ReplayConfig(run=RUN, action_dim=3, capacity_steps=2000,
+                                                   data_dir=str(tmp_path), sample_threads=1))
+    again.start()
+    try:
+        assert again.store.num_steps == 8
+    finally:
+        again.close()
