@@ -163,12 +163,16 @@ class Reader:
         self.taken.update(("schema", "type"))
 
     def _get(self, name: str, optional: bool) -> Any:
+        """The field's value; None only for an absent or nil optional field."""
         self.taken.add(name)
         if name not in self.obj or (optional and self.obj[name] is None):
             if optional:
                 return None
             raise ProtocolError("missing_field", f"field {name!r} is required")
-        return self.obj[name]
+        v = self.obj[name]
+        if v is None:
+            raise ProtocolError("bad_field_type", f"field {name!r} is required, got nil")
+        return v
 
     def ident(self, name: str, optional: bool = False) -> str | None:
         v = self._get(name, optional)
