@@ -1,5 +1,7 @@
 """`vtt envs check`: run each task's scripted controller (or uniform random actions, the
-baseline a learned policy must beat) and report its success rate."""
+baseline a learned policy must beat) and report per task its success rate, mean return,
+mean episode length and contact rate (the fraction of episodes in which the hand touched
+the task's object at some step: `info["object_contact"]`)."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import sys
 import time
 
 COMMAND = ("envs", "check")
-HELP = "run the scripted controllers; print per-task success rate and mean episode length"
+HELP = "run the scripted controllers (or random actions); per task success, return, contact rate"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,20 +21,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="expert", choices=("expert", "random"),
                         help="the scripted controller, or uniform random actions")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
+    from vtt.envs import add_env_set_argument
+
+    add_env_set_argument(parser)
 
 
-def check_task(task: str, episodes: int, first_seed: int = 0, policy: str = "expert") -> dict:
+def check_task(task: str, episodes: int, first_seed: int = 0, policy: str = "expert",
+               overrides: dict | None = None) -> dict:
     import numpy as np
 
     from vtt import envs
 
-    env = envs.make(task)
-    wins, lengths, returns = 0, [], []
+    env = envs.make(task, **(overrides or {}))
+    wins, touched, lengths, returns = 0, 0, [], []
     try:
         for seed in range(first_seed, first_seed + episodes):
             env.reset(seed=seed)
             rng = np.random.default_rng(seed)
-            length, total, done = 0, 0.0, False
+            length, total, done, contact = 0, 0.0, False, False
             while not done:
                 if policy == "expert":
                     action = env.expert_action()
@@ -41,16 +47,20 @@ def check_task(task: str, episodes: int, first_seed: int = 0, policy: str = "exp
                 _, reward, terminated, truncated, info = env.step(action)
                 length += 1
                 total += float(reward)
+                contact = contact or bool(info.get("object_contact", info["contact"]))
                 done = terminated or truncated
             wins += bool(info["success"])
+            touched += contact
             lengths.append(length)
             returns.append(total)
-            print(f"{task} seed {seed}: success={info['success']} length={length}",
+            print(f"{task} seed {seed}: success={info['success']} length={length} "
+                  f"return={total:.2f} contact={contact}",
                   file=sys.stderr, flush=True)
     finally:
         env.close()
-    return {"success_rate": wins / episodes, "mean_length": sum(lengths) / episodes,
-            "mean_return": sum(returns) / episodes, "episodes": episodes, "policy": policy}
+    return {"success_rate": wins / episodes, "contact_rate": touched / episodes,
+            "mean_return": sum(returns) / episodes, "mean_length": sum(lengths) / episodes,
+            "episodes": episodes, "policy": policy, "env_overrides": dict(overrides or {})}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,10 +72,18 @@ def run(args: argparse.Namespace) -> int:
     unknown = [t for t in tasks if t not in envs.TASKS]
     if unknown:
         raise SystemExit(f"unknown task(s) {unknown}; known: {sorted(envs.TASKS)}")
+    try:
+        overrides = {task: envs.parse_env_sets(task, args.env_sets) for task in tasks}
+    except ValueError as exc:
+        raise SystemExit(f"vtt envs check: {exc}") from exc
     results = {}
     for task in tasks:
         t0 = time.perf_counter()
-        results[task] = check_task(task, args.episodes, args.seed, args.policy)
+        try:
+            results[task] = check_task(task, args.episodes, args.seed, args.policy,
+                                       overrides[task])
+        except ValueError as exc:  # a value the env rejects (e.g. a low > high box)
+            raise SystemExit(f"vtt envs check: {task}: {exc}") from exc
         results[task]["seconds"] = round(time.perf_counter() - t0, 2)
         if not args.json:
             print(task, results[task])

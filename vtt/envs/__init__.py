@@ -10,7 +10,9 @@ importing `vtt.envs` stays cheap. See `vtt.envs.base` for the shared env and how
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import json
 from typing import Any
 
 TASKS: dict[str, str] = {
@@ -37,4 +39,69 @@ def make(name: str, seed: int | None = None, **overrides: Any):
     return env_class(name)(seed=seed, **overrides)
 
 
-__all__ = ["ACTION_DIMS", "TASKS", "env_class", "make"]
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
+def _convert(task: str, key: str, raw: str, type_name: str) -> Any:
+    """`raw` (a command-line string) as a value of the config field's type `type_name`."""
+    t = type_name.replace(" ", "")
+    optional = t.endswith("|None") or t.startswith("None|")
+    t = t.removesuffix("|None").removeprefix("None|")
+    bad = ValueError(f"--env-set {key}={raw}: {task} option {key!r} takes {type_name}")
+    if optional and raw.strip().lower() in ("none", "null"):
+        return None
+    scalar = {"float": float, "int": int, "str": str}
+    try:
+        if t == "bool":
+            low = raw.strip().lower()
+            if low not in _TRUE + _FALSE:
+                raise bad
+            return low in _TRUE
+        if t in scalar:
+            return scalar[t](raw)
+        if t.startswith("tuple["):
+            inner = t[len("tuple["):-1].split(",")
+            parts = [x for x in raw.strip().strip("()[]").split(",") if x.strip()]
+            if inner[-1] == "...":
+                inner = inner[:1] * len(parts)
+            if len(parts) != len(inner):
+                raise bad
+            return tuple(scalar[e](x) for e, x in zip(inner, parts, strict=True))
+        if t.startswith("dict"):
+            value = json.loads(raw)
+            if not isinstance(value, dict):
+                raise bad
+            return value
+    except (ValueError, KeyError, json.JSONDecodeError) as exc:
+        raise bad from exc
+    raise bad
+
+
+def parse_env_sets(task: str, items: list[str] | None) -> dict[str, Any]:
+    """`--env-set KEY=VALUE` strings as `make()` overrides for `task`, each value converted to
+    its config field's type; ValueError (one line, naming the known keys) on a bad item."""
+    cls = env_class(task).config_cls
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"--env-set expects KEY=VALUE, got {item!r}")
+        if key not in fields:
+            raise ValueError(f"--env-set: unknown {task} option {key!r}; known: "
+                             f"{', '.join(sorted(fields))}")
+        out[key] = _convert(task, key, raw, str(fields[key].type))
+    return out
+
+
+def add_env_set_argument(parser) -> None:
+    """The `--env-set KEY=VALUE` option (repeatable) of every command that makes sim envs."""
+    parser.add_argument("--env-set", dest="env_sets", action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="sim env option, e.g. move_tolerance=0.001 or "
+                             "workspace_low=0.1,-0.2,0.025 (repeatable; a field of the task's "
+                             "config, see docs/ENVS.md)")
+
+
+__all__ = ["ACTION_DIMS", "TASKS", "add_env_set_argument", "env_class", "make", "parse_env_sets"]

@@ -9,7 +9,8 @@
   (optionally rolled about the vertical by `roll_target`), as the reference benchmark does
   it: an action is a displacement of the hand from where it is now (clamped to the task's
   workspace box), and the physics (240 Hz) runs until the hand is within `move_tolerance`
-  of that target or `max_substeps` physics steps have run (the reference: 0.1 mm, 100).
+  of that target and the fingers have stopped, or `max_substeps` physics steps have run
+  (the reference: 0.1 mm, 100; it does not wait for the fingers).
   IK is solved once per action and again every `ik_every` substeps while the hand is not
   there yet (the reference re-solves at every substep; the same motion, several times
   cheaper);
@@ -103,6 +104,8 @@ EE_LINK = 11  # panda_grasptarget: between the fingertips, 0.105 m below the fla
 TABLE_TOP_Z = 0.0
 GRIPPER_OPEN = 0.04  # per-finger opening at the joint limit, metres
 HOME_JOINTS = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785)
+# the reference's initial arm joints (MiniTouch PandaEnv): the paper tasks' rest pose
+REF_JOINTS = (-0.028, 0.853, -0.016, -1.547, 0.017, 2.4, 2.305)
 JOINT_LOWER = (-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671)
 JOINT_UPPER = (2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671)
 JOINT_RANGE = tuple(u - lo for lo, u in zip(JOINT_LOWER, JOINT_UPPER, strict=True))
@@ -226,6 +229,7 @@ class PandaEnv(gym.Env):
     task: ClassVar[str] = ""
     action_dim: ClassVar[int] = 3
     config_cls: ClassVar[type[EnvConfig]] = EnvConfig
+    rest_joints: ClassVar[tuple[float, ...]] = REF_JOINTS  # arm pose at build; IK rest pose
 
     def __init__(self, seed: int | None = None, **overrides: Any):
         self.cfg = config_from_overrides(self.config_cls, overrides)
@@ -275,7 +279,7 @@ class PandaEnv(gym.Env):
             p.changeVisualShape(self.robot, link, rgbaColor=rgba)
         for j in FINGER_JOINTS:
             p.changeDynamics(self.robot, j, lateralFriction=1.0, spinningFriction=0.01)
-        for j, q in zip(ARM_JOINTS, HOME_JOINTS, strict=True):
+        for j, q in zip(ARM_JOINTS, self.rest_joints, strict=True):
             p.resetJointState(self.robot, j, q)
         for j in FINGER_JOINTS:
             p.resetJointState(self.robot, j, GRIPPER_OPEN)
@@ -416,7 +420,7 @@ class PandaEnv(gym.Env):
         q = self.p.calculateInverseKinematics(
             self.robot, EE_LINK, pos, self._hand_orn(roll),
             lowerLimits=JOINT_LOWER, upperLimits=JOINT_UPPER, jointRanges=JOINT_RANGE,
-            restPoses=HOME_JOINTS, maxNumIterations=iterations, residualThreshold=1e-5,
+            restPoses=self.rest_joints, maxNumIterations=iterations, residualThreshold=1e-5,
         )
         return list(q[:7])
 
@@ -437,6 +441,15 @@ class PandaEnv(gym.Env):
             q = self._ik(pos, roll, iterations=50)
             for j, qj in zip(ARM_JOINTS, q, strict=True):
                 p.resetJointState(self.robot, j, qj)
+        if np.linalg.norm(self.ee_pos() - pos) > 1e-3:
+            # near the base the null-space IK stops short; plain IK (as the reference's) may not
+            for _ in range(4):
+                q = list(p.calculateInverseKinematics(self.robot, EE_LINK, pos,
+                                                      self._hand_orn(roll),
+                                                      maxNumIterations=50)[:7])
+                q = list(np.clip(q, JOINT_LOWER, JOINT_UPPER))
+                for j, qj in zip(ARM_JOINTS, q, strict=True):
+                    p.resetJointState(self.robot, j, qj)
         for j in FINGER_JOINTS:
             p.resetJointState(self.robot, j, opening)
         self.hand_target = np.asarray(pos, np.float64).copy()
@@ -539,7 +552,7 @@ class PandaEnv(gym.Env):
             if settle:
                 continue
             d = self.ee_pos() - target
-            if float(d @ d) < tol2:
+            if float(d @ d) < tol2 and self._fingers_settled():
                 break
             if k % cfg.ik_every == 0 and k < n:
                 self._command_joints(self._ik(target, self.roll_target, iterations=its))
@@ -550,6 +563,10 @@ class PandaEnv(gym.Env):
         # forces during the move stay
         self._wrench = total / k - self._wrench_offset
         self.physics_time = time.perf_counter() - t0
+
+    def _fingers_settled(self) -> bool:
+        """The fingers have stopped (reached their target or are blocked by an object)."""
+        return all(abs(self.p.getJointState(self.robot, j)[1]) < 1e-3 for j in FINGER_JOINTS)
 
     def _touching(self) -> set[int]:
         """Bodies the hand or fingers touch now (peg insertion adds the held peg's)."""

@@ -1,16 +1,27 @@
 """Peg insertion: put the square peg held in the gripper into the hole of a block.
 
-Scene: `assets/peg.urdf` (24 mm square peg, 100 mm long) held by the fingers and fixed to
-the hand by a constraint, so it cannot slip or turn in the grasp (collisions between the
-peg and the hand are off, the fingers close on it for show); `assets/peg_hole.urdf`
-(a 50 mm high block with a 30 mm square hole: 3 mm clearance each side) on the table.
+The reference benchmark's Inserting-v0 (MiniTouch `Insertion`, the VTT authors' own task),
+in our frame (table top z = 0; every reference height is +0.025 here), with our own peg and
+hole (the reference's are STL meshes):
 
-Actions (3): dx, dy, dz of the hand. Each episode randomises the peg and hole colours,
-the hole's position on the table and the hand's start position.
-Reward: -reward_scale * xy-misalignment each step, plus reward_scale * (z_max - z) once
-aligned (xy error below `align_tolerance`), z being the height of the peg's bottom above
-the table and z_max the hole top plus `z_margin`. Success: the peg's bottom deeper than
-`insert_depth` inside the hole with xy error below `success_tolerance`: +25, episode ends.
+* scene: `assets/peg.urdf` (24 mm square peg, 100 mm long) held by the fingers and fixed to
+  the hand by a constraint, so it cannot slip or turn in the grasp (collisions between the
+  peg and the hand are off, the fingers close on it for show); `assets/peg_hole.urdf`
+  (a 50 mm high block with a 30 mm square hole: 3 mm clearance each side) fixed at the
+  reference's place, (0.525, 0);
+* each episode randomises the peg and hole colours (red, green uniform, blue 0 or 1, as
+  the reference draws them) and the hand's start: x U(0.325, 0.725), y U(-0.2, 0.2),
+  z 0.175 (the reference's; partly outside the workspace, the first action brings the
+  target back in);
+* actions (3): dx, dy, dz of the hand, 6 cm at |a| = 1 from the measured hand, clamped to
+  x 0.40..0.65, y -0.10..0.10, z 0.025..0.225;
+* reward (the reference's shape): with the peg's xy within `align_tolerance` (5.8 cm) of
+  the hole, 1 * (z_max - z), z the peg top's height in the reference's frame and z_max
+  0.2; otherwise 5 * (0.058 - xy error) (negative). Success: the peg's bottom deeper than
+  `insert_depth` inside the hole with xy error below `success_tolerance`: +25, episode ends;
+* camera: the reference's (yaw 90, pitch -60, 0.7 m from a point below the hole, 60
+  degree field of view, near plane 0.26 m).
+
 `info["contact"]`: the peg or the hand touching anything but each other.
 """
 
@@ -30,19 +41,27 @@ HOLE_TOP = 0.05  # height of the hole block, m
 HOLE_HALF_WIDTH = 0.015  # the hole is 30 mm square
 GRASP_OFFSET = 0.035  # peg centre below the grasp point, m (fingers hold its top 30 mm)
 HAND_LINK = 8
+REF_Z = 0.025  # the reference's table top is 2.5 cm below its world origin; ours is at 0
 
 
 @dataclass
 class PegInsertionConfig(EnvConfig):
-    hole_low: tuple[float, float] = (0.45, -0.15)  # xy box of the hole's centre, m
-    hole_high: tuple[float, float] = (0.60, 0.15)
-    start_low: tuple[float, float, float] = (0.40, -0.20, 0.18)  # hand start box, m
-    start_high: tuple[float, float, float] = (0.65, 0.20, 0.26)
-    reward_scale: float = 10.0  # lambda
-    align_tolerance: float = 0.005  # m, xy error under which the depth term is paid
+    hole_low: tuple[float, float] = (0.525, 0.0)  # xy box of the hole's centre, m (fixed,
+    hole_high: tuple[float, float] = (0.525, 0.0)  # as the reference's)
+    start_low: tuple[float, float, float] = (0.325, -0.20, 0.15 + REF_Z)  # hand start box, m
+    start_high: tuple[float, float, float] = (0.725, 0.20, 0.15 + REF_Z)
+    align_tolerance: float = 0.058  # m, xy error under which the depth term is paid (ref)
+    z_max: float = 0.2  # m, the reference's insertion reward's top
     success_tolerance: float = 0.005  # m
     insert_depth: float = 0.04  # m below the hole top (the hole is 0.05 deep)
-    z_margin: float = 0.10  # z_max = hole top + z_margin, m
+    finger_forces: tuple[float, float] = (400.0, 400.0)
+    workspace_low: tuple[float, float, float] = (0.40, -0.10, 0.0 + REF_Z)
+    workspace_high: tuple[float, float, float] = (0.65, 0.10, 0.2 + REF_Z)
+    home_pos: tuple[float, float, float] = (0.525, 0.0, 0.15 + REF_Z)
+    camera_target: tuple[float, float, float] = (0.525, 0.0, -0.2 + REF_Z)
+    camera_ypr: tuple[float, float, float] | None = (90.0, -60.0, 0.0)
+    camera_fov: float = 60.0
+    camera_near: float = 0.26
 
 
 class PegInsertionEnv(PandaEnv):
@@ -90,7 +109,8 @@ class PegInsertionEnv(PandaEnv):
         if cfg.randomize:
             hole = rng.uniform(cfg.hole_low, cfg.hole_high)
             self._start = rng.uniform(cfg.start_low, cfg.start_high)
-            peg_rgb, hole_rgb = rng.uniform(0.0, 1.0, 3), rng.uniform(0.0, 1.0, 3)
+            peg_rgb = np.array([rng.uniform(), rng.uniform(), float(rng.integers(0, 2))])
+            hole_rgb = np.array([rng.uniform(), rng.uniform(), float(rng.integers(0, 2))])
         else:
             hole = (np.asarray(cfg.hole_low) + np.asarray(cfg.hole_high)) / 2
             self._start = (np.asarray(cfg.start_low) + np.asarray(cfg.start_high)) / 2
@@ -128,6 +148,12 @@ class PegInsertionEnv(PandaEnv):
         self._place_hand(bottom + np.array([0.0, 0.0, PEG_HALF[2] + GRASP_OFFSET]),
                          PEG_HALF[0], 0.0)
 
+    def _touching(self) -> set[int]:
+        """Bodies the hand or the held peg touch (the peg itself does not count)."""
+        hand = super()._touching() - {self.peg}
+        return hand | {c[2] for c in self.p.getContactPoints(bodyA=self.peg)
+                       if c[2] != self.robot}
+
     def in_hand_contact(self, body: int | None = None) -> bool:
         """Touch through the held peg counts as hand contact; the peg itself does not."""
         p = self.p
@@ -152,17 +178,18 @@ class PegInsertionEnv(PandaEnv):
             "xy_error": xy_error,
             "depth": depth,
             "peg_bottom": bottom,
+            "peg_top": float(bottom[2] + 2 * PEG_HALF[2]),
             "hole_pos": hole,
+            "object_contact": self.contact_during_action(self.hole),
         }
 
     def _reward(self, info: dict[str, Any]) -> float:
         cfg = self.cfg
-        reward = -cfg.reward_scale * info["xy_error"]
+        if info["success"]:
+            return 0.0  # the base adds the +25
         if info["xy_error"] < cfg.align_tolerance:
-            z_max = info["hole_pos"][2] + cfg.z_margin
-            z = info["peg_bottom"][2]
-            reward += cfg.reward_scale * max(z_max - z, 0.0)
-        return reward
+            return cfg.z_max - (info["peg_top"] - REF_Z)
+        return 5.0 * (cfg.align_tolerance - info["xy_error"])
 
     # ------------------------------------------------------------------ expert
     def expert_action(self) -> np.ndarray:

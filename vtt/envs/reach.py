@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from vtt.envs.base import EnvConfig, PandaEnv
+from vtt.envs.base import HOME_JOINTS, EnvConfig, PandaEnv
 
 
 @dataclass
@@ -39,6 +39,7 @@ class ReachEnv(PandaEnv):
     task = "reach"
     action_dim = 3
     config_cls = ReachConfig
+    rest_joints = HOME_JOINTS  # reach keeps its own arm pose
 
     def _build_scene(self) -> None:
         h = self.cfg.block_half
