@@ -67,6 +67,7 @@ class LocalConfig:
     progress_every_s: float = 5.0
     max_updates: int | None = None
     agent_overrides: dict = field(default_factory=dict)  # e.g. {"sac": {"batch_size": 16}}
+    env_overrides: dict = field(default_factory=dict)  # sim env options (--env-set), all envs
     minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
     final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
     final_eval_seed: int = FINAL_EVAL_SEED
@@ -174,13 +175,15 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         pretrain_updates=cfg.pretrain_updates, env_steps=cfg.env_steps,
         max_updates=cfg.max_updates, publish_every=cfg.publish_every,
         checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
-        eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume),
+        eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume,
+        env_overrides=dict(cfg.env_overrides)),
         agent_cfg, registries["learner"])
     if cfg.minutes is not None:
         learner.deadline = t0 + 60.0 * cfg.minutes
     actor = Actor(session, ActorConfig(
         run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
-        chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity), agent_cfg,
+        chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
+        env_overrides=dict(cfg.env_overrides)), agent_cfg,
         metrics=registries["actor"])
     print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
           f"env_steps={cfg.env_steps}"

@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drain", type=float, default=10.0,
                    help="at exit, wait this long for outstanding acks")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+    from vtt.envs import add_env_set_argument
+
+    add_env_set_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,13 +59,20 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     set_torch_threads(args.threads)
+    from vtt.envs import parse_env_sets
+
+    try:
+        env_overrides = parse_env_sets(args.task, args.env_sets)
+    except ValueError as exc:
+        raise SystemExit(f"vtt actor: {exc}") from exc
+    if args.max_episode_steps is not None:
+        env_overrides["max_episode_steps"] = args.max_episode_steps
     cfg = ActorConfig(
         run=args.run, actor_id=args.actor_id, task=args.task, num_envs=args.num_envs,
         seed=args.seed, chunk_steps=args.chunk_steps, outbox_capacity=args.outbox,
         resend_after_s=args.resend_after, random_steps=args.random_steps,
         explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
-        env_overrides={} if args.max_episode_steps is None
-        else {"max_episode_steps": args.max_episode_steps},
+        env_overrides=env_overrides,
     )
     agent_cfg = agent_config(args.preset, args.fusion, args.task,
                              overrides=parse_overrides(args.overrides))

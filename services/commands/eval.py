@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also run the uniform random policy on the same episodes")
     p.add_argument("--progress", action="store_true", help="a line on stderr every 10 episodes")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+    from vtt.envs import add_env_set_argument
+
+    add_env_set_argument(p)  # on top of the options the checkpoint's run recorded
 
 
 def progress_printer(out, every: int = 10):
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = evaluate_checkpoint(
             args.checkpoint, which=args.which, task=args.task, episodes=args.episodes,
-            seed=args.seed, random=args.random,
+            seed=args.seed, random=args.random, env_sets=args.env_sets,
             progress=progress_printer(sys.stderr) if args.progress else None)
     except (FileNotFoundError, ValueError) as exc:
         raise SystemExit(f"vtt eval: {exc}") from exc

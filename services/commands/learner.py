@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+    from vtt.envs import add_env_set_argument
+
+    add_env_set_argument(p)  # the evaluation env's options: give the actors' the same
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,6 +63,12 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and not args.run_dir:
         raise SystemExit("--resume needs --run-dir (the folder holding checkpoints/)")
     set_torch_threads(args.threads)
+    from vtt.envs import parse_env_sets
+
+    try:
+        env_overrides = parse_env_sets(args.task, args.env_sets)
+    except ValueError as exc:
+        raise SystemExit(f"vtt learner: {exc}") from exc
     folder = args.run_dir or str(run_dir(args.task, args.fusion))
     agent_cfg = agent_config(args.preset, args.fusion, args.task, device=args.device,
                              seed=args.seed, bf16=args.bf16,
@@ -70,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         max_updates=args.max_updates, publish_every=args.publish_every,
         checkpoint_every=args.checkpoint_every, eval_every_steps=args.eval_every,
         eval_episodes=args.eval_episodes, prefetch_depth=args.prefetch, resume=args.resume,
-        eval_seed=10_000 + args.seed,
+        eval_seed=10_000 + args.seed, env_overrides=env_overrides,
     )
     stop = install_stop_signals()
     session = open_session(zenoh_config(args))

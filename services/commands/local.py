@@ -58,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="agent config override, e.g. sac.batch_size=16 (repeatable)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line on stdout")
+    from vtt.envs import add_env_set_argument
+
+    add_env_set_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     from services.builder import install_stop_signals, parse_overrides
     from services.local import LocalConfig, run_local
+    from vtt.envs import parse_env_sets
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -95,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             metrics_port=None if args.metrics_port < 0 else args.metrics_port,
             threads=args.threads, device=args.device, seed=args.seed,
             progress_every_s=args.progress_every, agent_overrides=parse_overrides(args.overrides),
-            minutes=args.minutes, final_eval_episodes=final_episodes, **extra,
+            minutes=args.minutes, final_eval_episodes=final_episodes,
+            env_overrides=parse_env_sets(args.task, args.env_sets), **extra,
         )
     except ValueError as exc:
         raise SystemExit(f"vtt local: {exc}") from exc

@@ -90,10 +90,12 @@ class Evaluator:
 
 def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
                         episodes: int = 10, seed: int = 20_000, random: bool = False,
-                        progress=None) -> dict:
+                        progress=None, env_sets: list[str] | None = None) -> dict:
     """Evaluate a checkpoint (a file, or a run folder: `which` = "best", "latest" or None,
     best when present) over `episodes` deterministic episodes from reset seed `seed` on, in a
     fresh env of its task; with `random`, the uniform random policy on the same episodes too.
+    The env gets the options the run recorded (the learner's `env_overrides`), then
+    `env_sets` (`--env-set KEY=VALUE` strings) on top.
 
     `progress(label, done, episodes, successes)` is called after every episode (label
     "policy" or "random"). Returns {"success_rate", "mean_return", "mean_length", "episodes",
@@ -111,13 +113,17 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     task = task or state.get("learner", {}).get("task")
     if not task:
         raise ValueError(f"checkpoint {file} names no task; pass one")
+    from vtt.envs import parse_env_sets
+
+    env_overrides = {**state.get("learner", {}).get("env_overrides", {}),
+                     **parse_env_sets(task, env_sets)}
     agent = SlacAgent(agent_cfg)
     agent.load_state_dict(state["agent"])
 
     def report(label):
         return None if progress is None else (lambda d, n, s: progress(label, d, n, s))
 
-    ev = Evaluator(task, agent_cfg, episodes=episodes, seed=seed)
+    ev = Evaluator(task, agent_cfg, episodes=episodes, seed=seed, env_overrides=env_overrides)
     try:
         result = ev.evaluate(agent.actor_weights(), progress=report("policy"))
         if random:
@@ -128,7 +134,7 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
         ev.close()
     best = state.get("best")
     return result | {
-        "task": task, "checkpoint": str(file),
+        "task": task, "checkpoint": str(file), "env_overrides": env_overrides,
         "which": {BEST: "best", LATEST: "latest"}.get(file.name, "file"),
         "seed": int(seed),
         "learner_step": int(state["counters"]["learner_step"]),

@@ -41,7 +41,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import zenoh
@@ -83,6 +83,7 @@ class LearnerConfig:
     transfer_slack_s: float = 5.0  # on top of that, for the batch's transfer
     status_every_s: float = 1.0  # how often the replay's step count is read
     resume: bool = False  # continue from run_dir/checkpoints/latest.pt
+    env_overrides: dict = field(default_factory=dict)  # the eval env's options (--env-set)
 
     def __post_init__(self) -> None:
         keys.check_id(self.run, "run")
@@ -416,7 +417,7 @@ class Learner:
 
         if self._evaluator is None:
             self._evaluator = Evaluator(self.cfg.task, self.agent_cfg, self.cfg.eval_episodes,
-                                        self.cfg.eval_seed)
+                                        self.cfg.eval_seed, env_overrides=self.cfg.env_overrides)
             self.baseline = self._random_baseline()
         result = self._evaluator.evaluate(self.agent.actor_weights())
         self.last_eval = result
