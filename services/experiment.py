@@ -8,7 +8,7 @@
 A spec is a TOML file (read with `tomllib`):
 
     name = "pushing_vtt_concat"        # optional: the file's stem
-    out = "runs/experiments/pushing"   # optional: runs/experiments/<name>
+    out = "runs/experiments/pushing"   # optional: runs/experiments/<name> (from the cwd)
     description = "free text"          # optional
     tasks = ["pushing"]
     fusions = ["vtt", "concat"]
@@ -336,8 +336,9 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     spec.out.mkdir(parents=True, exist_ok=True)
-    if spec.path is not None:
-        shutil.copyfile(spec.path, spec.out / "spec.toml")
+    copy = spec.out / "spec.toml"
+    if spec.path is not None and not (copy.exists() and copy.samefile(spec.path)):
+        shutil.copyfile(spec.path, copy)
     result: dict[str, list[str]] = {"skipped": [], "finished": [], "failed": []}
     pending = []
     for run in runs:
