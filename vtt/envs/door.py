@@ -13,7 +13,8 @@ it), in our frame (table top z = 0; every reference height is +0.025 here):
   (evaluation) closed. Door and carcass colours are random (red, green uniform, blue 0 or
   1, as the reference draws them);
 * the hand points along +x (horizontal, fingers opening along y) and starts where the
-  reference's door joint configuration puts it, (0.599, 0.211, 0.071);
+  reference's door joint configuration puts it, (0.599, 0.211, 0.071); its roll (the
+  reference's euler (roll, pi/2, 0)) turns that pointing direction about the vertical;
 * actions (5): dx, dy, dz of the hand (6 cm at |a| = 1 from the measured hand, clamped to
   x 0.50..0.75, y -0.20..0.20, z 0.125..0.175); grasp, discrete with hysteresis as the
   reference's: a[3] > 0.6 closes the fingers, a[3] < -0.6 opens them, in between keeps
@@ -179,8 +180,9 @@ class DoorEnv(PandaEnv):
         if phase in ("grasp", "pull") and err > 0.03:
             phase = "approach"  # lost the handle
         if phase == "approach":
-            pre = bar + normal * 0.06
-            if np.linalg.norm(ee[:2] - pre) < 0.01 and abs(ee[2] - z) < 0.01:
+            pre = bar + normal * 0.03
+            square = abs(self.roll_target + angle) < 0.05
+            if np.linalg.norm(ee[:2] - pre) < 0.01 and abs(ee[2] - z) < 0.01 and square:
                 phase = "insert"
         if phase == "insert" and (err < 0.006 or (self.last_substeps >= self.cfg.max_substeps
                                                   and err < 0.02)):
@@ -194,7 +196,7 @@ class DoorEnv(PandaEnv):
         self._expert_phase = phase
         grasp, speed = -1.0, 1.0
         if phase == "approach":
-            pre = bar + normal * 0.06
+            pre = bar + normal * 0.03
             goal = np.array([pre[0], pre[1], z])
         elif phase == "insert":
             goal = np.array([bar[0], bar[1], z])
@@ -207,4 +209,8 @@ class DoorEnv(PandaEnv):
         else:
             goal = np.array([ee[0], ee[1] + 0.03, z])
         move = np.clip((goal - ee) / self.cfg.action_scale, -speed, speed)
-        return np.array([*move, grasp, 0.0], np.float32)
+        # roll turns the hand's pointing direction about the vertical: keep it square to
+        # the panel (pointing along the face's inward normal, (cos a, sin a) = roll -a)
+        want = float(np.clip(-angle, -self.cfg.roll_limit, self.cfg.roll_limit))
+        roll = np.clip((want - self.roll_target) / self.cfg.roll_scale, -1.0, 1.0)
+        return np.array([*move, grasp, roll], np.float32)
