@@ -62,13 +62,18 @@ def _publisher(
     )
     cond = threading.Condition()
     outbox: dict[int, tuple[float, bytes]] = {}
-    counts = {"stored": 0, "duplicate": 0, "rejected": 0, "acks": 0}
+    counts = {"stored": 0, "duplicate": 0, "rejected": 0, "held": 0, "acks": 0}
 
     def on_ack(sample):
         a = Ack.decode(sample.payload.to_bytes(), run=run)
         with cond:
             counts["acks"] += 1
             counts[a.status] += 1
+            if a.status == "held":  # the replay holds it: no resend for retry_after
+                if a.chunk_seq in outbox:
+                    outbox[a.chunk_seq] = (time.monotonic() + a.retry_after - resend_s,
+                                           outbox[a.chunk_seq][1])
+                return
             outbox.pop(a.chunk_seq, None)
             cond.notify_all()
 

@@ -17,11 +17,15 @@ pooled buffer laid out as the encoded Batch (`Batch.layout`: no separate encodin
 buffer is copied once into Zenoh shared memory (a same-host learner maps it; others get the
 bytes over the link) and the buffer goes back to the pool for the next request.
 
-Chunk outcomes (see proto/README.md): stored -> Ack "stored" (after the fsync when
-persistence is on); already stored -> Ack "duplicate" (nothing stored); first_step beyond
-the episode's stored length -> no ack (the actor resends in order); anything else the
-replay refuses -> Ack "rejected" with the reason, when actor id and chunk_seq can be read.
-Every refusal is counted in `vtt_replay_rejected_total{reason}`.
+Chunk outcomes (see proto/README.md, docs/REPLAY.md): stored -> Ack "stored"; already
+stored -> Ack "duplicate" (nothing stored); either only once every record logged so far is
+fsynced (when persistence is on); waiting on the rate limiter -> Ack "held" with
+retry_after (renewed; the actor does not resend), then the final ack; first_step beyond the
+episode's stored length -> no ack (the actor resends in order); anything else the replay
+refuses -> Ack "rejected" with the reason, when actor id and chunk_seq can be read. Each
+chunk is handled on its own: one bad chunk never affects another. Every refusal is counted
+in `vtt_replay_rejected_total{reason}`; payloads over the chunk byte limit are refused in
+the subscriber callback, before they are copied or queued.
 """
 
 from __future__ import annotations

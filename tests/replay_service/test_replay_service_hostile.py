@@ -155,7 +155,7 @@ def test_a_waiting_sample_request_blocks_no_other_and_a_hopeless_one_fails_fast(
     def ask_big():
         t = time.monotonic()
         try:
-            client.sample("model", 150, timeout=6.0)
+            client.sample("model", 150, timeout=3.0)
         except SampleError as e:
             big["reason"] = e.reason
         big["s"] = time.monotonic() - t
@@ -172,7 +172,7 @@ def test_a_waiting_sample_request_blocks_no_other_and_a_hopeless_one_fails_fast(
     assert time.monotonic() - t < 1.5 and e.value.reason == "rate_limited"
     assert "can never be served" in e.value.detail
     th.join(15)
-    assert big == {"reason": "rate_limited", "s": pytest.approx(6.0, abs=1.5)}
+    assert big == {"reason": "rate_limited", "s": pytest.approx(3.0, abs=1.5)}
     assert srv.limiter.samples == 1  # only the served window is recorded
 
 
