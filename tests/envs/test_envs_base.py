@@ -72,20 +72,27 @@ def test_make_seed_seeds_first_reset():
         b.close()
 
 
-def test_wrench_near_zero_in_free_space_and_large_on_table_contact(pushing):
-    obs, info = pushing.reset(seed=1)
-    assert np.linalg.norm(obs["wrench"][:3]) < 1.0 and not info["contact"]
+@pytest.fixture()
+def reach():
+    env = envs.make("reach", seed=0)
+    yield env
+    env.close()
+
+
+def test_wrench_near_zero_in_free_space_and_large_on_table_contact(reach):
+    obs, info = reach.reset(seed=1)
+    # the (static) block out of the way
+    reach.p.resetBasePositionAndOrientation(reach.block, (0.9, 0.4, 0.04), (0, 0, 0, 1))
+    assert np.linalg.norm(obs["wrench"][:3]) < 1.0
     peak_free = 0.0
     for _ in range(3):  # free-space motion, sideways and up
-        obs, *_ , info = pushing.step(np.array([0.5, 0.5, 1.0], np.float32))
+        obs, *_ , info = reach.step(np.array([0.5, 0.5, 1.0], np.float32))
         peak_free = max(peak_free, float(np.linalg.norm(obs["wrench"][:3])))
         assert not info["contact"]
     assert peak_free < 5.0
-    # teleport the block away, then drive the hand down into the table
-    pushing.p.resetBasePositionAndOrientation(pushing.block, (0.7, 0.3, 0.025), (0, 0, 0, 1))
     contact_force = 0.0
-    for _ in range(25):
-        obs, *_, info = pushing.step(np.array([0, 0, -1], np.float32))
+    for _ in range(25):  # drive the hand down into the table
+        obs, *_, info = reach.step(np.array([0, 0, -1], np.float32))
         if info["contact"]:
             contact_force = max(contact_force, float(np.linalg.norm(obs["wrench"][:3])))
     assert info["contact"]
@@ -93,25 +100,23 @@ def test_wrench_near_zero_in_free_space_and_large_on_table_contact(pushing):
     assert contact_force > 30.0
 
 
-def test_contact_flag_agrees_with_forced_collision(pushing):
-    pushing.reset(seed=2)
-    ee = pushing.ee_pos()
-    h = pushing.cfg.block_half
-    # a block on the table right under the fingertips; lower the hand onto it
-    pushing.p.resetBasePositionAndOrientation(pushing.block, (ee[0], ee[1], h), (0, 0, 0, 1))
+def test_contact_flag_agrees_with_forced_collision(reach):
+    reach.reset(seed=2)
+    ee = reach.ee_pos()
+    h = reach.cfg.block_half
+    # the (static) block right under the fingertips, 8 cm below them; lower the hand onto it
+    reach.p.resetBasePositionAndOrientation(reach.block, (ee[0], ee[1], ee[2] - h - 0.08),
+                                            (0, 0, 0, 1))
+    top = ee[2] - 0.08
     first = None
     for t in range(20):
-        _, _, _, _, info = pushing.step(np.array([0, 0, -0.5], np.float32))
+        _, _, term, _, info = reach.step(np.array([0, 0, -0.5], np.float32))
         if info["contact"]:
             first = t
             break
-        assert info["ee_pos"][2] > 2 * h  # no contact reported while clear of the block
-    assert first is not None
-    assert info["ee_pos"][2] < 2 * h + 0.02  # reported when the fingertips reach the top
-    # pull the block away: the flag clears
-    pushing.p.resetBasePositionAndOrientation(pushing.block, (0.7, 0.3, h), (0, 0, 0, 1))
-    _, _, _, _, info = pushing.step(np.array([0, 0, 1], np.float32))
-    assert not info["contact"]
+        assert info["ee_pos"][2] > top  # no contact reported while clear of the block
+    assert first is not None and term  # touching the block is reach's success
+    assert info["ee_pos"][2] < top + 0.02  # reported when the fingertips reach the top
 
 
 def test_contact_from_wrench_option():
@@ -129,16 +134,17 @@ def test_contact_from_wrench_option():
         env.close()
 
 
-def test_actions_are_clipped_and_wrong_shapes_rejected(pushing):
-    pushing.reset(seed=4)
-    start = pushing.ee_pos()
-    pushing.step(np.array([100.0, 0.0, 0.0], np.float32))
-    moved = pushing.ee_pos()[0] - start[0]
-    assert 0.0 < moved <= pushing.cfg.action_scale + 1e-3
+def test_actions_are_clipped_and_wrong_shapes_rejected(reach):
+    reach.reset(seed=4)
+    reach.p.resetBasePositionAndOrientation(reach.block, (0.9, 0.4, 0.04), (0, 0, 0, 1))
+    start = reach.ee_pos()
+    reach.step(np.array([-100.0, 0.0, 0.0], np.float32))
+    moved = start[0] - reach.ee_pos()[0]
+    assert moved == pytest.approx(reach.cfg.action_scale, abs=1e-3)  # clipped to |a| = 1
     with pytest.raises(ValueError, match="shape"):
-        pushing.step(np.zeros(4, np.float32))
+        reach.step(np.zeros(4, np.float32))
     with pytest.raises(ValueError, match="finite"):
-        pushing.step(np.array([np.nan, 0, 0], np.float32))
+        reach.step(np.array([np.nan, 0, 0], np.float32))
 
 
 def test_truncation_at_max_episode_steps():
@@ -166,11 +172,12 @@ def test_cli_commands_envs_check_bench_and_viz(capsys, tmp_path):
     assert main(["envs", "check", "--episodes", "1", "--tasks", "picking", "--policy", "random",
                  "--json"]) == 0
     random_check = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["picking"]
-    assert random_check["policy"] == "random" and random_check["mean_length"] == 200
+    assert random_check["policy"] == "random" and 0 <= random_check["contact_rate"] <= 1
     assert main(["bench", "env", "--task", "pushing", "--steps", "30", "--json"]) == 0
     bench = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert bench["task"] == "pushing" and bench["steps_per_s"] > 0
     assert bench["render_ms"] > 0 and bench["physics_ms"] > 0
+    assert 1 <= bench["mean_substeps"] <= bench["max_substeps"] == 100
     assert main(["viz", "env", "--task", "reach", "--out", str(tmp_path), "--steps", "5"]) == 0
     path = capsys.readouterr().out.strip().splitlines()[-1]
     assert path.endswith(".png") and (tmp_path / "reach_seed0.png").stat().st_size > 1000

@@ -113,7 +113,7 @@ def test_peg_success_on_placed_inserted_peg(peg):
     peg.set_peg_pose(hole + np.array([0.0, 0.0, -0.045]))
     _, reward, terminated, _, info = peg.step(np.zeros(3, np.float32))
     assert info["depth"] > 0.04 and info["xy_error"] < 0.005
-    assert info["success"] and terminated and reward > 25.0
+    assert info["success"] and terminated and reward == pytest.approx(25.0)
 
 
 def test_peg_off_target_is_not_success_and_touches(peg):
@@ -124,7 +124,12 @@ def test_peg_off_target_is_not_success_and_touches(peg):
     for _ in range(2):
         _, reward, terminated, _, info = peg.step(np.array([0, 0, -0.5], np.float32))
     assert info["contact"] and not info["success"] and not terminated
-    assert info["xy_error"] > 0.03 and reward < 0
+    # within the reference's 5.8 cm alignment band: paid for height, 0.2 - z (its frame)
+    assert 0.03 < info["xy_error"] < 0.058
+    assert reward == pytest.approx(0.2 - (info["peg_top"] - 0.025))
+    peg.set_peg_pose(hole + np.array([0.0, 0.09, 0.02]))  # outside it: 5 * (0.058 - xy error)
+    _, reward, _, _, info = peg.step(np.zeros(3, np.float32))
+    assert info["xy_error"] > 0.058 and reward == pytest.approx(5 * (0.058 - info["xy_error"]))
 
 
 def test_peg_is_held_and_free_space_has_no_contact(peg):
@@ -175,18 +180,19 @@ def test_door_colours_differ_across_seeds(door):
     assert len({c[0] for c in colours}) == 4 and len({c[1] for c in colours}) == 4
 
 
-def test_peg_layout_varies_across_seeds(peg):
+def test_peg_start_varies_across_seeds_and_the_hole_is_fixed(peg):
     holes, starts = [], []
     for seed in range(3):
         peg.reset(seed=seed)
         holes.append(tuple(np.round(peg.hole_pos(), 4)))
         starts.append(tuple(np.round(peg.ee_pos(), 4)))
-    assert len(set(holes)) == 3 and len(set(starts)) == 3
+    assert len(set(holes)) == 1 and holes[0][:2] == (0.525, 0.0)  # the reference's hole
+    assert len(set(starts)) == 3
 
 
 def test_door_curriculum_starts_open_eval_closed(door):
     angles = [door.reset(seed=s)[1]["hinge_angle"] for s in range(6)]
-    assert all(-1e-3 <= a <= 0.3 + 1e-3 for a in angles)
+    assert all(-1e-3 <= a <= 0.6 + 1e-3 for a in angles)  # the reference's 0.6 * U(0, 1)
     assert max(angles) > 0.05 and len({round(a, 4) for a in angles}) > 3
     closed = DoorEnv(curriculum=False)
     try:

@@ -1,4 +1,5 @@
-"""Reach, pushing, picking: solved states are detected, scripted controllers succeed."""
+"""Reach, pushing, picking: solved and failed states are detected, rewards are the
+reference's, scripted controllers succeed."""
 
 from __future__ import annotations
 
@@ -61,13 +62,26 @@ def test_pushing_block_on_target_is_success_and_away_is_not():
         h = env.cfg.block_half
         t = env.target_pos()
         env.p.resetBasePositionAndOrientation(env.block, (t[0] + 0.05, t[1], h), (0, 0, 0, 1))
-        _, reward, terminated, _, info = env.step(np.array([0, 0, 1], np.float32))
+        _, reward, terminated, _, info = env.step(np.zeros(3, np.float32))
         assert info["success"] and terminated and reward == pytest.approx(25.0)
         env.reset(seed=1)
         t = env.target_pos()
         env.p.resetBasePositionAndOrientation(env.block, (t[0] + 0.09, t[1], h), (0, 0, 0, 1))
-        _, reward, terminated, _, info = env.step(np.array([0, 0, 1], np.float32))
+        _, reward, terminated, _, info = env.step(np.zeros(3, np.float32))
         assert not info["success"] and not terminated and reward == 0.0
+    finally:
+        env.close()
+
+
+def test_pushing_block_leaving_the_workspace_ends_the_episode_without_reward():
+    env = envs.make("pushing", seed=3)
+    try:
+        env.reset()
+        h = env.cfg.block_half
+        env.p.resetBasePositionAndOrientation(env.block, (0.58, 0.0, h), (0, 0, 0, 1))  # x > 0.55
+        _, reward, terminated, truncated, info = env.step(np.zeros(3, np.float32))
+        assert info["failed"] and not info["success"] and terminated and not truncated
+        assert reward == 0.0
     finally:
         env.close()
 
@@ -89,14 +103,16 @@ def test_picking_lifted_block_is_success_and_randomises_size():
         _, info0 = env.reset()
         assert not info0["success"] and info0["lift"] < 0.01
         half = env.half
-        env.p.resetBasePositionAndOrientation(env.block, (0.5, 0.0, half + 0.15), (0, 0, 0, 1))
-        _, reward, terminated, _, info = env.step(np.array([0, 0, 0, -1], np.float32))
-        assert info["success"] and terminated and reward > 20.0
-        halves = set()
+        env.p.resetBasePositionAndOrientation(env.block, (0.6, 0.0, half + 0.15), (0, 0, 0, 1))
+        _, reward, terminated, _, info = env.step(np.array([0, 0, 0, 1], np.float32))
+        assert info["success"] and terminated and reward == pytest.approx(25.0)
+        halves, masses = set(), set()
         for seed in range(3):
             env.reset(seed=seed)
             halves.add(round(env.half, 5))
-        assert len(halves) == 3
+            masses.add(round(env.block_mass, 5))
+            assert 0.025 * 0.65 <= env.half <= 0.025 * 0.8 and 7.5 <= env.block_mass <= 10.0
+        assert len(halves) == 3 and len(masses) == 3
         # the rebuilt block does not break seeding
         env.reset(seed=7)
         a = env.step(np.array([0.3, 0.2, -1, 1], np.float32))[0]
@@ -109,21 +125,27 @@ def test_picking_lifted_block_is_success_and_randomises_size():
         env.close()
 
 
-def test_picking_grasp_gives_downward_wrench_and_bonus():
+def test_picking_held_block_reads_as_the_reference_grasp_and_pays_its_reward():
+    """The reference's 'touching' term: raw flange force <= -50 N (a 7.5-10 kg cube held)."""
     env = envs.make("picking", seed=2)
     try:
         env.reset()
-        rewards, wz = [], []
+        rewards, forces = [], []
         for _ in range(env.max_episode_steps):
             obs, r, terminated, truncated, info = env.step(env.expert_action())
-            if info["grasping"]:
-                rewards.append(r + env.cfg.distance_weight * info["xy_distance"])
-                wz.append(float(obs["wrench"][2]))  # the held weight reads as -Fz
+            if info["grasping"] and not info["success"]:
+                rewards.append((r, float(info["block_pos"][2])))
+                forces.append(env.raw_axial_force())
             if terminated or truncated:
                 break
         assert info["success"]
-        assert rewards and all(r >= 1.0 - 1e-6 for r in rewards[:-1])
-        assert np.mean(wz) < -0.5 * env.block_mass * 9.81  # the held block pulls the hand down
+        assert rewards and all(r == pytest.approx(0.2 + 5 * (z - 0.025)) for r, z in rewards)
+        assert max(forces) <= -50.0
+        # far from the block, no grasp: -15 * xy distance
+        env.reset(seed=2)
+        env.p.resetBasePositionAndOrientation(env.block, (0.56, 0.07, env.half), (0, 0, 0, 1))
+        _, r, _, _, info = env.step(np.array([1, -1, 1, 0], np.float32))
+        assert info["xy_distance"] > 0.08 and r == pytest.approx(-15 * info["xy_distance"])
     finally:
         env.close()
 
@@ -140,19 +162,19 @@ def test_scripted_controller_success_rate_20_seeds(task, rate):
 
 
 def test_pushing_contact_label_is_set_while_the_hand_pushes():
-    """A push is intermittent within a control period; the label must still see it."""
-    env = envs.make("pushing", seed=0)
+    """A push is intermittent within an action; the label must still see it."""
+    env = envs.make("pushing", seed=1)
     try:
-        env.reset(seed=0)
+        env.reset(seed=1)
         contacts = []
         for _ in range(env.max_episode_steps):
             _, _, term, trunc, info = env.step(env.expert_action())
-            contacts.append(info["contact"])
+            contacts.append(info["object_contact"])
             if term or trunc:
                 break
         assert info["success"]
         assert sum(contacts) >= 2
-        assert not contacts[0]  # the hand starts away from the block
+        assert not contacts[0]  # the hand starts 12-14 cm behind the block
     finally:
         env.close()
 
