@@ -29,6 +29,7 @@ class IngestQueue:
         self._cond = threading.Condition()
         self.nbytes = 0  # bytes queued now
         self.peak_bytes = 0  # most bytes ever queued at once
+        self.puts = 0  # items ever queued
 
     def __len__(self) -> int:
         return len(self._items)
@@ -46,6 +47,7 @@ class IngestQueue:
                     return False
                 self._cond.wait(min(left, 0.1))
             self._items.append((item, nbytes))
+            self.puts += 1
             self.nbytes += nbytes
             self.peak_bytes = max(self.peak_bytes, self.nbytes)
             self._cond.notify_all()

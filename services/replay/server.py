@@ -72,6 +72,7 @@ log = logging.getLogger(__name__)
 MiB = 1 << 20
 STEP_BYTES = 3 * 84 * 84 + 64  # a rough encoded size of one step, for the default disk bound
 _SAMPLE_POLL_S = 0.02  # a worker re-checks the waiting requests at least this often
+_HELD_POLL_S = 0.05  # an insert held by the limiter looks for new arrivals this often
 _SKIP_NACK = ("malformed", "oversized", "unknown_schema", "wrong_message", "key_mismatch")
 
 
@@ -196,6 +197,7 @@ class ReplayServer:
         self.max_policy_version = 0  # newest weights version in a stored chunk
         self._held_sent: dict[tuple[str, int], float] = {}  # chunk -> when last acked held
         self._queued_ids: dict = {}  # (key, arrival time) of a queued chunk -> its ids
+        self._held_puts, self._held_due = -1, 0.0  # queue puts / time at the last held scan
         self.seen = SeenChunks()
         self.segment_log: SegmentLog | None = None
         if config.data_dir:
@@ -622,6 +624,10 @@ class ReplayServer:
         than every held_retry_s / 3 per chunk)."""
         now = time.monotonic()
         refresh = self.cfg.held_retry_s / 3
+        puts = self._ingest_q.puts
+        if puts == self._held_puts and now < self._held_due and blocked in self._held_sent:
+            return  # nothing arrived and nothing is due: no need to look at the queue
+        self._held_puts = puts
         ids_of: dict[tuple[str, float], tuple[str, int] | None] = {}
         targets = [blocked]
         for key, payload, t_in in self._ingest_q.snapshot():
@@ -639,6 +645,8 @@ class ReplayServer:
             self._publish_ack(Ack(self.run, actor, seq, "held", "", self.cfg.replay_id,
                                   retry_after=self.cfg.held_retry_s))
             self.m_held.inc()
+        # the next renewal is due when the oldest of these was last acked held
+        self._held_due = min(self._held_sent[t] for t in targets) + refresh
         if len(self._held_sent) > 2 * self.cfg.ingest_queue + 64:
             old = [i for i, t in self._held_sent.items() if now - t > 2 * self.cfg.held_retry_s]
             for i in old:
@@ -659,10 +667,11 @@ class ReplayServer:
         self._commit(pending, self.segment_log is not None)  # do not hold acks while blocked
         t0 = time.perf_counter()
         self._insert_held = True  # status: an insert waits on the limiter right now
+        slice_s = min(self.cfg.insert_wait_s, _HELD_POLL_S)  # new arrivals hear soon
         try:
             while not self._stop.is_set():
                 self._send_held(ids)
-                if self.limiter.try_insert(k, self.cfg.insert_wait_s):
+                if self.limiter.try_insert(k, slice_s):
                     break
         finally:
             self._insert_held = False
