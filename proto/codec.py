@@ -36,13 +36,15 @@ DTYPES = (
     "float64",
 )
 FLOAT_DTYPES = ("float16", "float32", "float64")
+_WIRE_DTYPES = {name: np.dtype(name).newbyteorder("<") for name in DTYPES}
 _MAX_DIM = 1 << 31
 _MAX_ARRAY_BYTES = 1 << 40  # no wire array is near this (payloads are at most 1 GiB)
 
 
 def wire_dtype(name: str) -> np.dtype:
     """The little-endian numpy dtype of a wire dtype name."""
-    return np.dtype(name).newbyteorder("<")
+    dt = _WIRE_DTYPES.get(name)
+    return np.dtype(name).newbyteorder("<") if dt is None else dt
 
 
 def array_to_wire(value: Any) -> dict[str, Any]:
@@ -248,8 +250,8 @@ class Reader:
         if v is None:
             return None
         a = array_from_wire(v, name)
-        if a.dtype.name != dtype:
-            raise ProtocolError("bad_dtype", f"{name} must be {dtype}, got {a.dtype.name}")
+        if v["dtype"] != dtype:  # the wire name is the dtype's name (array_from_wire checked)
+            raise ProtocolError("bad_dtype", f"{name} must be {dtype}, got {v['dtype']}")
         self.bind_shape(name, a.shape, pattern)
         if dtype in FLOAT_DTYPES and a.size and not np.isfinite(a).all():
             raise ProtocolError("non_finite", f"{name} holds NaN or inf")
@@ -309,12 +311,23 @@ class _Views:
         return v
 
     def uint(self, k: int) -> int:
-        return int.from_bytes(self.take(k), "big")
+        i = self.i
+        j = i + k
+        if j > self.n:
+            raise ProtocolError("malformed", "truncated msgpack")
+        self.i = j
+        if k == 1:
+            return self.b[i]
+        return _UINTS[k].unpack_from(self.b, i)[0]
 
     def value(self, depth: int = 0) -> Any:
         if depth > 16:
             raise ProtocolError("malformed", "msgpack nested too deep")
-        t = self.uint(1)
+        i = self.i
+        if i >= self.n:
+            raise ProtocolError("malformed", "truncated msgpack")
+        t = self.b[i]
+        self.i = i + 1
         if t <= 0x7F:
             return t
         if t >= 0xE0:
@@ -341,7 +354,12 @@ class _Views:
             case 0xCC | 0xCD | 0xCE | 0xCF:
                 return self.uint(1 << (t - 0xCC))
             case 0xD0 | 0xD1 | 0xD2 | 0xD3:
-                return int.from_bytes(self.take(1 << (t - 0xD0)), "big", signed=True)
+                k = 1 << (t - 0xD0)
+                if self.i + k > self.n:
+                    raise ProtocolError("malformed", "truncated msgpack")
+                v = _INTS[k].unpack_from(self.b, self.i)[0]
+                self.i += k
+                return v
             case 0xD9 | 0xDA | 0xDB:
                 return self.str(self.uint(1 << (t - 0xD9)))
             case 0xDC | 0xDD:
@@ -379,6 +397,9 @@ class _Views:
 
 _F32 = struct.Struct(">f")
 _F64 = struct.Struct(">d")
+_UINTS = {2: struct.Struct(">H"), 4: struct.Struct(">I"), 8: struct.Struct(">Q")}
+_INTS = {1: struct.Struct(">b"), 2: struct.Struct(">h"), 4: struct.Struct(">i"),
+         8: struct.Struct(">q")}
 
 
 def unpack_views(data: bytes | bytearray | memoryview, max_bytes: int) -> dict[str, Any]:
