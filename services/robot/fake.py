@@ -31,6 +31,15 @@ from vtt.envs import ros_msgs
 from vtt.envs.robot import RobotConfig
 
 DEFAULT_WRENCH_OFFSET = (0.4, -0.3, -9.9, 0.02, -0.01, 0.005)  # N, Nm: bias + hand weight
+# the sim pushing task as the real cell has it, not the paper's (whose hand band is 3.5 cm
+# high, 10..55 cm out, whose block weighs 45..55 kg, and whose action runs until the hand
+# is there): the real robot homes at 25 cm and pushes a light block
+CELL_SIM = {"workspace_low": (0.25, -0.35, 0.005), "workspace_high": (0.80, 0.35, 0.45),
+            "block_low": (0.42, -0.15), "block_high": (0.62, 0.15),
+            "block_mass": (0.1, 0.5), "block_inertia": 1.25e-4, "block_friction": 0.5,
+            # a real arm runs one control period per target, it does not wait to get there
+            "arm_force": 87.0, "max_substeps": 12, "hand_yaw": 0.0}
+CELL_GOAL_LOW, CELL_GOAL_HIGH = (0.40, -0.22), (0.68, 0.22)  # m, the goal area (goal topic)
 
 
 @dataclass
@@ -57,7 +66,7 @@ class FakeRobot:
             raise ValueError(f"encoding must be 'rgb8' or 'bgr8', got {opts.encoding!r}")
         self.session, self.cfg, self.opts = session, cfg, opts
         overrides = {"image_size": opts.image_size, "terminate_on_success": False,
-                     "max_episode_steps": 10**9, **opts.sim_overrides}
+                     "max_episode_steps": 10**9, **CELL_SIM, **opts.sim_overrides}
         self.env = envs.make("pushing", seed=opts.seed, **overrides)
         t = cfg.topics
         self.outputs = {t.image: None, t.wrench: None, t.ee_pose: None, t.object_pose: None}
@@ -95,8 +104,15 @@ class FakeRobot:
         self.env.reset(seed=seed)
         if self.cfg.topics.goal_pose is None:  # no goal topic: the goal is the config's
             g = self.cfg.goal_position
-            self.env.p.resetBasePositionAndOrientation(self.env.target, (g[0], g[1], 0.001),
-                                                       (0, 0, 0, 1))
+        else:  # the cell's goal area, at least 15 cm from the block (the paper task draws
+            # its target all round the block, partly outside the cell's reach)
+            block, rng = self.env.block_pos()[:2], self.env.np_random
+            for _ in range(100):
+                g = rng.uniform(CELL_GOAL_LOW, CELL_GOAL_HIGH)
+                if np.linalg.norm(g - block) >= 0.15:
+                    break
+        self.env.p.resetBasePositionAndOrientation(self.env.target, (g[0], g[1], 0.001),
+                                                   (0, 0, 0, 1))
         self.episode_steps = 0
         self._capture(self.env.render_rgb(), self.env.last_wrench)
 
