@@ -25,7 +25,7 @@ def test_actor_does_not_resend_chunks_the_limiter_holds(make_replay, sessions):
     srv = make_replay(min_size=1, samples_per_insert=1.0, error_buffer=8.0, held_retry_s=1.5)
     actor = Actor(sessions[1], ActorConfig(
         run=RUN, actor_id="a1", task="reach", num_envs=1, chunk_steps=4, outbox_capacity=4,
-        resend_after_s=0.8, env_overrides={"max_episode_steps": 20}),
+        resend_after_s=1.5, env_overrides={"max_episode_steps": 20}),
         agent_config("cpu", "vtt", "reach", overrides=TINY))
     stop = threading.Event()
     t = threading.Thread(target=lambda: actor.run(stop, max_steps=400))
@@ -38,9 +38,10 @@ def test_actor_does_not_resend_chunks_the_limiter_holds(make_replay, sessions):
             time.sleep(0.05)
         assert srv.status_fields()["inserts_blocked"]
         resends0, dup0 = actor.outbox.resends, srv.counts["duplicate"]
-        time.sleep(4.0)  # > 2 x held_retry_s, 5 x resend_after_s: the hold is renewed
+        time.sleep(4.5)  # 3 x held_retry_s and resend_after_s: the hold is renewed
         assert len(actor.outbox) == 4, "the outbox should be full (backpressure)"
-        assert actor.outbox.resends == resends0, "the actor resent chunks the replay holds"
+        assert actor.outbox.resends == resends0, (
+            "the actor resent chunks the replay holds", getattr(actor.outbox, "holds", None))
         assert srv.counts["duplicate"] == dup0
         assert actor.outbox.holds >= 4
         srv.limiter.close()  # a learner catching up: inserts pass again

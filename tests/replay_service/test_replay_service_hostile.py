@@ -150,6 +150,7 @@ def test_a_waiting_sample_request_blocks_no_other_and_a_hopeless_one_fails_fast(
     for c in ChunkMaker(RUN, "a1", chunk_steps=8, episode_steps=16).episode_chunks():
         probe.send_until_acked(c)
     client = ReplayClient(sessions[1], RUN, slack_s=5.0)
+    client.sample("model", 1, timeout=5.0)  # the first batch also sets up the SHM pool
     big: dict = {}
 
     def ask_big():
@@ -173,7 +174,7 @@ def test_a_waiting_sample_request_blocks_no_other_and_a_hopeless_one_fails_fast(
     assert "can never be served" in e.value.detail
     th.join(15)
     assert big == {"reason": "rate_limited", "s": pytest.approx(3.0, abs=1.5)}
-    assert srv.limiter.samples == 1  # only the served window is recorded
+    assert srv.limiter.samples == 2  # only the served windows are recorded
 
 
 # ---------------------------------------------------------------- the ingest queue is bounded in bytes
