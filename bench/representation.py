@@ -51,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-windows", type=int, default=10, help="held-out windows")
     parser.add_argument("--steps", type=int, default=1500, help="model steps")
     parser.add_argument("--every", type=int, default=250, help="model steps between reports")
+    parser.add_argument("--data", default=None,
+                        help="an .npz of the episodes: loaded when it exists, else collected and "
+                             "saved there (A/Bs on the same frames while the envs change)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
@@ -87,6 +90,35 @@ def _episodes(task: str, count: int, steps: int, seed: int):
     finally:
         env.close()
     return np.stack(rgbs), np.stack(wrenches).astype(np.float32), np.stack(actions)
+
+
+def _dataset(args: argparse.Namespace):
+    """(train, held-out) episodes: from `--data` when it exists, else collected (and saved to
+    `--data` when given)."""
+    import os
+
+    import numpy as np
+
+    names = ("rgb", "wrench", "action")
+    if args.data and os.path.exists(args.data):
+        with np.load(args.data) as f:
+            train = tuple(f[f"train_{k}"] for k in names)
+            held = tuple(f[f"held_{k}"] for k in names)
+        if train[0].shape[:2] != (args.episodes, args.episode_steps + 1) or len(held[0]) != \
+                args.eval_windows:
+            raise SystemExit(
+                f"--data {args.data} holds {train[0].shape[0]} + {held[0].shape[0]} episodes of "
+                f"{train[0].shape[1] - 1} steps; asked for {args.episodes} + "
+                f"{args.eval_windows} of {args.episode_steps}")
+        print(f"loaded the episodes from {args.data}", flush=True)
+        return train, held
+    train = _episodes(args.task, args.episodes, args.episode_steps, args.seed)
+    held = _episodes(args.task, args.eval_windows, args.episode_steps, args.seed + 100_000)
+    if args.data:
+        arrays = {f"train_{k}": v for k, v in zip(names, train, strict=True)}
+        arrays |= {f"held_{k}": v for k, v in zip(names, held, strict=True)}
+        np.savez(args.data, **arrays)
+    return train, held
 
 
 def _windows(data, episodes, starts, seq_len):
@@ -160,8 +192,7 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
 
     t0 = time.perf_counter()
-    train = _episodes(args.task, args.episodes, args.episode_steps, args.seed)
-    held = _episodes(args.task, args.eval_windows, args.episode_steps, args.seed + 100_000)
+    train, held = _dataset(args)
     rng = np.random.default_rng(args.seed)
     eval_batch = _windows(held, np.arange(args.eval_windows),
                           rng.integers(0, args.episode_steps - cfg.seq_len, args.eval_windows),

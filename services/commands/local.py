@@ -4,7 +4,9 @@
 included), then evaluates the best checkpoint over `--final-eval-episodes` (default 100)
 held-out episodes beside the random policy, and prints one JSON line on stdout with
 final_eval_success, random_success, final_eval_return, random_return, env_steps, updates and
-best_checkpoint (also in the run folder's final_eval.json and summary.json).
+best_checkpoint (also in the run folder's final_eval.json and summary.json). With `--minutes`
+the flags left unset take the measured learning recipe (`TIMED_RECIPE`), so that
+`vtt local --task reach --minutes 30` alone is the command docs/RESULTS.md reports.
 """
 
 from __future__ import annotations
@@ -14,6 +16,14 @@ import json
 
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
+# With --minutes, flags left unset take the learning recipe measured in docs/RESULTS.md
+# ("Learning evidence"): half an iteration per env step, 1,000 random steps, 3,000 model
+# pre-training steps, 20 evaluation episodes every 1,000 env steps. Reach also drops the
+# alignment step: its scenes have no contact, the alignment logit stays at chance, and the
+# step costs ~30% of an iteration.
+TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 3000,
+                "eval_every": 1000, "eval_episodes": 20}
+TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false"]}
 HELP = "train in one process: replay + learner + actor envs on an in-process Zenoh session"
 
 
@@ -38,12 +48,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="random initial collection before updates (default: min(500, steps/4))")
     p.add_argument("--pretrain", type=int, default=None,
                    help="model pre-training updates (default: min(50, steps/40))")
-    p.add_argument("--updates-per-step", type=float, default=0.05,
-                   help="SLAC iterations per env step, held by the replay's rate limiter")
+    p.add_argument("--updates-per-step", type=float, default=None,
+                   help="SLAC iterations per env step, held by the replay's rate limiter "
+                        "(default 0.05; with --minutes 0.5)")
     p.add_argument("--eval-every", type=int, default=None,
                    help="env steps between evaluations (default: steps/4; with --minutes "
                         "and no --steps: 1000)")
-    p.add_argument("--eval-episodes", type=int, default=5)
+    p.add_argument("--eval-episodes", type=int, default=None,
+                   help="episodes per periodic evaluation (default 5; with --minutes 20)")
     p.add_argument("--max-updates", type=int, default=None, help="stop after this many iterations")
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
     p.add_argument("--runs", default="runs", help="folder for new run folders")
@@ -80,6 +92,15 @@ def run(args: argparse.Namespace) -> int:
     if args.final_eval_episodes is not None and args.final_eval_episodes < 0:
         raise SystemExit(f"--final-eval-episodes must be >= 0, got {args.final_eval_episodes}")
     timed = args.minutes is not None
+    if timed:
+        for name, value in TIMED_RECIPE.items():
+            if getattr(args, name) is None:
+                setattr(args, name, value)
+        args.overrides = TIMED_TASK_OVERRIDES.get(args.task, []) + args.overrides
+    if args.updates_per_step is None:
+        args.updates_per_step = 0.05
+    if args.eval_episodes is None:
+        args.eval_episodes = 5
     steps = args.steps if args.steps is not None else (UNLIMITED_STEPS if timed else 4000)
     default_eval_every = 1000 if timed and args.steps is None else max(1, steps // 4)
     final_episodes = (args.final_eval_episodes if args.final_eval_episodes is not None

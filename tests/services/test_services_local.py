@@ -46,7 +46,8 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
 
     cmd = [sys.executable, "-m", "services.cli", "local", "--minutes", "0.25",
            "--final-eval-episodes", "2", "--min-steps", "60", "--pretrain", "2",
-           "--eval-every", "60", "--eval-episodes", "1", "--runs", str(tmp_path),
+           "--eval-every", "60", "--eval-episodes", "1", "--updates-per-step", "0.05",
+           "--runs", str(tmp_path),
            "--metrics-port", "-1", "--threads", "1", "--progress-every", "2",
            *[a for s in TINY for a in ("--set", s)]]  # no --json: --minutes prints the line
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
