@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", default=None,
                         help="an .npz of the episodes: loaded when it exists, else collected and "
                              "saved there (A/Bs on the same frames while the envs change)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="agent config override, as vtt local's "
+                        "(e.g. seq_len=1 for a cheap single-transition probe; repeatable)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
@@ -171,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from services.builder import agent_config
+    from services.builder import agent_config, parse_overrides
     from vtt.agent import SlacAgent
 
     for name in ("episodes", "episode_steps", "eval_windows", "steps", "every", "threads"):
@@ -186,6 +189,11 @@ def run(args: argparse.Namespace) -> int:
         overrides.setdefault("latent", {})["lr"] = args.lr
     if args.encoder_lr is not None:
         overrides.setdefault("latent", {})["encoder_lr"] = args.encoder_lr
+    for section, value in parse_overrides(args.overrides).items():
+        if isinstance(value, dict):
+            overrides.setdefault(section, {}).update(value)
+        else:
+            overrides[section] = value
     cfg = agent_config(args.preset, args.fusion, args.task, seed=args.seed, overrides=overrides)
     if args.episode_steps < cfg.seq_len + 1:
         raise SystemExit(f"--episode-steps must be > seq_len ({cfg.seq_len})")
