@@ -1,7 +1,7 @@
 """The simulated tasks (PyBullet) and the real-robot env, behind one gymnasium-style API.
 
     from vtt import envs
-    env = envs.make("pushing", seed=0, substeps=12)
+    env = envs.make("pushing", seed=0, move_tolerance=1e-4)
     obs, info = env.reset()
 
 `TASKS` maps each task name to "module:Class"; the module is imported on first use, so
