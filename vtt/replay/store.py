@@ -125,6 +125,7 @@ class SequenceStore:
         # always one contiguous range (episodes leave in begin order), never more than the
         # frame slots, so the ring never folds two resident episodes onto one entry
         self._ep_windows = np.zeros(f, dtype=np.int64)
+        self._row_step = np.arange(s + 1)
 
         self._episodes: OrderedDict[int, _Episode] = OrderedDict()  # begin order
         self._by_key: dict[Hashable, _Episode] = {}
@@ -325,7 +326,8 @@ class SequenceStore:
         slots = ep.slots[: ep.length]
         lo = first - s  # position of the first frame of the first new window (< 0: padding)
         padded = np.concatenate([np.full(max(0, -lo), slots[0]), slots[max(0, lo) : last + 1]])
-        rows = np.lib.stride_tricks.sliding_window_view(padded, s + 1)
+        # row i is padded[i : i + s + 1] (cheaper than sliding_window_view for a few rows)
+        rows = padded[np.arange(len(padded) - s)[:, None] + self._row_step]
         ends = slots[first : last + 1]
         self._window[ends] = rows
         n = self._n_valid
@@ -472,6 +474,6 @@ def _check_real(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
 def _check_flags(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """A 0/1 flag array (bool, integer or float dtype) as float32."""
     arr = _check_real(name, value, shape)
-    if not np.isin(arr, (0.0, 1.0)).all():
+    if not ((arr == 0.0) | (arr == 1.0)).all():  # (np.isin costs ~50 us on 16 values)
         raise ValueError(f"{name} must be 0/1 (or bool) values")
     return arr
