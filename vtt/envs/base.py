@@ -81,6 +81,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import dataclasses
+import functools
 import hashlib
 import os
 import sys
@@ -250,6 +251,13 @@ class PandaEnv(gym.Env):
         with _quiet_stdout():  # pybullet prints "argv[0]=" on connect; keep stdout clean
             self.p = BulletClient(connection_mode=pybullet.DIRECT)
         self._egl_plugin = None
+        # the calls made at every physics step, bound to this client once: BulletClient's
+        # per-call attribute wrapping costs ~10 us a call
+        cid = self.p._client
+        self._step_sim = functools.partial(pybullet.stepSimulation, physicsClientId=cid)
+        self._joint_state = functools.partial(pybullet.getJointState, physicsClientId=cid)
+        self._link_state = functools.partial(pybullet.getLinkState, physicsClientId=cid)
+        self._contacts = functools.partial(pybullet.getContactPoints, physicsClientId=cid)
         self._load_scene()
         # timing of the last step, for benchmarks (seconds)
         self.render_time = 0.0
@@ -373,7 +381,7 @@ class PandaEnv(gym.Env):
 
     def ee_pos(self) -> np.ndarray:
         """World position of the grasp point between the fingertips."""
-        return np.asarray(self.p.getLinkState(self.robot, EE_LINK)[4], np.float64)
+        return np.asarray(self._link_state(self.robot, EE_LINK)[4], np.float64)
 
     def ee_orn(self) -> np.ndarray:
         return np.asarray(self.p.getLinkState(self.robot, EE_LINK)[5], np.float64)
@@ -458,7 +466,7 @@ class PandaEnv(gym.Env):
         self._command_joints(q)
 
     def _raw_wrench(self) -> np.ndarray:
-        return np.asarray(self.p.getJointState(self.robot, FT_JOINT)[2], np.float64)
+        return np.asarray(self._joint_state(self.robot, FT_JOINT)[2], np.float64)
 
     # ------------------------------------------------------------------ observation
     def render_rgb(self) -> np.ndarray:
@@ -533,7 +541,7 @@ class PandaEnv(gym.Env):
         max_substeps steps; exactly settle_substeps with settle=True), re-solving IK every
         ik_every steps; wrench = mean over the steps, contact = at any step."""
         t0 = time.perf_counter()
-        cfg, p = self.cfg, self.p
+        cfg = self.cfg
         target = self.hand_target
         its = cfg.ik_iterations
         self._command_joints(self._ik(target, self.roll_target, iterations=its))
@@ -543,7 +551,7 @@ class PandaEnv(gym.Env):
         n = self.settle_substeps if settle else cfg.max_substeps
         k = 0
         while k < n:
-            p.stepSimulation()
+            self._step_sim()
             k += 1
             total += self._raw_wrench()
             # a push is often intermittent: the block slides ahead between steps, so contact
@@ -566,11 +574,11 @@ class PandaEnv(gym.Env):
 
     def _fingers_settled(self) -> bool:
         """The fingers have stopped (reached their target or are blocked by an object)."""
-        return all(abs(self.p.getJointState(self.robot, j)[1]) < 1e-3 for j in FINGER_JOINTS)
+        return all(abs(self._joint_state(self.robot, j)[1]) < 1e-3 for j in FINGER_JOINTS)
 
     def _touching(self) -> set[int]:
         """Bodies the hand or fingers touch now (peg insertion adds the held peg's)."""
-        return {c[2] for c in self.p.getContactPoints(bodyA=self.robot)
+        return {c[2] for c in self._contacts(bodyA=self.robot)
                 if c[3] in HAND_LINKS and c[2] != self.robot}
 
     def _contact_from(self, touched: set[int]) -> bool:

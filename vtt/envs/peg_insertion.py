@@ -151,8 +151,7 @@ class PegInsertionEnv(PandaEnv):
     def _touching(self) -> set[int]:
         """Bodies the hand or the held peg touch (the peg itself does not count)."""
         hand = super()._touching() - {self.peg}
-        return hand | {c[2] for c in self.p.getContactPoints(bodyA=self.peg)
-                       if c[2] != self.robot}
+        return hand | {c[2] for c in self._contacts(bodyA=self.peg) if c[2] != self.robot}
 
     def in_hand_contact(self, body: int | None = None) -> bool:
         """Touch through the held peg counts as hand contact; the peg itself does not."""
