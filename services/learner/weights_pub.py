@@ -91,9 +91,13 @@ class WeightsPublisher:
         try:
             data = json.loads(self.state_path.read_text())
             version = data["highest_version"]
-            if data.get("run") != self.run or type(version) is not int or version < 0:
-                raise ValueError(f"not this run's record: {data!r:.200}")
-        except (OSError, ValueError, KeyError, TypeError) as e:
+            if type(version) is not int or version < 0:
+                raise ValueError(f"bad highest_version in {data!r:.200}")
+            if data.get("run") != self.run:  # another run's versions: a separate key space
+                log.info("%s records run %r, not %r: ignored", self.state_path,
+                         data.get("run"), self.run)
+                return 0
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             # refusing to start beats reissuing versions actors already hold
             raise RuntimeError(
                 f"cannot read the weights version record {self.state_path}: {e}; fix or "

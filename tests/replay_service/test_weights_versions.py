@@ -95,3 +95,40 @@ def test_a_learner_without_its_run_folder_starts_above_the_replays_versions(
         assert fresh.publish() == 8
     finally:
         fresh.close(checkpoint=False)
+
+
+def test_version_record_is_written_before_the_announce_and_read_strictly(sessions, tmp_path):
+    import json
+
+    import numpy as np
+    import pytest
+
+    from services.learner import WeightsPublisher
+
+    path = tmp_path / "weights_version.json"
+    heard = Announces(sessions[1])
+    seen_on_disk = []
+    sub = sessions[1].declare_subscriber(  # what the record says when an announce arrives
+        keys.weights_announce(RUN),
+        lambda s: seen_on_disk.append(json.loads(path.read_text())["highest_version"]))
+    pub = WeightsPublisher(sessions[0], RUN, state_path=path).start()
+    time.sleep(0.3)
+    try:
+        pub.publish(1, 0, {"w": np.zeros(2, np.float32)})
+        pub.publish(2, 0, {"w": np.ones(2, np.float32)})
+        assert heard.wait(2) == [1, 2]
+        deadline = time.monotonic() + 5
+        while len(seen_on_disk) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert [v >= n for v, n in zip(seen_on_disk, (1, 2), strict=True)] == [True, True]
+        with pytest.raises(ValueError):
+            pub.publish(2, 0, {"w": np.ones(2, np.float32)})
+    finally:
+        pub.close()
+        sub.undeclare()
+        heard.close()
+    assert WeightsPublisher(sessions[0], RUN, state_path=path).version == 2
+    assert WeightsPublisher(sessions[0], "other", state_path=path).version == 0
+    path.write_text("{not json")
+    with pytest.raises(RuntimeError, match="cannot read the weights version record"):
+        WeightsPublisher(sessions[0], RUN, state_path=path)
