@@ -26,7 +26,10 @@ Every wait has a required timeout: nothing here blocks forever.
 
 Use: ``try_sample(n, timeout)`` / ``try_insert(n, timeout)`` wait and record atomically (any
 number of threads). ``wait_can_*`` then ``sample``/``insert`` is race-free when one thread
-inserts and one thread samples; ``insert``/``sample`` always record (the counts stay true).
+inserts and one thread samples; ``insert``/``sample`` always record (the counts stay true);
+``unsample`` takes back samples whose batch could not be served. ``max_sample`` (2 x
+error_buffer) is the most one sample can ever take: a larger request can never be served and
+should be refused at once, not waited for.
 """
 
 from __future__ import annotations
