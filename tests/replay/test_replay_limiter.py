@@ -129,3 +129,16 @@ def test_ratio_holds_under_concurrent_threads(chunk, batch):
     assert violations == []
     # the samplers kept up: the learner got close to its ratio
     assert lim.samples >= spi * (lim.inserts - min_size) - eb
+
+
+def test_unsample_and_max_sample():
+    lim = RateLimiter(min_size=1, samples_per_insert=1.0, error_buffer=10.0)
+    assert lim.max_sample == 20.0
+    assert RateLimiter(min_size=1).max_sample == float("inf")
+    lim.insert(5)
+    assert lim.try_sample(12, 0.0) and lim.samples == 12
+    assert not lim.can_sample(4)
+    lim.unsample(12)  # the batch could not be served: the samples are taken back
+    assert lim.samples == 0 and lim.can_sample(12)
+    lim.unsample(3)  # never below zero
+    assert lim.samples == 0
