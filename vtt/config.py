@@ -34,6 +34,9 @@ class FusionConfig:
     wrench_scale: float = 50.0  # wrench is divided by this before the tactile Linear
     dropout: float = 0.0
     cnn_channels: int = 16  # concat / poe image CNN base width (reference: 16 -> 256-d image)
+    # VTT and MulT: the patch embedding sees the image in [-1, 1] (False: [0, 1], as the
+    # reference); concat and poe always see [0, 1] (vtt/models/fusion.py TokenFusion).
+    center_patches: bool = True
     # Standardise each feature dimension with running statistics that only the model step
     # moves, before the latent model; without it the posterior may ignore the near-constant
     # feature of these scenes (vtt/models/feature_norm.py). False: the reference's raw feature.
@@ -170,10 +173,14 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 def from_dict(data: dict[str, Any]) -> AgentConfig:
     """Inverse of `to_dict` for AgentConfig (unknown keys raise). A config saved before
     `FusionConfig.feature_norm` existed describes an encoder without the norm, and one saved
-    before `feature_norm_clip` existed a norm without the clamp."""
+    before `feature_norm_clip` existed a norm without the clamp, and one saved before
+    `center_patches` existed token fusions that see [0, 1] images."""
     fusion = data.get("fusion")
     if isinstance(fusion, dict) and "feature_norm" not in fusion:
         data = {**data, "fusion": {**fusion, "feature_norm": False}}
+    fusion = data.get("fusion")
+    if isinstance(fusion, dict) and "center_patches" not in fusion:
+        data = {**data, "fusion": {**fusion, "center_patches": False}}
     fusion = data.get("fusion")
     if isinstance(fusion, dict) and "feature_norm_clip" not in fusion:
         data = {**data, "fusion": {**fusion, "feature_norm_clip": None}}

@@ -80,9 +80,9 @@ def test_encoder_input_conversion_under_autocast_is_exact(name):
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         direct = enc(rgb, wrench)
         # As before the rewrite: an fp32 image, which the first convolution autocasts.
-        feature, align, contact, _ = enc._encode(
-            rgb.float().mul_(1.0 / 255.0), wrench / enc.wrench_scale
-        )
+        image = rgb.float().sub_(127.5).mul_(2.0 / 255.0) if enc.signed_image \
+            else rgb.float().mul_(1.0 / 255.0)
+        feature, align, contact, _ = enc._encode(image, wrench / enc.wrench_scale)
         via_fp32 = (feature.float(), align.float(), contact.float())
         enc.to(memory_format=torch.channels_last)
         enc.image_memory_format = torch.channels_last

@@ -311,3 +311,27 @@ def test_match_parameters_widens_the_baseline(name):
     matched = match_parameters(preset("real", fusion={"name": name}).fusion, vtt_cfg)
     assert matched.cnn_channels > preset("real").fusion.cnn_channels
     assert abs(count_parameters(make_encoder(matched)) - goal) < 0.05 * goal
+
+
+@pytest.mark.parametrize("name", ATTENTION_FUSIONS)
+def test_token_fusions_see_centred_images(name):
+    """With center_patches (the default) VTT and MulT compute on the image in [-1, 1]: the
+    same outputs as the [0, 1] encoder fed 2x - 1 (uint8 and float inputs alike)."""
+    rgb, wrench = inputs()
+    centred = make_encoder(cpu_cfg(name), seed=0).eval()
+    plain = make_encoder(cpu_cfg(name, center_patches=False), seed=0).eval()
+    unit = rgb.float() / 255.0
+    with torch.no_grad():
+        want = plain(unit * 2.0 - 1.0, wrench)
+        for image in (rgb, unit):
+            got = centred(image, wrench)
+            torch.testing.assert_close(got.feature, want.feature, rtol=1e-5, atol=1e-5)
+        assert not torch.allclose(plain(unit, wrench).feature, want.feature)
+
+
+def test_cnn_fusions_see_unit_images():
+    rgb, wrench = inputs()
+    a = make_encoder(cpu_cfg("concat"), seed=0).eval()
+    b = make_encoder(cpu_cfg("concat", center_patches=False), seed=0).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(a(rgb, wrench).feature, b(rgb, wrench).feature)

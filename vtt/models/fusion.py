@@ -93,6 +93,9 @@ class FusionEncoder(nn.Module):
         self.feature_dim = cfg.feature_dim
         self.image_size = cfg.image_size
         self.wrench_scale = float(cfg.wrench_scale)
+        # The image the encoder's first layer sees: [0, 1] (False), or [-1, 1] (True; the
+        # token fusions with `cfg.center_patches`, see TokenFusion).
+        self.signed_image = False
         # Memory format of the image handed to the first convolution (the agent, whose
         # convolutions run channels-last, sets torch.channels_last).
         self.image_memory_format = torch.preserve_format
@@ -134,9 +137,16 @@ class FusionEncoder(nn.Module):
             image_dtype = torch.get_autocast_dtype(rgb.device.type)
         image = rgb.reshape(-1, 3, size, size)
         if rgb.dtype == torch.uint8:
-            image = image.to(image_dtype).mul_(1.0 / 255.0)
+            if self.signed_image:
+                # (x - 127.5) * 2/255: the subtraction is exact in bf16, so bf16 gets the
+                # fp32 result's rounding (all 256 values checked)
+                image = image.to(image_dtype).sub_(127.5).mul_(2.0 / 255.0)
+            else:
+                image = image.to(image_dtype).mul_(1.0 / 255.0)
         elif rgb.is_floating_point():
             image = image.to(image_dtype)
+            if self.signed_image:
+                image = image * 2.0 - 1.0
         else:
             raise ValueError(f"rgb must be uint8 or floating point, got {rgb.dtype}")
         if self.image_memory_format != torch.preserve_format:
@@ -194,10 +204,21 @@ def check_layer(layer: int, depth: int) -> int:
 
 class TokenFusion(FusionEncoder):
     """A fusion that builds a token sequence (`tokens`), runs joint self-attention `blocks`
-    over it and reads the feature and both logits out (`readout`): VTT and MulT."""
+    over it and reads the feature and both logits out (`readout`): VTT and MulT.
+
+    With `cfg.center_patches` (the default) the patch embedding sees the image in [-1, 1]
+    instead of [0, 1]. A 14x14 linear patch of these mostly static scenes is dominated by the
+    image's mean; centred, the part of a patch token that changes between frames is ~3x larger
+    against the part that does not (12% -> 35% at init, cpu preset, reach frames), and the
+    latent model's posterior starts to use the feature (docs/RESULTS.md "Representation").
+    """
 
     blocks: nn.ModuleList
     readout: nn.Module
+
+    def __init__(self, cfg: FusionConfig) -> None:
+        super().__init__(cfg)
+        self.signed_image = bool(cfg.center_patches)
 
     def tokens(self, image: Tensor, wrench: Tensor) -> Tensor:
         raise NotImplementedError
