@@ -16,12 +16,14 @@ import json
 
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
-# With --minutes, flags left unset take the learning recipe measured in docs/RESULTS.md
-# ("Learning evidence"): half an iteration per env step, 1,000 random steps, 3,000 model
-# pre-training steps, 20 evaluation episodes every 1,000 env steps. Reach also drops the
+# With --minutes, flags left unset take the learning recipe of docs/RESULTS.md ("Learning
+# evidence"): half an iteration per env step, 1,000 random steps, 20 evaluation episodes
+# every 1,000 env steps, and 1,000 model pre-training steps (the earlier runs' 3,000 take
+# ~15 of 30 minutes on 2 cores; the centred-patch VTT leaves the mean-image plateau within
+# 250-750 model steps, and every SLAC iteration trains the model too). Reach also drops the
 # alignment step: its scenes have no contact, the alignment logit stays at chance, and the
 # step costs ~30% of an iteration.
-TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 3000,
+TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 1000,
                 "eval_every": 1000, "eval_episodes": 20}
 TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false"]}
 HELP = "train in one process: replay + learner + actor envs on an in-process Zenoh session"
