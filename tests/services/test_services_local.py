@@ -44,7 +44,7 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
         tmp_path, capsys):
     from services.cli import main
 
-    cmd = [sys.executable, "-m", "services.cli", "local", "--minutes", "0.25",
+    cmd = [sys.executable, "-m", "services.cli", "local", "--minutes", "0.4",
            "--final-eval-episodes", "2", "--min-steps", "60", "--pretrain", "2",
            "--eval-every", "60", "--eval-episodes", "1", "--updates-per-step", "0.05",
            "--runs", str(tmp_path),
@@ -59,7 +59,7 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
                 "env_steps", "updates", "best_checkpoint", "worst_model_loss_after_pretrain"):
         assert key in out, key
     assert out["completed"] and out["env_steps"] >= 60 and out["updates"] >= 1
-    assert 15.0 <= out["train_wall_s"] < 15.0 + 60.0  # the clock, not a step count, ended it
+    assert 24.0 <= out["train_wall_s"] < 24.0 + 60.0  # the clock, not a step count, ended it
     assert "final eval policy    2/2" in proc.stderr and "final eval random    2/2" in proc.stderr
     run_dir = Path(out["run_dir"])
     final = json.loads((run_dir / "final_eval.json").read_text())
