@@ -210,7 +210,8 @@ class TokenFusion(FusionEncoder):
     instead of [0, 1]. A 14x14 linear patch of these mostly static scenes is dominated by the
     image's mean; centred, the part of a patch token that changes between frames is ~3x larger
     against the part that does not (12% -> 35% at init, cpu preset, reach frames), and the
-    latent model's posterior starts to use the feature (docs/RESULTS.md "Representation").
+    latent model leaves the mean-image plateau earlier (three seeds; docs/RESULTS.md
+    "Representation").
     """
 
     blocks: nn.ModuleList
