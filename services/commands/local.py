@@ -104,7 +104,6 @@ def run(args: argparse.Namespace) -> int:
     if args.eval_episodes is None:
         args.eval_episodes = 5
     steps = args.steps if args.steps is not None else (UNLIMITED_STEPS if timed else 4000)
-    default_eval_every = 1000 if timed and args.steps is None else max(1, steps // 4)
     final_episodes = (args.final_eval_episodes if args.final_eval_episodes is not None
                       else 100 if timed else 0)
     extra = {} if args.final_eval_seed is None else {"final_eval_seed": args.final_eval_seed}
@@ -116,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
             pretrain_updates=args.pretrain if args.pretrain is not None else min(50, steps // 40),
             updates_per_step=args.updates_per_step,
             eval_every_steps=args.eval_every if args.eval_every is not None
-            else default_eval_every,
+            else max(1, steps // 4),  # with --minutes the recipe sets it
             eval_episodes=args.eval_episodes, max_updates=args.max_updates,
             run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
             metrics_port=None if args.metrics_port < 0 else args.metrics_port,
