@@ -119,7 +119,12 @@ class FakeRobot:
     def _step_toward(self, payload: bytes) -> None:
         target = ros_msgs.decode_pose(payload).position
         env = self.env
-        action = np.clip((target - env.hand_target) / env.cfg.action_scale, -1.0, 1.0)
+        # a sim action is a displacement from the *measured* hand (`PandaEnv.move_hand`), so
+        # the action that makes the sim's hand target the commanded pose is measured from
+        # ee_pos(); measured from the previous hand target, each step's error was the hand's
+        # lag or overshoot, and it compounded (a descent to 2 cm drove the fingers into the
+        # table: the env's force stop ended 19 of 20 episodes)
+        action = np.clip((target - env.ee_pos()) / env.cfg.action_scale, -1.0, 1.0)
         obs, *_ = env.step(action.astype(np.float32))
         self.episode_steps += 1
         self.targets_received += 1

@@ -243,12 +243,13 @@ def test_missing_topic_at_start_sends_nothing(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason=(
-    "known defect since the reached-displacement envs (2026-12-16): on the fake cell the "
-    "scripted pusher solved 1/20 seeds, episodes ending after ~11 steps (truncated: a safety "
-    "rule or the watchdog, not yet found); the single-seed test above still passes"))
 def test_scripted_pusher_solves_most_seeds(cell_factory):
-    """20 seeds through the whole robot path; prints the success count and env steps/s."""
+    """20 seeds through the whole robot path; prints the success count and env steps/s.
+
+    No episode may end on a safety stop: a fake that mistranslates targets (it once measured
+    each sim action from the previous hand target, not the measured hand, and drove the
+    fingers into the table) shows up here as force stops.
+    """
     env = cell_factory().env
     wins, steps, t0 = 0, 0, time.perf_counter()
     for seed in range(20):
@@ -258,6 +259,7 @@ def test_scripted_pusher_solves_most_seeds(cell_factory):
             steps += 1
             if terminated or truncated:
                 break
+        assert info["safety_stop"] is None, (seed, info["safety_stop"])
         wins += info["success"]
     rate = steps / (time.perf_counter() - t0)
     print(f"robot path: {wins}/20 seeds solved, {steps} steps, {rate:.0f} env steps/s (with resets)")
