@@ -139,6 +139,27 @@ def test_scripted_pushing_episode_succeeds_over_zenoh(cell_factory):
         env.step(np.zeros(3))
 
 
+def test_fake_hand_goes_where_it_is_commanded(cell_factory):
+    """Lift, then descend to the pusher's 2 cm height: the hand settles there, no stop.
+
+    The fake's 12-step control period ends with the hand short of or past its target; if
+    the fake measured each sim action from anything but the measured hand, that lag
+    compounds and the descent ends in the table (a force stop).
+    """
+    cell = cell_factory()
+    env = cell.env
+    _, info = env.reset(seed=8)
+    xy = info["ee_pos"][:2].copy()
+    for z, steps in ((0.09, 5), (0.02, 8)):
+        for _ in range(steps):
+            goal = np.array([xy[0], xy[1], z])
+            action = np.clip((goal - info["ee_pos"]) / env.cfg.action_scale_m, -1, 1)
+            _, _, terminated, truncated, info = env.step(action)
+            assert info["safety_stop"] is None and not truncated, info["safety_stop"]
+        assert abs(info["ee_pos"][2] - z) < 0.004, (z, info["ee_pos"])
+    assert info["wrench_norm"] < 5.0  # in free space above the table, not pressing on it
+
+
 def test_workspace_box_clips_every_target_on_the_wire(cell_factory):
     high_x = 0.56
     cell = cell_factory(safety={"workspace_high": [high_x, 0.25, 0.40]})
