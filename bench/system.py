@@ -2,7 +2,7 @@
 
     vtt bench system --actors 2 --seconds 60 --json
 
-Starts a Zenoh router (Python, router mode), `vtt replay`, `vtt learner` (cpu preset, or a
+Starts a Zenoh router (`vtt router`), `vtt replay`, `vtt learner` (cpu preset, or a
 smaller net with --tiny) and K `vtt actor` processes, all as separate OS processes talking over
 127.0.0.1, lets them run for `--seconds` after the first weights reach the actors, and reports
 from their /metrics endpoints: env steps/s (all actors), learner updates/s, weight versions
@@ -27,7 +27,7 @@ TINY = ["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2", "fusion.f
 
 
 class Cluster:
-    """Separate OS processes of one run on loopback, routed by a Python Zenoh router."""
+    """Separate OS processes of one run on loopback, routed by `vtt router`."""
 
     def __init__(self, workdir, run: str = "bench", task: str = "reach",
                  agent_args: list[str] | None = None):
@@ -72,8 +72,7 @@ class Cluster:
         return [self.python, "-m", "services.cli", *args]
 
     def start_router(self):
-        return self.spawn("router", [self.python, "-m", "services.builder", "router",
-                                     self.endpoint], metrics=False)
+        return self.spawn("router", self.vtt("router", "--listen", self.endpoint), metrics=False)
 
     def start_replay(self, *extra: str, data_dir: str | None = None, fsync: bool = False):
         argv = self.vtt("replay", "--run", self.run, "--mode", "client", "--connect",

@@ -150,27 +150,3 @@ def install_stop_signals():
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     return stop
-
-
-def serve_router(listen: list[str], stop, announce: bool = False) -> None:
-    """Run a Zenoh router in this process until `stop` is set (tests, `vtt bench system`).
-
-    Production uses zenohd with deploy/zenohd/router.json5; the Python router routes the same.
-    """
-    from services.transport import ZenohConfig, open_session
-
-    session = open_session(ZenohConfig(mode="router", listen=list(listen)))
-    if announce:
-        print("router up", flush=True)
-    try:
-        stop.wait()
-    finally:
-        session.close()
-
-
-if __name__ == "__main__":  # python -m services.builder router tcp/127.0.0.1:7447
-    import sys
-
-    if len(sys.argv) < 3 or sys.argv[1] != "router":
-        sys.exit("usage: python -m services.builder router ENDPOINT [ENDPOINT...]")
-    serve_router(sys.argv[2:], install_stop_signals(), announce=True)
