@@ -35,7 +35,11 @@ width whose encoder parameter count is closest to the VTT's at the same preset a
 Every run is a folder `<out>/runs/<task>-<fusion>-<ablation>-s<seed>/` (the `vtt local`
 run folder, with its `local.log` and the `command.json` that launched it). A run is finished
 when its `final_eval.json` exists; a restart skips finished runs and starts unfinished ones
-afresh (their partial folder is replaced). Results, in `<out>/`: `table.md` and `table.json`
+afresh (their partial folder is replaced). SIGTERM or SIGINT (Ctrl-C) stops the experiment:
+the runner sends SIGTERM to every running child, waits `stop_timeout_s` (then SIGKILL; a
+second signal kills at once), writes `interrupted.json` into each stopped run's folder (and
+moves away a final_eval.json of a child that did not exit cleanly), so a restart runs them
+again, and raises `Interrupted` (`vtt experiment` exits 128 + the signal number). Results, in `<out>/`: `table.md` and `table.json`
 (per task x fusion x ablation: final success mean and std over seeds, the std with ddof=1, 0
 for one seed; final return; the random policy on the same held-out episodes; env steps to
 50% and 80% eval success, the first periodic evaluation of each seed at or above the
@@ -54,6 +58,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -72,6 +77,16 @@ FIGURE = "success_vs_steps.png"
 
 class SpecError(ValueError):
     """A bad experiment spec; the message names the key."""
+
+
+class Interrupted(Exception):
+    """The experiment was stopped by a signal; its running runs were stopped, unfinished."""
+
+    def __init__(self, signum: int, stopped: list[str]):
+        self.signum, self.stopped = signum, list(stopped)
+        self.signame = name = signal.Signals(signum).name
+        super().__init__(f"interrupted by {name}: stopped {len(stopped)} running run(s) "
+                         f"({', '.join(stopped) or 'none'}), unfinished; a restart runs them again")
 
 
 @dataclass
@@ -328,11 +343,82 @@ def _last_line(path: Path) -> str:
         return ""
 
 
+class _StopSignals:
+    """While active, SIGTERM and SIGINT set `signum` and `event` instead of killing the
+    process or raising KeyboardInterrupt at an arbitrary line (which could land between a
+    child's start and its bookkeeping); the previous handlers come back on exit. Outside
+    the main thread (where handlers cannot be set) it does nothing."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.signum: int | None = None
+        self.count = 0
+        self._previous: dict = {}
+
+    def _handle(self, signum, _frame) -> None:
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+        self.event.set()
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def stop_children(children: list[tuple[str, subprocess.Popen]], timeout_s: float,
+                  signals: _StopSignals | None = None, out=sys.stderr) -> dict[str, int]:
+    """SIGTERM every child, wait up to `timeout_s` in all for them to exit, then SIGKILL the
+    rest (at once on a further signal counted by `signals`); returns {name: exit status}."""
+    for _, proc in children:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    seen = signals.count if signals is not None else 0
+    deadline = time.monotonic() + timeout_s
+    while any(proc.poll() is None for _, proc in children):
+        again = signals is not None and signals.count > seen
+        if again or time.monotonic() >= deadline:
+            for name, proc in children:
+                if proc.poll() is None:
+                    print(f"killing {name} (pid {proc.pid}): "
+                          f"{'a second signal' if again else f'not stopped after {timeout_s:g}s'}",
+                          file=out, flush=True)
+                    proc.kill()
+            for _, proc in children:
+                proc.wait()
+            break
+        time.sleep(0.05)
+    return {name: proc.returncode for name, proc in children}
+
+
+def _mark_interrupted(run: Run, rc: int, reason: str) -> bool:
+    """After a stop: whether the run finished anyway (exit 0 with its final_eval.json); if
+    not, it is left unfinished with an `interrupted.json`, for the next start to re-run."""
+    if rc == 0 and run.finished:
+        return True
+    final = run.folder / "final_eval.json"
+    if final.exists():  # killed after writing it: the run did not end cleanly
+        final.replace(run.folder / "final_eval.json.interrupted")
+    (run.folder / "interrupted.json").write_text(json.dumps(
+        {"reason": reason, "exit_status": rc, "at": time.time()}, indent=1))
+    return False
+
+
 def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
-             python: str = sys.executable, status_every_s: float = 60.0) -> dict:
+             python: str = sys.executable, status_every_s: float = 60.0,
+             stop_timeout_s: float = 60.0) -> dict:
     """Run the unfinished runs as `vtt local` processes, `jobs` at a time; returns
-    {"skipped", "finished", "failed"} run names. Ctrl-C (or SIGTERM) stops the children
-    (they checkpoint and exit; they stay unfinished) and re-raises."""
+    {"skipped", "finished", "failed"} run names. SIGTERM or SIGINT stops the children
+    (SIGTERM: they checkpoint and exit; SIGKILL after `stop_timeout_s`; they stay unfinished)
+    and raises `Interrupted`; any other exception stops them the same way and propagates."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     spec.out.mkdir(parents=True, exist_ok=True)
@@ -355,67 +441,83 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
     last_status = t0
     done = 0
     total = len(pending)
-    try:
-        while pending or running:
-            while pending and len(running) < jobs:
-                run = pending.pop(0)
-                if run.folder.exists():  # an unfinished run starts afresh
-                    shutil.rmtree(run.folder)
-                run.folder.mkdir(parents=True)
-                cmd = [python, "-m", "services.cli", "local", *run.argv]
-                (run.folder / "command.json").write_text(json.dumps(
-                    {"argv": ["vtt", "local", *run.argv], "task": run.task,
-                     "fusion": run.fusion, "ablation": run.ablation, "seed": run.seed},
-                    indent=1))
-                log = (run.folder / "local.log").open("w")
-                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                        env=_child_env(jobs))
-                running[run.name] = (run, proc, log, time.monotonic())
-                print(f"[{time.monotonic() - t0:7.0f}s] start  {run.name}: vtt local "
-                      f"{' '.join(run.argv)}", file=out, flush=True)
-            time.sleep(0.5)
-            for name, (run, proc, log, started) in list(running.items()):
-                rc = proc.poll()
-                if rc is None:
-                    continue
-                log.close()
-                del running[name]
-                done += 1
-                took = time.monotonic() - started
-                if rc == 0 and run.finished:
-                    final = json.loads((run.folder / "final_eval.json").read_text())
-                    result["finished"].append(name)
-                    print(f"[{time.monotonic() - t0:7.0f}s] done   {name} ({done}/{total}) in "
-                          f"{took:.0f}s: success {final['final_eval_success']:.2f} (random "
-                          f"{final['random_success']:.2f}), env_steps {final['env_steps']}",
-                          file=out, flush=True)
-                else:
-                    result["failed"].append(name)
-                    tail = (run.folder / "local.log").read_text(errors="replace")
-                    tail = "\n".join(tail.strip().splitlines()[-15:])
-                    print(f"[{time.monotonic() - t0:7.0f}s] FAILED {name} ({done}/{total}): "
-                          f"exit {rc}, {'no final_eval.json' if rc == 0 else 'see'} "
-                          f"{run.folder / 'local.log'}; its tail:\n{tail}", file=out,
-                          flush=True)
-            if running and time.monotonic() - last_status >= status_every_s:
-                last_status = time.monotonic()
-                for run, _, _, _ in running.values():
-                    print(f"[{last_status - t0:7.0f}s] {run.name}: "
-                          f"{_last_line(run.folder / 'local.log')}", file=out, flush=True)
-    except BaseException:
-        for _, proc, _, _ in running.values():
-            proc.send_signal(signal.SIGTERM)
-        for run, proc, log, _ in running.values():
-            try:
-                proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            log.close()
-            print(f"stopped {run.name} (unfinished; a restart runs it again)", file=out,
-                  flush=True)
-        raise
+    with _StopSignals() as signals:
+        try:
+            while (pending or running) and not signals.event.is_set():
+                while pending and len(running) < jobs and not signals.event.is_set():
+                    run = pending.pop(0)
+                    if run.folder.exists():  # an unfinished run starts afresh
+                        shutil.rmtree(run.folder)
+                    run.folder.mkdir(parents=True)
+                    cmd = [python, "-m", "services.cli", "local", *run.argv]
+                    (run.folder / "command.json").write_text(json.dumps(
+                        {"argv": ["vtt", "local", *run.argv], "task": run.task,
+                         "fusion": run.fusion, "ablation": run.ablation, "seed": run.seed},
+                        indent=1))
+                    log = (run.folder / "local.log").open("w")
+                    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                            env=_child_env(jobs))
+                    running[run.name] = (run, proc, log, time.monotonic())
+                    print(f"[{time.monotonic() - t0:7.0f}s] start  {run.name} (pid {proc.pid}): "
+                          f"vtt local {' '.join(run.argv)}", file=out, flush=True)
+                signals.event.wait(0.5)
+                for name, (run, proc, log, started) in list(running.items()):
+                    rc = proc.poll()
+                    if rc is None or signals.event.is_set():  # a stopped child: see below
+                        continue
+                    log.close()
+                    del running[name]
+                    done += 1
+                    took = time.monotonic() - started
+                    if rc == 0 and run.finished:
+                        final = json.loads((run.folder / "final_eval.json").read_text())
+                        result["finished"].append(name)
+                        print(f"[{time.monotonic() - t0:7.0f}s] done   {name} ({done}/{total}) "
+                              f"in {took:.0f}s: success {final['final_eval_success']:.2f} "
+                              f"(random {final['random_success']:.2f}), env_steps "
+                              f"{final['env_steps']}", file=out, flush=True)
+                    else:
+                        result["failed"].append(name)
+                        tail = (run.folder / "local.log").read_text(errors="replace")
+                        tail = "\n".join(tail.strip().splitlines()[-15:])
+                        print(f"[{time.monotonic() - t0:7.0f}s] FAILED {name} ({done}/{total}): "
+                              f"exit {rc}, {'no final_eval.json' if rc == 0 else 'see'} "
+                              f"{run.folder / 'local.log'}; its tail:\n{tail}", file=out,
+                              flush=True)
+                if running and time.monotonic() - last_status >= status_every_s:
+                    last_status = time.monotonic()
+                    for run, _, _, _ in running.values():
+                        print(f"[{last_status - t0:7.0f}s] {run.name}: "
+                              f"{_last_line(run.folder / 'local.log')}", file=out, flush=True)
+        except BaseException as exc:
+            _stop_running(running, stop_timeout_s, signals, type(exc).__name__, out)
+            raise
+        if signals.event.is_set():
+            name = signal.Signals(signals.signum).name
+            print(f"{name}: stopping {len(running)} running run(s): "
+                  f"{', '.join(running) or 'none'}", file=out, flush=True)
+            stopped = _stop_running(running, stop_timeout_s, signals, name, out)
+            raise Interrupted(signals.signum, stopped)
     return result
+
+
+def _stop_running(running: dict, timeout_s: float, signals: _StopSignals, reason: str,
+                  out) -> list[str]:
+    """Stop the running children; returns the names of those left unfinished."""
+    codes = stop_children([(name, proc) for name, (_, proc, _, _) in running.items()],
+                          timeout_s, signals, out)
+    stopped = []
+    for name, (run, _, log, _) in running.items():
+        log.close()
+        if _mark_interrupted(run, codes[name], reason):
+            print(f"{name} finished before it stopped (exit 0, final_eval.json)", file=out,
+                  flush=True)
+        else:
+            stopped.append(name)
+            print(f"stopped {name} (exit {codes[name]}; unfinished, a restart runs it again)",
+                  file=out, flush=True)
+    running.clear()
+    return stopped
 
 
 def _warn_if_changed(run: Run, out) -> None:

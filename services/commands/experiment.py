@@ -6,6 +6,11 @@ time (each child with one torch thread when jobs > 1); finished runs (with final
 are skipped on a restart. Then `<out>/table.md`, `table.json` and `success_vs_steps.png`
 are written from every finished run. `--report` only writes those; `--dry-run` lists the
 commands. Exit status 1 if a run failed (the report covers the others).
+
+SIGTERM or Ctrl-C stops it: every running child gets SIGTERM (it checkpoints and exits),
+is waited for `--stop-timeout` seconds and then killed, and is left unfinished (an
+`interrupted.json` in its folder) so that the next start runs it again; no report is written
+and the exit status is 128 + the signal number (143 for SIGTERM, 130 for SIGINT).
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dry-run", action="store_true", help="print the runs and their commands")
     p.add_argument("--status-every", type=float, default=60.0,
                    help="seconds between status lines of the running runs")
+    p.add_argument("--stop-timeout", type=float, default=60.0,
+                   help="on SIGTERM/Ctrl-C: seconds to wait for the running runs to "
+                        "checkpoint and exit before they are killed (default 60)")
     p.add_argument("--json", action="store_true", help="end with a JSON line: runs and outputs")
 
 
@@ -36,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from services.experiment import SpecError, load_spec, plan, report, run_grid
+    from services.experiment import Interrupted, SpecError, load_spec, plan, report, run_grid
 
     try:
         spec = load_spec(args.spec)
@@ -48,17 +56,25 @@ def run(args: argparse.Namespace) -> int:
     jobs = cores if args.jobs == 0 else args.jobs
     if jobs < 1:
         raise SystemExit(f"--jobs must be >= 0, got {args.jobs}")
+    if not args.stop_timeout >= 0:
+        raise SystemExit(f"--stop-timeout must be >= 0, got {args.stop_timeout}")
     if jobs > cores:
         print(f"note: --jobs {jobs} on {cores} cores: the runs will share them", file=sys.stderr)
     runs = plan(spec, jobs)
     if args.dry_run:
         for r in runs:
-            state = "finished, skipped" if r.finished else "to run"
+            state = ("finished, skipped" if r.finished else "interrupted, to run again"
+                     if (r.folder / "interrupted.json").exists() else "to run")
             print(f"{r.name} ({state}): vtt local {' '.join(r.argv)}")
         return 0
     status = {"skipped": [r.name for r in runs if r.finished], "finished": [], "failed": []}
     if not args.report:
-        status = run_grid(spec, runs, jobs=jobs, status_every_s=args.status_every)
+        try:
+            status = run_grid(spec, runs, jobs=jobs, status_every_s=args.status_every,
+                              stop_timeout_s=args.stop_timeout)
+        except Interrupted as exc:
+            print(f"vtt experiment: {exc}", file=sys.stderr, flush=True)
+            return 128 + exc.signum
     paths = report(spec, runs)
     if args.json:
         print(json.dumps({"name": spec.name, "out": str(spec.out), **status,

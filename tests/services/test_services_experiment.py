@@ -214,3 +214,130 @@ set = {json.dumps(TINY)}
     assert again["skipped"] == ["reach-vtt-full-s0"] and again["finished"] == []
     assert (run_dir / "final_eval.json").stat().st_mtime_ns == stamp  # not run again
     assert "start  reach-vtt-full-s0" not in proc.stderr
+
+
+def _procs_with(text: str) -> list[int]:
+    """Pids of live (not zombie) processes whose command line contains `text`."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmdline and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
+def _ppid(pid: int) -> int | None:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except OSError:
+        return None
+
+
+class _Experiment:
+    """`vtt experiment SPEC` as a real process; its stderr in a file."""
+
+    def __init__(self, spec: Path, log: Path, *extra: str):
+        self.log = log
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", "experiment", str(spec), *extra],
+            cwd=REPO, stdout=subprocess.DEVNULL, stderr=log.open("w"))
+
+    def text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def wait_for_child(self, run_dir: Path, timeout: float = 120) -> int:
+        """The pid of the running child of `run_dir`, once it is inside `vtt local`'s run
+        (its config.json written)."""
+        import re
+        import time
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = re.search(rf"start  {run_dir.name} \(pid (\d+)\)", self.text())
+            if m and (run_dir / "config.json").exists():
+                return int(m.group(1))
+            assert self.proc.poll() is None, self.text()[-3000:]
+            time.sleep(0.1)
+        raise AssertionError(f"no running child within {timeout}s:\n{self.text()[-3000:]}")
+
+
+@pytest.mark.slow
+def test_a_signal_stops_the_children_and_a_restart_runs_them_again(tmp_path):
+    """SIGTERM, then on the restart SIGINT: the experiment forwards the stop to its real
+    `vtt local` child, waits for it, leaves the run unfinished and exits 128 + signal; no
+    process of the run survives; the restart starts the interrupted run afresh."""
+    import signal
+
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(f"""
+name = "tiny"
+out = "{tmp_path / 'out'}"
+tasks = ["reach"]
+fusions = ["vtt"]
+seeds = [0]
+[budget]
+minutes = 30
+final_eval_episodes = 2
+args = ["--min-steps", "40", "--pretrain", "1", "--eval-every", "40", "--eval-episodes", "1",
+        "--threads", "1"]
+set = {json.dumps(TINY)}
+""")
+    run_dir = tmp_path / "out" / "runs" / "reach-vtt-full-s0"
+    for attempt, sig in enumerate((signal.SIGTERM, signal.SIGINT)):
+        exp = _Experiment(spec, tmp_path / f"experiment{attempt}.log", "--stop-timeout", "30")
+        try:
+            child = exp.wait_for_child(run_dir)
+            assert _ppid(child) == exp.proc.pid  # a real child, running the run
+            assert child in _procs_with(str(run_dir))
+            assert not (run_dir / "interrupted.json").exists()  # a fresh folder each start
+            exp.proc.send_signal(sig)
+            rc = exp.proc.wait(timeout=90)
+        finally:
+            if exp.proc.poll() is None:
+                exp.proc.kill()
+        text = exp.text()
+        assert rc == 128 + sig, text[-3000:]
+        assert f"interrupted by {sig.name}" in text and "a restart runs it again" in text
+        assert _procs_with(str(run_dir)) == [], text[-3000:]  # no child survives
+        assert _ppid(child) is None
+        assert not (run_dir / "final_eval.json").exists()
+        marker = json.loads((run_dir / "interrupted.json").read_text())
+        assert marker["reason"] == sig.name and marker["exit_status"] == 0  # it stopped cleanly
+        if attempt == 0:
+            dry = subprocess.run([sys.executable, "-m", "services.cli", "experiment", str(spec),
+                                  "--dry-run"], capture_output=True, text=True, cwd=REPO,
+                                 timeout=60)
+            assert "reach-vtt-full-s0 (interrupted, to run again)" in dry.stdout
+
+
+def test_stop_children_kills_a_child_that_ignores_sigterm():
+    import time
+
+    from services.experiment import stop_children
+
+    ignore = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); " \
+             "print('ready', flush=True); time.sleep(120)"
+    polite = "import time; print('ready', flush=True); time.sleep(120)"
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+             for code in (ignore, polite)]
+    try:
+        for p in procs:
+            assert p.stdout.readline().strip() == "ready"
+        t0 = time.monotonic()
+        codes = stop_children([("stubborn", procs[0]), ("polite", procs[1])], timeout_s=1.0,
+                              out=sys.stderr)
+        took = time.monotonic() - t0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.stdout.close()
+    assert codes == {"stubborn": -9, "polite": -15}
+    assert 1.0 <= took < 5.0
+    assert all(p.poll() is not None for p in procs)
