@@ -2,7 +2,9 @@
 
 Rolls a task's scripted controller until the env flags contact (else takes the frame of
 peak force within `--steps`), encodes that frame with the VTT (or MulT) encoder, random or
-loaded from a safetensors file of the encoder's state dict, and writes, as in the paper:
+loaded from a safetensors file of the encoder's state dict, or the trained encoder of a
+learner checkpoint (`--checkpoint` FILE or run folder: best.pt when present, else latest.pt,
+`--which best|latest` to choose, as `vtt eval`), and writes, as in the paper:
 
 - `attention_overlay.png`: the frame, then the attention of the contact, force and torque
   tokens (and the alignment token) onto the 6x6 image patches, overlaid on the frame;
@@ -15,7 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from pathlib import Path
+
+from services.commands.viz_reconstruction import WHICH, load_viz_checkpoint
 
 COMMAND = ("viz", "attention")
 HELP = "write PNG heatmaps of the VTT attention (contact/tactile tokens onto image patches)"
@@ -27,8 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", default=None,
                         help="safetensors file of the encoder state dict (default: random init)")
     parser.add_argument("--checkpoint", default=None,
-                        help="a learner checkpoint file or run folder (its latest.pt): the "
-                             "trained encoder and its config; overrides --weights/--preset")
+                        help="a learner checkpoint file, or a run folder (its checkpoints/"
+                             "best.pt when present, else latest.pt; see --which): the trained "
+                             "encoder and its config; overrides --weights/--preset")
+    parser.add_argument("--which", choices=WHICH, default=None,
+                        help="with --checkpoint of a run folder: the best-eval or the latest "
+                             "checkpoint (default: best when present), as vtt eval")
     parser.add_argument("--preset", default="cpu", help="config preset (paper, real, cpu)")
     parser.add_argument("--fusion", default="vtt", choices=("vtt", "mult"))
     parser.add_argument("--task", default="pushing")
@@ -89,18 +96,17 @@ def load_encoder(fusion: str, preset_name: str, weights: str | None, seed: int):
     return encoder.eval()
 
 
-def load_checkpoint_encoder(path: str):
-    """The trained encoder of a learner checkpoint (file or run folder) and its fusion name."""
-    from services.learner.checkpoint import load_checkpoint
+def load_checkpoint_encoder(path: str, which: str | None = None):
+    """The trained encoder of a learner checkpoint (a file, or a run folder: best.pt when
+    present, else latest.pt; `which` picks one), its fusion name, the file and which it is."""
     from vtt.config import from_dict
     from vtt.models import make_encoder
 
-    folder = Path(path) / "checkpoints"
-    state = load_checkpoint(folder if folder.is_dir() else path)
+    file, which, state = load_viz_checkpoint(path, which, "vtt viz attention")
     cfg = from_dict(state["config"])
     encoder = make_encoder(cfg.fusion)
     encoder.load_state_dict(state["agent"]["encoder"])
-    return encoder.eval(), cfg.fusion.name
+    return encoder.eval(), cfg.fusion.name, file, which
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,8 +119,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.steps < 0:
         raise SystemExit("--steps must be >= 0")
+    file = which = None
+    if args.which is not None and not args.checkpoint:
+        raise SystemExit("vtt viz attention: --which needs --checkpoint (a run folder)")
     if args.checkpoint:
-        encoder, args.fusion = load_checkpoint_encoder(args.checkpoint)
+        encoder, args.fusion, file, which = load_checkpoint_encoder(args.checkpoint, args.which)
         if args.fusion not in ("vtt", "mult"):
             raise SystemExit(f"{args.checkpoint} holds a {args.fusion!r} encoder: no attention")
         args.preset = "trained"
@@ -177,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
         "files": [os.path.join(args.out, "frame.png"), overlay, matrix],
         "task": args.task, "step": step, "contact": contact, "layer": layer,
         "fusion": args.fusion, "preset": args.preset, "weights": args.weights,
-        "checkpoint": args.checkpoint,
+        "checkpoint": args.checkpoint, "checkpoint_file": None if file is None else str(file),
+        "which": which,
         "contact_to_image": float(weights[names.index("contact"), image_slice].sum()),
         "tactile_to_image": float(weights[-2:, image_slice].sum(-1).mean()),
     }

@@ -1,5 +1,9 @@
 """`vtt viz reconstruction`: what the latent model of a learner checkpoint sees.
 
+`--checkpoint` is a checkpoint file or a run folder; a run folder resolves as in `vtt eval`
+(`services.learner.checkpoint.resolve`): its best.pt when present, else latest.pt, or the
+one `--which best|latest` names. A missing folder or checkpoint is a one-line error.
+
 Rolls `--windows` episodes of the task (reset seeds `--seed`, `--seed`+1, ...) for S steps
 (the checkpoint's `seq_len`) with actions that drift toward the scripted controller's plus
 uniform noise, filters each window through the fusion encoder and the z1/z2 posterior, and
@@ -22,12 +26,17 @@ import os
 from pathlib import Path
 
 COMMAND = ("viz", "reconstruction")
+WHICH = ("best", "latest")  # services.learner.checkpoint.WHICH (not imported: --help stays fast)
 HELP = "write frames vs the latent model's reconstructions of a learner checkpoint (PNG + MSE)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True,
-                        help="a learner checkpoint file or run folder (its latest.pt)")
+                        help="a learner checkpoint file, or a run folder (its checkpoints/"
+                             "best.pt when present, else latest.pt; see --which)")
+    parser.add_argument("--which", choices=WHICH, default=None,
+                        help="for a run folder: the best-eval or the latest checkpoint "
+                             "(default: best when present), as vtt eval")
     parser.add_argument("--task", default=None,
                         help="task to roll (default: the run's task from its config.json, "
                              "else reach)")
@@ -35,6 +44,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="first reset seed")
     parser.add_argument("--out", default="runs/viz", help="output directory")
     parser.add_argument("--json", action="store_true", help="print a JSON summary last")
+
+
+def load_viz_checkpoint(checkpoint: str, which: str | None, command: str):
+    """(file, "best" | "latest" | "file", state) of `checkpoint` (a file, or a run folder or
+    its checkpoints/ folder: best.pt when present, else latest.pt; `which` picks one), as
+    `vtt eval` resolves it (`services.learner.checkpoint.resolve`); a missing or unreadable
+    one exits with a one-line error starting with `command`."""
+    from services.learner.checkpoint import BEST, LATEST, load_checkpoint, resolve
+
+    try:
+        file = resolve(checkpoint, which)
+    except (FileNotFoundError, ValueError) as exc:
+        raise SystemExit(f"{command}: {exc}") from exc
+    try:
+        state = load_checkpoint(file)
+    except Exception as exc:  # noqa: BLE001 - torch.load's errors on a bad file vary
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise SystemExit(f"{command}: cannot read the checkpoint {file}: {first}") from exc
+    return file, {BEST: "best", LATEST: "latest"}.get(file.name, "file"), state
 
 
 def _run_task(checkpoint: str) -> str | None:
@@ -93,21 +121,17 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from services.learner.checkpoint import load_checkpoint
     from vtt.agent import SlacAgent
     from vtt.config import from_dict
     from vtt.envs import ACTION_DIMS
 
     if args.windows < 1:
         raise SystemExit("--windows must be >= 1")
-    folder = Path(args.checkpoint) / "checkpoints"
-    try:
-        state = load_checkpoint(folder if folder.is_dir() else args.checkpoint)
-    except (FileNotFoundError, ValueError) as exc:
-        raise SystemExit(f"cannot read a checkpoint at {args.checkpoint}: {exc}") from exc
+    file, which, state = load_viz_checkpoint(args.checkpoint, args.which, "vtt viz reconstruction")
     cfg = from_dict(state["config"])
     cfg.device = "cpu"
-    task = args.task or _run_task(args.checkpoint) or "reach"
+    task = (args.task or _run_task(args.checkpoint)
+            or state.get("learner", {}).get("task") or "reach")
     if ACTION_DIMS.get(task) != cfg.action_dim:
         raise SystemExit(f"the checkpoint acts in {cfg.action_dim} dimensions; task {task!r} "
                          f"takes {ACTION_DIMS.get(task)}")
@@ -136,14 +160,16 @@ def run(args: argparse.Namespace) -> int:
         ax.set_xticks([])
         ax.set_yticks([])
     steps = state.get("counters", {}).get("learner_step", "?")
-    fig.suptitle(f"{task}, {cfg.fusion.name}, learner step {steps}: recon MSE {recon_mse:.4f} "
+    fig.suptitle(f"{task}, {cfg.fusion.name}, {which} checkpoint, learner step {steps}: "
+                 f"recon MSE {recon_mse:.4f} "
                  f"vs mean-image MSE {mean_image_mse:.4f}", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     path = os.path.join(args.out, "reconstruction.png")
     fig.savefig(path, dpi=72)
     plt.close(fig)
 
-    summary = {"file": path, "checkpoint": args.checkpoint, "task": task,
+    summary = {"file": path, "checkpoint": args.checkpoint, "checkpoint_file": str(file),
+               "which": which, "learner_step": steps, "task": task,
                "fusion": cfg.fusion.name, "windows": args.windows,
                "recon_mse": recon_mse, "mean_image_mse": mean_image_mse,
                "posterior_spread": spread}

@@ -53,7 +53,7 @@ def test_bad_arguments_say_what_is_wrong(run_folder, tmp_path):
     run, _, _ = run_folder
     with pytest.raises(SystemExit, match="--windows"):
         main(["viz", "reconstruction", "--checkpoint", str(run), "--windows", "0"])
-    with pytest.raises(SystemExit, match="cannot read a checkpoint"):
+    with pytest.raises(SystemExit, match="no checkpoint file or run folder"):
         main(["viz", "reconstruction", "--checkpoint", str(tmp_path / "nothing")])
     with pytest.raises(SystemExit, match="dimensions"):
         main(["viz", "reconstruction", "--checkpoint", str(run), "--task", "picking",
