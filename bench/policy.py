@@ -1,7 +1,9 @@
 """`vtt bench policy`: milliseconds per actor policy step (encode the newest frames + actor head).
 
-Builds the `Policy` of a preset for E envs on the CPU with `--threads` torch threads (1, as the
-target: one core), feeds random observations, and times `act` after warm-up. Also times the
+Builds the `Policy` of a preset for E envs on `--device` (the CPU, where actors run, by default)
+with `--threads` torch threads (1, as the target: one core), feeds random observations, and
+times `act` after warm-up (on CUDA each step includes the host-to-device copy of the
+observation and the copy of the actions back, as an actor would see it). Also times the
 reference's way for comparison: re-encoding all S frames of the history every step. The last
 line of stdout is one JSON object.
 """
@@ -27,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps first")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast of the encoder")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda[:N] or auto")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="agent config override (repeatable)")
     parser.add_argument("--explore", action="store_true", help="sample actions (else the mean)")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
 
@@ -43,8 +48,17 @@ def run(args: argparse.Namespace) -> int:
     if args.envs < 1 or args.steps < 1 or args.threads < 1 or args.warmup < 0:
         raise ValueError("--envs, --steps and --threads must be >= 1, --warmup >= 0")
     torch.set_num_threads(args.threads)
-    cfg = preset(args.preset, fusion={"name": args.fusion}, device="cpu")
-    policy = Policy(cfg, num_envs=args.envs, bf16=args.bf16)
+    from services.builder import parse_overrides
+
+    over = parse_overrides(args.overrides)
+    over["fusion"] = {**over.get("fusion", {}), "name": args.fusion}
+    cfg = preset(args.preset, device="cpu", **over)
+    policy = Policy(cfg, num_envs=args.envs, bf16=args.bf16, device=args.device)
+    device = policy.device
+
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
     rng = np.random.default_rng(0)
     e = args.envs
     obs = [
@@ -65,28 +79,30 @@ def run(args: argparse.Namespace) -> int:
 
     # The reference's way: every step re-encodes the S frames of the history.
     s = cfg.seq_len
-    rgb = torch.from_numpy(np.concatenate([o["rgb"] for o in obs])[: s * e])
-    wrench = torch.from_numpy(np.concatenate([o["wrench"] for o in obs])[: s * e])
+    rgb = torch.from_numpy(np.concatenate([o["rgb"] for o in obs])[: s * e]).to(device)
+    wrench = torch.from_numpy(np.concatenate([o["wrench"] for o in obs])[: s * e]).to(device)
     full = []
     with torch.no_grad():
         for i in range(max(3, args.steps // 5) + 1):
             start = time.perf_counter()
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16):
                 features = policy.encoder(rgb, wrench).feature.view(e, s, -1)
             policy.actor(torch.cat([features.reshape(e, -1), policy.actions.reshape(e, -1)], -1))
+            sync()
             if i:  # the first is warm-up
                 full.append((time.perf_counter() - start) * 1e3)
 
     step_ms = statistics.median(times)
     result = {
         "preset": args.preset, "fusion": args.fusion, "envs": e, "threads": args.threads,
-        "bf16": args.bf16,
+        "bf16": args.bf16, "device": str(device),
+        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "step_ms": step_ms, "step_ms_per_env": step_ms / e,
         "step_ms_p90": float(np.percentile(times, 90)),
         "reencode_step_ms": statistics.median(full),
         "reference_ms": REFERENCE_MS if args.preset == "paper" and args.fusion == "vtt" else None,
     }
-    print(f"policy step, {e} env(s), {args.threads} thread(s): {step_ms:.2f} ms "
+    print(f"policy step on {device}, {e} env(s), {args.threads} thread(s): {step_ms:.2f} ms "
           f"({step_ms / e:.2f} ms/env); re-encoding all {s} frames: "
           f"{result['reencode_step_ms']:.2f} ms", file=sys.stderr)
     if result["reference_ms"]:

@@ -491,7 +491,20 @@ class SlacAgent:
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"].to(self.device))
         self.steps = {k: int(v) for k, v in state["steps"].items()}
-        self.generator.set_state(state["generator"].cpu())
+        self._set_generator_state(state["generator"])
+
+    def _set_generator_state(self, saved: Tensor) -> None:
+        """Restore the sampling generator; a state saved on another kind of device (a CPU
+        generator's 5056 bytes, a CUDA one's 16) cannot be restored: reseed from the seed and
+        the step count instead, so a CUDA-trained checkpoint loads on the CPU and back."""
+        saved = saved.cpu()
+        try:
+            self.generator.set_state(saved)
+        except RuntimeError:
+            warnings.warn(
+                f"the checkpoint's random generator state ({saved.numel()} bytes) was saved on "
+                f"another device kind than {self.device.type}; reseeding it", stacklevel=3)
+            self.generator.manual_seed(self.cfg.seed + sum(self.steps.values()))
 
     def _model_lrs(self) -> tuple[float, float]:
         """(encoder, latent model) learning rates of the model optimiser."""

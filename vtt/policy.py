@@ -22,9 +22,11 @@ history (the env's first frame after `reset` fills the whole history), and retur
 actions (E, A) in [-1, 1]: tanh of the mean (explore=False) or a sample (explore=True). The
 returned actions are recorded as each env's last action, which enters the history at the next
 `act`; `observe` overwrites that record when the env ran a different action (random warm-up,
-a scripted expert). CPU, no autograd; the encoder runs under bfloat16 autocast when `bf16`
+a scripted expert). No autograd; the encoder runs under bfloat16 autocast when `bf16`
 (default: `cfg.bf16`; the encoder's weights are then held in bfloat16, cast once at load), the
-actor head and the history stay fp32.
+actor head and the history stay fp32. The policy runs on `device` (default the CPU, where the
+actors run; `cfg.device` is the learner's and is not read here); observations come in and
+actions go out as host numpy arrays on any device.
 """
 
 from __future__ import annotations
@@ -46,10 +48,14 @@ class Policy:
     """Encoder + actor head with cached per-frame features for `num_envs` envs."""
 
     def __init__(
-        self, cfg: AgentConfig, num_envs: int = 1, seed: int = 0, bf16: bool | None = None
+        self, cfg: AgentConfig, num_envs: int = 1, seed: int = 0, bf16: bool | None = None,
+        device: str | torch.device = "cpu",
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        from vtt.agent import resolve_device
+
+        self.device = resolve_device(str(device))
         self.cfg = cfg
         self.num_envs = num_envs
         self.bf16 = cfg.bf16 if bf16 is None else bf16
@@ -61,17 +67,21 @@ class Policy:
             self.actor = TanhGaussianActor(s * f + (s - 1) * a, a, cfg.sac.hidden).eval()
         if self.bf16:  # a bf16 copy of the weights: no per-step casts of ~12M parameters
             self.encoder.to(torch.bfloat16)
+        self.encoder.to(self.device)
+        self.actor.to(self.device)
         self.encoder.requires_grad_(False)
         self.actor.requires_grad_(False)
-        self.generator = torch.Generator().manual_seed(seed)
-        self.features = torch.zeros(num_envs, s, f)  # f_{t-S+1} .. f_t
+        dev = self.device
+        self.generator = torch.Generator(device=dev).manual_seed(seed)
+        self.features = torch.zeros(num_envs, s, f, device=dev)  # f_{t-S+1} .. f_t
         # The raw frames behind `features`, re-encoded when new weights arrive.
-        self.rgb_history = torch.zeros(num_envs, s, 3, 84, 84, dtype=torch.uint8)
-        self.wrench_history = torch.zeros(num_envs, s, 6)
-        self.started = torch.zeros(num_envs, dtype=torch.bool)  # a history to re-encode
-        self.actions = torch.zeros(num_envs, s - 1, a)  # a_{t-S+1} .. a_{t-1}
-        self.last_action = torch.zeros(num_envs, a)  # a_t, enters `actions` at the next act
-        self.fresh = torch.ones(num_envs, dtype=torch.bool)  # history starts at the next frame
+        self.rgb_history = torch.zeros(num_envs, s, 3, 84, 84, dtype=torch.uint8, device=dev)
+        self.wrench_history = torch.zeros(num_envs, s, 6, device=dev)
+        self.started = torch.zeros(num_envs, dtype=torch.bool, device=dev)  # a history to re-encode
+        self.actions = torch.zeros(num_envs, s - 1, a, device=dev)  # a_{t-S+1} .. a_{t-1}
+        self.last_action = torch.zeros(num_envs, a, device=dev)  # a_t, enters `actions` next act
+        # history starts at the next frame
+        self.fresh = torch.ones(num_envs, dtype=torch.bool, device=dev)
 
     # -- weights ---------------------------------------------------------------------------
 
@@ -100,7 +110,7 @@ class Policy:
         envs = self.started.nonzero()[:, 0]
         if len(envs) == 0:
             return
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+        with self._autocast():
             feature = self.encoder(self.rgb_history[envs], self.wrench_history[envs]).feature
         self.features[envs] = feature
 
@@ -118,7 +128,7 @@ class Policy:
 
     def observe(self, action: np.ndarray | Sequence[float], env_index: int | None = None) -> None:
         """Record the action env `env_index` actually executed (all envs' (E, A) when None)."""
-        a = torch.as_tensor(np.asarray(action, dtype=np.float32))
+        a = torch.as_tensor(np.asarray(action, dtype=np.float32)).to(self.device)
         if env_index is None:
             if tuple(a.shape) != tuple(self.last_action.shape):
                 raise ValueError(
@@ -138,7 +148,8 @@ class Policy:
             explore: bool) -> np.ndarray:
         """Push each env's newest frame into its history and return actions (E, A) float32."""
         rgb, wrench = self._stack(obs_batch)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+        rgb, wrench = rgb.to(self.device), wrench.to(self.device)  # no-ops on the CPU
+        with self._autocast():
             feature = self.encoder(rgb, wrench).feature  # (E, F) fp32: only the newest frames
         self.features = _push(self.features, feature, self.fresh)
         self.rgb_history = _push(self.rgb_history, rgb, self.fresh)
@@ -155,13 +166,16 @@ class Policy:
         else:
             action = self.actor(x)
         self.last_action = action.clone()
-        return action.numpy().astype(np.float32, copy=True)
+        return action.cpu().numpy().astype(np.float32, copy=True)
 
     def actor_input(self) -> Tensor:
         """The actor's input (E, S*F + (S-1)*A) from the current histories."""
         return actor_input(self.features, self.actions)
 
     # -- helpers ---------------------------------------------------------------------------
+
+    def _autocast(self) -> torch.autocast:
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
 
     def _check_index(self, env_index: int) -> None:
         if not 0 <= env_index < self.num_envs:
