@@ -86,13 +86,17 @@ class Inbox:
         return True
 
 
-def _until_delivered(session, key: str, inbox: Inbox, timeout: float = 10.0) -> None:
-    """Put on `key` until `inbox` gets it (a new subscription takes a moment to propagate)."""
+def _until_delivered(sender, key: str, inbox: Inbox, timeout: float = 10.0) -> None:
+    """Put on `key` until `inbox` gets it (a new subscription takes a moment to propagate);
+    `sender`: a session, or a publisher declared on `key`."""
     deadline = time.monotonic() + timeout
     n = 0
     while time.monotonic() < deadline:
         n += 1
-        session.put(key, f"probe-{n}".encode())
+        if isinstance(sender, zenoh.Publisher):
+            sender.put(f"probe-{n}".encode())
+        else:
+            sender.put(key, f"probe-{n}".encode())
         if inbox.wait_for(key, f"probe-{n}".encode(), timeout=0.3):
             return
     raise AssertionError(f"{key} never delivered (got {inbox.received()})")
@@ -179,15 +183,22 @@ def test_acl_delivers_what_a_role_may_use_and_drops_the_rest(tls_router, certs):
     try:
         replay, learner, actor, actor_sub, stranger = (sessions[k] for k in (
             "replay", "learner", "actor", "actor_sub", "stranger"))
-        # actor -> replay: its chunks arrive; forged announcements, acks, other keys do not
+        # actor -> replay: its chunks arrive (through a declared publisher, as the actor
+        # sends them: it needs the replay's subscriber declaration); forged announcements,
+        # acks and other keys do not
         at_replay = Inbox()
+        entities.append(replay.declare_subscriber("vtt/r1/chunks/*", at_replay))
         entities.append(replay.declare_subscriber("vtt/r1/**", at_replay))
-        _until_delivered(actor, "vtt/r1/chunks/a0", at_replay)
+        chunks = actor.declare_publisher("vtt/r1/chunks/a0",
+                                         congestion_control=zenoh.CongestionControl.BLOCK,
+                                         reliability=zenoh.Reliability.RELIABLE)
+        entities.append(chunks)
+        _until_delivered(chunks, "vtt/r1/chunks/a0", at_replay)
         for key in ("vtt/r1/weights/announce", "vtt/r1/acks/a1", "vtt/r1/alive/learner/x",
                     "vtt/r1/control/status/replay/replay", "other/key"):
             actor.put(key, b"denied")
         stranger.put("vtt/r1/chunks/a0", b"stranger")  # valid CA, CN of no subject
-        actor.put("vtt/r1/chunks/a0", b"marker")
+        chunks.put(b"marker")
         assert at_replay.wait_for("vtt/r1/chunks/a0", b"marker")
         learner.put("vtt/r1/weights/announce", b"from-learner")  # a service: allowed
         assert at_replay.wait_for("vtt/r1/weights/announce", b"from-learner")
