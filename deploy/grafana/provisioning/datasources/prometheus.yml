@@ -1,0 +1,9 @@
+# Grafana datasource for deploy/compose.yaml (the dashboard's DS_PROMETHEUS variable picks it)
+apiVersion: 1
+datasources:
+  - name: Prometheus
+    uid: prometheus
+    type: prometheus
+    access: proxy
+    url: http://prometheus:9090
+    isDefault: true
