@@ -127,3 +127,11 @@ def start_router(tmp_path):
 @pytest.fixture
 def tls_settings(certs) -> list[str]:
     return tls_router_settings(certs)
+
+
+@pytest.fixture
+def cert_factory():
+    """make_certs(out, san): certificates for other names (e.g. a router's IP address)."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not on PATH (needed to make test certificates)")
+    return make_certs
