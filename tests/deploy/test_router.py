@@ -115,13 +115,17 @@ def test_router_routes_and_exits_0_on_sigterm(start_router):
     b = zenoh.open(plain_client(endpoint))
     try:
         inbox = Inbox()
-        sub = b.declare_subscriber("vtt/r1/chunks/*", inbox)
+        subs = [b.declare_subscriber("vtt/r1/chunks/*", inbox),
+                b.declare_subscriber("outside/*", inbox)]
         _until_delivered(a, "vtt/r1/chunks/a0", inbox)
         # router.json5 routes only the vtt/ key space
         a.put("outside/key", b"x")
         a.put("vtt/r1/chunks/a0", b"marker")
         assert inbox.wait_for("vtt/r1/chunks/a0", b"marker")
-        sub.undeclare()
+        time.sleep(0.3)
+        assert "outside/key" not in inbox.received()
+        for sub in subs:
+            sub.undeclare()
     finally:
         a.close()
         b.close()
