@@ -59,7 +59,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="env steps of random collection before the learner starts")
     p.add_argument("--train-pretrain", type=int, default=20, help="model pre-training updates")
     p.add_argument("--train-bf16", action=argparse.BooleanOptionalAction, default=True,
-                   help="bf16 learner and actors in the training (default on)")
+                   help="bf16 autocast in the training's learner (default on)")
+    p.add_argument("--actor-bf16", action=argparse.BooleanOptionalAction, default=False,
+                   help="bf16 weights in the actors' CPU policy (default off: without AMX or "
+                        "avx512_bf16 a CPU runs bf16 matmuls slower than fp32)")
     p.add_argument("--tiny", action="store_true",
                    help="a tiny network everywhere (tests of the script on the CPU)")
     p.add_argument("--json", action="store_true", help="end with the summary as one JSON line")
@@ -146,7 +149,8 @@ def stage_argv(name: str, args: argparse.Namespace, out) -> list[str]:
     if name == "train":
         cfg = {"device": dev, "task": args.task, "preset": args.train_preset,
                "actors": args.actors, "learner_threads": args.learner_threads,
-               "seconds": args.train_seconds, "bf16": args.train_bf16, "tiny": args.tiny,
+               "seconds": args.train_seconds, "bf16": args.train_bf16,
+               "actor_bf16": args.actor_bf16, "tiny": args.tiny,
                "min_steps": args.train_min_steps, "pretrain": args.train_pretrain,
                "workdir": str(out / "train"), "deadline_s": TIMEOUTS["train"]}
         return [sys.executable, "-m", "bench.gpu", "train", json.dumps(cfg)]
@@ -165,8 +169,6 @@ def train(cfg: dict) -> dict:
     t0 = time.monotonic()
     deadline = t0 + float(cfg.get("deadline_s", 200)) - 15.0  # leave time to stop
     sets = TINY_SET if cfg["tiny"] else []
-    if cfg["bf16"]:
-        sets = [*sets, "bf16=true"]  # the actors' Policy holds bf16 weights
     agent_args = ["--preset", cfg["preset"], *[a for s in sets for a in ("--set", s)]]
     cluster = Cluster(cfg["workdir"], run="gpucheck", task=cfg["task"], agent_args=agent_args)
     actors = [f"actor-{i}" for i in range(cfg["actors"])]
@@ -176,12 +178,14 @@ def train(cfg: dict) -> dict:
         time.sleep(1.0)
         cluster.start_replay("--capacity-steps", "50000")
         cluster.start_learner("--device", cfg["device"], "--threads", str(cfg["learner_threads"]),
+                              *(["--bf16"] if cfg["bf16"] else []),
                               "--min-steps", str(cfg.get("min_steps", 500)),
                               "--pretrain", str(cfg.get("pretrain", 20)), "--steps", "100000000",
                               "--publish-every", "5", "--eval-every", "0",
                               "--checkpoint-every", "1000000")
         for i, a in enumerate(actors):
-            cluster.start_actor(a, "--seed", str(i), "--threads", "1", "--drain", "2")
+            cluster.start_actor(a, "--seed", str(i), "--threads", "1", "--drain", "2",
+                                *(["--set", "bf16=true"] if cfg.get("actor_bf16") else []))
         cluster.wait_for(
             lambda: all(cluster.total(cluster.scrape(a), "vtt_actor_weights_received_total") >= 1
                         for a in actors),
@@ -229,7 +233,8 @@ def train(cfg: dict) -> dict:
     iterations = delta(start_l, end_l, "vtt_learner_updates_total", 'kind="sac"')
     return {
         "device": cfg["device"], "task": cfg["task"], "preset": cfg["preset"],
-        "bf16": cfg["bf16"], "tiny": cfg["tiny"], "actors": cfg["actors"],
+        "bf16": cfg["bf16"], "actor_bf16": bool(cfg.get("actor_bf16")), "tiny": cfg["tiny"],
+        "actors": cfg["actors"],
         "learner_threads": cfg["learner_threads"], "seconds": round(dt, 1),
         "env_steps_per_s": round(steps / dt, 1),
         "updates_per_s": round(updates / dt, 2),
