@@ -61,13 +61,15 @@ class LocalConfig:
     run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
     resume: bool = False  # continue the checkpoint in run_dir (or the newest matching run)
     metrics_port: int | None = 9100  # None: no endpoint; 0: any free port
-    threads: int = 2  # torch intra-op threads (one setting per process)
+    # torch intra-op threads (one setting per process); None: `local_threads(num_envs)`
+    threads: int | None = None
     device: str = "cpu"
     seed: int = 0
     progress_every_s: float = 5.0
     max_updates: int | None = None
     agent_overrides: dict = field(default_factory=dict)  # e.g. {"sac": {"batch_size": 16}}
     env_overrides: dict = field(default_factory=dict)  # sim env options (--env-set), all envs
+    env_workers: bool = True  # each actor env in a worker process (PyBullet holds the GIL)
     minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
     final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
     final_eval_seed: int = FINAL_EVAL_SEED
@@ -90,6 +92,21 @@ class LocalConfig:
     def eval_seed(self) -> int:
         """Reset seed of the periodic evaluation's first episode."""
         return 10_000 + self.seed
+
+
+def local_threads(num_envs: int, cores: int | None = None) -> int:
+    """The learner's intra-op threads in local mode: the cores the env workers leave, at least 1.
+
+    The learner shares the machine with the actor's thread and its env workers. An OpenMP
+    team of 2 on 2 cores busy-waits at every op's barrier while one of its threads is
+    descheduled, so any other work on the cores stalls the whole update: measured in
+    docs/RESULTS.md ("Local run"), 1 thread beside 2 env workers made 1.8x the updates per
+    second of 2 threads on this 2-core machine.
+    """
+    import os
+
+    cores = cores or os.cpu_count() or 1
+    return max(1, cores - num_envs)
 
 
 def _progress_line(t0: float, learner, actor, replay, last: dict | None = None) -> str:
@@ -139,7 +156,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
 
     stop = stop or threading.Event()
     t0 = time.monotonic()
-    set_torch_threads(cfg.threads)
+    set_torch_threads(cfg.threads if cfg.threads is not None else local_threads(cfg.num_envs))
     if cfg.run_dir:
         folder = Path(cfg.run_dir)
     elif cfg.resume:
@@ -183,7 +200,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     actor = Actor(session, ActorConfig(
         run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
         chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
-        env_overrides=dict(cfg.env_overrides)), agent_cfg,
+        env_overrides=dict(cfg.env_overrides), env_workers=cfg.env_workers), agent_cfg,
         metrics=registries["actor"])
     print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
           f"env_steps={cfg.env_steps}"

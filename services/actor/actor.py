@@ -42,6 +42,7 @@ from proto.messages import Ack, StepChunk, Weights, WeightsAnnounce
 from services.actor.chunker import EpisodeChunker
 from services.actor.outbox import Outbox
 from services.metrics import ServiceMetrics
+from vtt.envs.worker import step_all
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,9 @@ class ActorConfig:
     env: str = "sim"  # "sim" or "robot"
     robot_config: str | None = None  # JSON file for env="robot"
     env_overrides: dict[str, Any] = field(default_factory=dict)
+    # each sim env in a worker process (`vtt.envs.worker`): PyBullet holds the GIL, so an env
+    # stepped in this process stalls the other threads (the learner's, in local mode)
+    env_workers: bool = True
     limits: Limits = field(default_factory=lambda: DEFAULT_LIMITS)
 
     def __post_init__(self) -> None:
@@ -91,11 +95,18 @@ def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
         _, zenoh_section = load_robot_config(cfg.robot_config)
         return [make_robot_env(cfg.robot_config, session=None if zenoh_section else session)]
     from vtt import envs
+    from vtt.envs.worker import ProcessEnv
 
-    return [
-        envs.make(cfg.task, seed=cfg.seed * 1000 + i, **cfg.env_overrides)
-        for i in range(cfg.num_envs)
-    ]
+    make = ProcessEnv if cfg.env_workers else envs.make
+    made: list = []
+    try:
+        for i in range(cfg.num_envs):
+            made.append(make(cfg.task, seed=cfg.seed * 1000 + i, **cfg.env_overrides))
+    except BaseException:
+        for env in made:
+            env.close()
+        raise
+    return made
 
 
 class _Metrics:
@@ -233,8 +244,9 @@ class Actor:
                 break
             self._maybe_load_weights()
             actions, version = self._act(obs)
-            for i, env in enumerate(self.envs):
-                o, reward, terminated, truncated, info = env.step(actions[i])
+            for i, (env, result) in enumerate(zip(self.envs, step_all(self.envs, actions),
+                                                  strict=True)):
+                o, reward, terminated, truncated, info = result
                 ep_return[i] += float(reward)
                 ep_versions[i] = version
                 chunk = chunkers[i].add(actions[i], reward, terminated, truncated, o,

@@ -16,7 +16,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--actor-id", default="actor-0", help="unique per actor ([A-Za-z0-9_-])")
     p.add_argument("--task", default="reach",
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
-    p.add_argument("--num-envs", type=int, default=1, help="envs stepped in this process")
+    p.add_argument("--num-envs", type=int, default=1, help="envs stepped by this actor")
+    p.add_argument("--env-workers", action=argparse.BooleanOptionalAction, default=True,
+                   help="step each sim env in a worker process (default; PyBullet holds the "
+                        "GIL, so in-process envs stall the actor's other threads)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--env", default="sim", choices=("sim", "robot"))
     p.add_argument("--robot-config", default=None, help="robot JSON config (--env robot)")
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed, chunk_steps=args.chunk_steps, outbox_capacity=args.outbox,
         resend_after_s=args.resend_after, random_steps=args.random_steps,
         explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
-        env_overrides=env_overrides,
+        env_overrides=env_overrides, env_workers=args.env_workers,
     )
     agent_cfg = agent_config(args.preset, args.fusion, args.task,
                              overrides=parse_overrides(args.overrides))

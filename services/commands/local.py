@@ -46,6 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="reset seed of the final evaluation's first episode (default 1000000; "
                         "must not overlap the periodic evaluation's 10000+seed...)")
     p.add_argument("--num-envs", type=int, default=2, help="envs in the actor")
+    p.add_argument("--env-workers", action=argparse.BooleanOptionalAction, default=True,
+                   help="step each actor env in a worker process (default; PyBullet holds the "
+                        "GIL, so envs stepped in this process stall the learner's thread)")
     p.add_argument("--min-steps", type=int, default=None,
                    help="random initial collection before updates (default: min(500, steps/4))")
     p.add_argument("--pretrain", type=int, default=None,
@@ -65,7 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="continue --run-dir (or the newest runs/<task>-<fusion>-*) from its checkpoint")
     p.add_argument("--metrics-port", type=int, default=9100,
                    help="Prometheus /metrics port (0: any free; -1: none)")
-    p.add_argument("--threads", type=int, default=2, help="torch threads of the process")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch intra-op threads of the process (default: the cores left by "
+                        "the env workers, at least 1: 1 on 2 cores)")
     p.add_argument("--device", default="cpu", help="learner device: cpu, cuda, auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--progress-every", type=float, default=5.0, help="seconds between progress lines")
@@ -110,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = LocalConfig(
             task=args.task, fusion=args.fusion, preset=args.preset, env_steps=steps,
-            num_envs=args.num_envs,
+            num_envs=args.num_envs, env_workers=args.env_workers,
             min_env_steps=args.min_steps if args.min_steps is not None else min(500, steps // 4),
             pretrain_updates=args.pretrain if args.pretrain is not None else min(50, steps // 40),
             updates_per_step=args.updates_per_step,
