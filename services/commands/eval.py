@@ -2,7 +2,9 @@
 
 A run folder resolves to its best checkpoint (`checkpoints/best.pt`, the best periodic
 evaluation) when it has one, else to `latest.pt`; `--which` picks one explicitly. `--random`
-adds the uniform random policy on the same episodes.
+adds the uniform random policy on the same episodes. `--eval-workers W` runs the episodes in W
+envs in parallel, each in a worker process (1: one env in this process, one episode after
+another); the figures depend only on the checkpoint, the episodes and W.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default=None, help="default: the checkpoint's learner task")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=20_000, help="reset seed of the first episode")
+    p.add_argument("--eval-workers", type=int, default=2, metavar="W",
+                   help="envs run in parallel, each in a worker process; 1: one env in this "
+                        "process (default: 2)")
     p.add_argument("--random", action="store_true",
                    help="also run the uniform random policy on the same episodes")
     p.add_argument("--progress", action="store_true", help="a line on stderr every 10 episodes")
@@ -48,10 +53,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
+    if args.eval_workers < 1:
+        raise SystemExit(f"--eval-workers must be >= 1, got {args.eval_workers}")
     try:
         result = evaluate_checkpoint(
             args.checkpoint, which=args.which, task=args.task, episodes=args.episodes,
             seed=args.seed, random=args.random, env_sets=args.env_sets,
+            workers=args.eval_workers,
             progress=progress_printer(sys.stderr) if args.progress else None)
     except (FileNotFoundError, ValueError) as exc:
         raise SystemExit(f"vtt eval: {exc}") from exc

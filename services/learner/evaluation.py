@@ -8,6 +8,18 @@ acting with the policy's mean (explore=False), so two evaluations of the same we
 the same numbers. Tasks with a training curriculum (door) are evaluated without it.
 `progress(done, episodes, successes)` (optional) is called after every episode.
 
+`workers` W: with 1, one env in this process, episodes one after another. With W > 1, W
+envs in worker processes (`vtt.envs.worker.ProcessEnv`: PyBullet holds the GIL, so only
+processes step in parallel) and one policy batched over them: each slot starts the next
+episode index (k, reset seed seed + k) when its episode ends, all slots step together, and a
+slot left idle near the end passes its last observation to the batch and its action is
+dropped. The results are gathered by episode index: for the same weights and W the figures
+are the same on every call, and the random baseline (rng seeded seed + k per episode, as
+with W = 1) gives exactly the W = 1 figures. The policy's figures may differ from W = 1's in
+the last bits (a batch of W frames through the encoder instead of one).
+`last_episodes` holds the latest evaluation's per-episode returns, successes and lengths,
+in episode order.
+
 `evaluate_checkpoint(path, ...)` is the whole of `vtt eval` and of `vtt local`'s final
 evaluation: load a checkpoint (a file, or a run folder's best.pt / latest.pt), evaluate it,
 and optionally the random policy on the same episodes.
@@ -16,31 +28,72 @@ and optionally the random policy on the same episodes.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 EVAL_OVERRIDES = {"door": {"curriculum": False}}
+DEFAULT_WORKERS = 2
+
+
+def _process_envs(task: str, n: int, seed: int, overrides: dict) -> list:
+    """`n` ProcessEnvs, started at once (each start waits on its worker's pipe, GIL released);
+    if one fails to start, the others are closed and the error raised."""
+    from vtt.envs.worker import ProcessEnv
+
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        futures = [pool.submit(ProcessEnv, task, seed, **overrides) for _ in range(n)]
+    started, error = [], None
+    for f in futures:
+        try:
+            started.append(f.result())
+        except BaseException as exc:  # noqa: BLE001 - re-raised below, after the cleanup
+            error = error or exc
+    if error is not None:
+        for env in started:
+            env.close()
+        raise error
+    return started
 
 
 class Evaluator:
     def __init__(self, task: str, agent_cfg, episodes: int = 5, seed: int = 10_000,
-                 max_steps: int | None = None, env_overrides: dict | None = None):
+                 max_steps: int | None = None, env_overrides: dict | None = None,
+                 workers: int = DEFAULT_WORKERS):
         from vtt import envs
         from vtt.policy import Policy
 
         if episodes < 1:
             raise ValueError(f"eval episodes must be >= 1, got {episodes}")
+        if workers < 1:
+            raise ValueError(f"eval workers must be >= 1, got {workers}")
         overrides = {**EVAL_OVERRIDES.get(task, {}), **(env_overrides or {})}
-        self.env = envs.make(task, seed=seed, **overrides)
-        self.policy = Policy(agent_cfg, num_envs=1, seed=seed)
+        self.workers = workers
+        self.envs: list = []  # the worker-process envs (workers > 1)
+        if workers == 1:
+            self.env = envs.make(task, seed=seed, **overrides)
+        else:  # no more slots than episodes
+            self.envs = _process_envs(task, min(workers, episodes), seed, overrides)
+            self.env = self.envs[0]
+        try:
+            self.policy = Policy(agent_cfg, num_envs=max(1, len(self.envs)), seed=seed)
+        except BaseException:
+            self.close()
+            raise
         self.task = task
         self.episodes = episodes
         self.seed = seed
         self.max_steps = max_steps or self.env.max_episode_steps
+        self.last_episodes: dict | None = None
 
     def evaluate(self, weights, progress=None) -> dict:
         """Run the evaluation episodes with `weights` ({'encoder.*', 'actor.*': tensor})."""
         self.policy.load_weights(weights)
+        if self.envs:
+            def act_all(obs_list, _rngs):
+                return list(self.policy.act(obs_list, explore=False))
+
+            return self._parallel_episodes(act_all, reset_policy=True, progress=progress)
 
         def act(obs, _rng):
             return self.policy.act([obs], explore=False)[0]
@@ -54,6 +107,11 @@ class Evaluator:
         def act(_obs, rng):
             return rng.uniform(-1.0, 1.0, shape).astype(np.float32)
 
+        if self.envs:
+            def act_all(_obs_list, rngs):  # an idle slot (rng None) draws nothing
+                return [None if rng is None else act(None, rng) for rng in rngs]
+
+            return self._parallel_episodes(act_all, reset_policy=False, progress=progress)
         return self._episodes(act, reset_policy=False, progress=progress)
 
     def _episodes(self, act, reset_policy: bool, progress=None) -> dict:
@@ -76,6 +134,61 @@ class Evaluator:
             lengths.append(steps)
             if progress is not None:
                 progress(k + 1, self.episodes, int(sum(successes)))
+        return self._result(returns, successes, lengths, t0)
+
+    def _parallel_episodes(self, act_all, reset_policy: bool, progress=None) -> dict:
+        """Episodes 0..N-1 over the slots of `self.envs`, stepped together. `act_all(obs_list,
+        rngs)` gives one action per slot; an idle slot's rng is None and its action unused."""
+        from vtt.envs.worker import step_all
+
+        t0 = time.perf_counter()
+        n_slots, n = len(self.envs), self.episodes
+        returns, successes, lengths = [0.0] * n, [0.0] * n, [0] * n
+        episode: list[int | None] = [None] * n_slots  # the episode index each slot runs
+        obs: list = [None] * n_slots
+        rngs: list = [None] * n_slots
+        total, success, steps = [0.0] * n_slots, [False] * n_slots, [0] * n_slots
+        next_k, done, succeeded = 0, 0, 0
+
+        def start(slot: int) -> None:
+            nonlocal next_k
+            if next_k >= n:  # no episode left: the slot idles, keeping its last obs
+                episode[slot], rngs[slot] = None, None
+                return
+            k, next_k = next_k, next_k + 1
+            obs[slot], _ = self.envs[slot].reset(seed=self.seed + k)
+            rngs[slot] = np.random.default_rng(self.seed + k)
+            if reset_policy:
+                self.policy.reset(slot)
+            episode[slot], total[slot], success[slot], steps[slot] = k, 0.0, False, 0
+
+        for slot in range(n_slots):
+            start(slot)
+        while done < n:
+            actions = act_all(obs, rngs)
+            active = [i for i in range(n_slots) if episode[i] is not None]
+            outs = step_all([self.envs[i] for i in active], [actions[i] for i in active])
+            ended = []
+            for i, (o, reward, terminated, truncated, info) in zip(active, outs, strict=True):
+                obs[i] = o
+                total[i] += float(reward)
+                success[i] = success[i] or bool(info.get("success", False))
+                steps[i] += 1
+                if terminated or truncated or steps[i] >= self.max_steps:
+                    ended.append(i)
+            for i in ended:  # slot order: which slot runs which episode is deterministic
+                k = episode[i]
+                returns[k], successes[k], lengths[k] = total[i], float(success[i]), steps[i]
+                done += 1
+                succeeded += int(success[i])
+                if progress is not None:
+                    progress(done, n, succeeded)
+                start(i)
+        return self._result(returns, successes, lengths, t0)
+
+    def _result(self, returns, successes, lengths, t0) -> dict:
+        self.last_episodes = {"returns": list(returns), "successes": list(successes),
+                              "lengths": list(lengths)}
         return {
             "success_rate": float(np.mean(successes)),
             "mean_return": float(np.mean(returns)),
@@ -85,21 +198,26 @@ class Evaluator:
         }
 
     def close(self) -> None:
-        self.env.close()
+        if not self.envs:
+            self.env.close()
+        for env in self.envs:
+            env.close()
 
 
 def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
                         episodes: int = 10, seed: int = 20_000, random: bool = False,
-                        progress=None, env_sets: list[str] | None = None) -> dict:
+                        progress=None, env_sets: list[str] | None = None,
+                        workers: int = DEFAULT_WORKERS) -> dict:
     """Evaluate a checkpoint (a file, or a run folder: `which` = "best", "latest" or None,
     best when present) over `episodes` deterministic episodes from reset seed `seed` on, in a
     fresh env of its task; with `random`, the uniform random policy on the same episodes too.
     The env gets the options the run recorded (the learner's `env_overrides`), then
-    `env_sets` (`--env-set KEY=VALUE` strings) on top.
+    `env_sets` (`--env-set KEY=VALUE` strings) on top. `workers`: envs run in parallel, in
+    worker processes (1: one env in this process; see `Evaluator`).
 
     `progress(label, done, episodes, successes)` is called after every episode (label
     "policy" or "random"). Returns {"success_rate", "mean_return", "mean_length", "episodes",
-    "eval_s", "task", "checkpoint", "which", "seed", "learner_step", "weights_version",
+    "eval_s", "task", "checkpoint", "which", "seed", "workers", "learner_step", "weights_version",
     "env_steps", "best_eval"} and, with `random`, "random_success_rate", "random_return".
     """
     from services.learner.checkpoint import BEST, LATEST, load_checkpoint, resolve
@@ -123,7 +241,8 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     def report(label):
         return None if progress is None else (lambda d, n, s: progress(label, d, n, s))
 
-    ev = Evaluator(task, agent_cfg, episodes=episodes, seed=seed, env_overrides=env_overrides)
+    ev = Evaluator(task, agent_cfg, episodes=episodes, seed=seed, env_overrides=env_overrides,
+                   workers=workers)
     try:
         result = ev.evaluate(agent.actor_weights(), progress=report("policy"))
         if random:
@@ -136,7 +255,7 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     return result | {
         "task": task, "checkpoint": str(file), "env_overrides": env_overrides,
         "which": {BEST: "best", LATEST: "latest"}.get(file.name, "file"),
-        "seed": int(seed),
+        "seed": int(seed), "workers": int(workers),
         "learner_step": int(state["counters"]["learner_step"]),
         "weights_version": int(state["counters"]["weights_version"]),
         "env_steps": int(state.get("env_steps", 0)),
