@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 COMMAND = ("eval",)
 HELP = "evaluate a learner checkpoint: deterministic episodes, success rate and return"
@@ -55,6 +56,10 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
     if args.eval_workers < 1:
         raise SystemExit(f"--eval-workers must be >= 1, got {args.eval_workers}")
+    # OpenMP threads sleep at a barrier instead of spinning (read when torch loads, which is
+    # after this): a spinning team of 2 starves the in-process env (W=1) and the env workers
+    # on 2 cores; measured on reach, 20 episodes under load: 145 s -> 28 s with W=1
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         result = evaluate_checkpoint(
             args.checkpoint, which=args.which, task=args.task, episodes=args.episodes,
