@@ -95,7 +95,8 @@ class LocalConfig:
 
 
 def local_threads(num_envs: int, cores: int | None = None) -> int:
-    """The learner's intra-op threads in local mode: the cores the env workers leave, at least 1.
+    """The learner's intra-op threads in local mode: the cores the env workers leave, at least 1
+    (with num_envs=0, every core: pre-training, while the actor waits).
 
     The learner shares the machine with the actor's thread and its env workers. An OpenMP
     team of 2 on 2 cores busy-waits at every op's barrier while one of its threads is
@@ -157,6 +158,9 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     stop = stop or threading.Event()
     t0 = time.monotonic()
     set_torch_threads(cfg.threads if cfg.threads is not None else local_threads(cfg.num_envs))
+    # pre-training runs while the actor waits: it gets every core; the SLAC phase shares them
+    phase_threads = {} if cfg.threads is not None else {
+        "pretrain": local_threads(0), "slac": local_threads(cfg.num_envs)}
     if cfg.run_dir:
         folder = Path(cfg.run_dir)
     elif cfg.resume:
@@ -193,7 +197,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         max_updates=cfg.max_updates, publish_every=cfg.publish_every,
         checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
         eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume,
-        env_overrides=dict(cfg.env_overrides)),
+        env_overrides=dict(cfg.env_overrides), phase_threads=phase_threads),
         agent_cfg, registries["learner"])
     if cfg.minutes is not None:
         learner.deadline = t0 + 60.0 * cfg.minutes

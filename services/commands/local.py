@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
@@ -98,6 +99,9 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"--minutes must be > 0, got {args.minutes}")
     if args.final_eval_episodes is not None and args.final_eval_episodes < 0:
         raise SystemExit(f"--final-eval-episodes must be >= 0, got {args.final_eval_episodes}")
+    # OpenMP threads sleep at a barrier instead of spinning: the learner's team shares the
+    # cores with the actor and the env workers (read when torch loads, which is after this)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     timed = args.minutes is not None
     if timed:
         for name, value in TIMED_RECIPE.items():
