@@ -52,6 +52,7 @@ class LocalConfig:
     updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's rate limiter)
     eval_every_steps: int = 1000
     eval_episodes: int = 5
+    eval_workers: int = 2  # periodic and final evaluation: envs in worker processes
     publish_every: int = 5  # iterations between weight publications
     checkpoint_every: int = 100
     chunk_steps: int = 16
@@ -197,6 +198,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         max_updates=cfg.max_updates, publish_every=cfg.publish_every,
         checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
         eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume,
+        eval_workers=cfg.eval_workers,
         env_overrides=dict(cfg.env_overrides), phase_threads=phase_threads),
         agent_cfg, registries["learner"])
     if cfg.minutes is not None:
@@ -330,7 +332,7 @@ def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict,
 
     try:
         result = evaluate_checkpoint(folder, task=cfg.task, episodes=n, seed=cfg.final_eval_seed,
-                                     random=True, progress=progress)
+                                     random=True, progress=progress, workers=cfg.eval_workers)
     except _Stopped:
         print("final eval interrupted: no final_eval.json", file=out, flush=True)
         return None

@@ -30,6 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-every", type=int, default=200, help="iterations")
     p.add_argument("--eval-every", type=int, default=2000, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=5)
+    p.add_argument("--eval-workers", type=int, default=2,
+                   help="evaluation envs in worker processes, stepped in parallel (1: in-process)")
     p.add_argument("--prefetch", type=int, default=2, help="requests in flight per batch kind")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--seed", type=int, default=0)
@@ -78,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         min_env_steps=args.min_steps, pretrain_updates=args.pretrain, env_steps=args.steps,
         max_updates=args.max_updates, publish_every=args.publish_every,
         checkpoint_every=args.checkpoint_every, eval_every_steps=args.eval_every,
-        eval_episodes=args.eval_episodes, prefetch_depth=args.prefetch, resume=args.resume,
+        eval_episodes=args.eval_episodes, eval_workers=args.eval_workers, prefetch_depth=args.prefetch, resume=args.resume,
         eval_seed=10_000 + args.seed, env_overrides=env_overrides,
     )
     stop = install_stop_signals()

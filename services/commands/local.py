@@ -62,6 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "and no --steps: 1000)")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="episodes per periodic evaluation (default 5; with --minutes 20)")
+    p.add_argument("--eval-workers", type=int, default=2,
+                   help="envs (worker processes) the periodic and final evaluations step in "
+                        "parallel (1: one in-process env)")
     p.add_argument("--max-updates", type=int, default=None, help="stop after this many iterations")
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
     p.add_argument("--runs", default="runs", help="folder for new run folders")
@@ -97,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("--steps must be >= 100")
     if args.minutes is not None and not args.minutes > 0:
         raise SystemExit(f"--minutes must be > 0, got {args.minutes}")
+    if args.eval_workers < 1:
+        raise SystemExit(f"--eval-workers must be >= 1, got {args.eval_workers}")
     if args.final_eval_episodes is not None and args.final_eval_episodes < 0:
         raise SystemExit(f"--final-eval-episodes must be >= 0, got {args.final_eval_episodes}")
     # OpenMP threads sleep at a barrier instead of spinning: the learner's team shares the
@@ -125,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
             updates_per_step=args.updates_per_step,
             eval_every_steps=args.eval_every if args.eval_every is not None
             else max(1, steps // 4),  # with --minutes the recipe sets it
-            eval_episodes=args.eval_episodes, max_updates=args.max_updates,
+            eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
+            max_updates=args.max_updates,
             run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
             metrics_port=None if args.metrics_port < 0 else args.metrics_port,
             threads=args.threads, device=args.device, seed=args.seed,

@@ -78,6 +78,7 @@ class LearnerConfig:
     eval_every_steps: int = 2000  # env steps between evaluations (0: only at the end)
     eval_episodes: int = 5
     eval_seed: int = 10_000
+    eval_workers: int = 2  # evaluation envs in worker processes, stepped in parallel
     prefetch_depth: int = 2  # sample requests in flight per batch kind
     sample_timeout_s: float = 2.0  # the replay may hold a request this long (rate limiter)
     transfer_slack_s: float = 5.0  # on top of that, for the batch's transfer
@@ -90,7 +91,8 @@ class LearnerConfig:
 
     def __post_init__(self) -> None:
         keys.check_id(self.run, "run")
-        for name in ("publish_every", "checkpoint_every", "eval_episodes", "prefetch_depth"):
+        for name in ("publish_every", "checkpoint_every", "eval_episodes", "prefetch_depth",
+                     "eval_workers"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"LearnerConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("min_env_steps", "pretrain_updates", "env_steps", "eval_every_steps"):
@@ -424,7 +426,8 @@ class Learner:
 
         if self._evaluator is None:
             self._evaluator = Evaluator(self.cfg.task, self.agent_cfg, self.cfg.eval_episodes,
-                                        self.cfg.eval_seed, env_overrides=self.cfg.env_overrides)
+                                        self.cfg.eval_seed, env_overrides=self.cfg.env_overrides,
+                                        workers=self.cfg.eval_workers)
             self.baseline = self._random_baseline()
         result = self._evaluator.evaluate(self.agent.actor_weights())
         self.last_eval = result
