@@ -62,8 +62,7 @@ class LocalConfig:
     run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
     resume: bool = False  # continue the checkpoint in run_dir (or the newest matching run)
     metrics_port: int | None = 9100  # None: no endpoint; 0: any free port
-    # torch intra-op threads (one setting per process); None: `local_threads(num_envs)`
-    threads: int | None = None
+    threads: int = 2  # torch intra-op threads (one setting per process)
     device: str = "cpu"
     seed: int = 0
     progress_every_s: float = 5.0
@@ -93,22 +92,6 @@ class LocalConfig:
     def eval_seed(self) -> int:
         """Reset seed of the periodic evaluation's first episode."""
         return 10_000 + self.seed
-
-
-def local_threads(num_envs: int, cores: int | None = None) -> int:
-    """The learner's intra-op threads in local mode: the cores the env workers leave, at least 1
-    (with num_envs=0, every core: pre-training, while the actor waits).
-
-    The learner shares the machine with the actor's thread and its env workers. An OpenMP
-    team of 2 on 2 cores busy-waits at every op's barrier while one of its threads is
-    descheduled, so any other work on the cores stalls the whole update: measured in
-    docs/RESULTS.md ("Local run"), 1 thread beside 2 env workers made 1.8x the updates per
-    second of 2 threads on this 2-core machine.
-    """
-    import os
-
-    cores = cores or os.cpu_count() or 1
-    return max(1, cores - num_envs)
 
 
 def _progress_line(t0: float, learner, actor, replay, last: dict | None = None) -> str:
@@ -158,10 +141,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
 
     stop = stop or threading.Event()
     t0 = time.monotonic()
-    set_torch_threads(cfg.threads if cfg.threads is not None else local_threads(cfg.num_envs))
-    # pre-training runs while the actor waits: it gets every core; the SLAC phase shares them
-    phase_threads = {} if cfg.threads is not None else {
-        "pretrain": local_threads(0), "slac": local_threads(cfg.num_envs)}
+    set_torch_threads(cfg.threads)
     if cfg.run_dir:
         folder = Path(cfg.run_dir)
     elif cfg.resume:
@@ -199,7 +179,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
         eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume,
         eval_workers=cfg.eval_workers,
-        env_overrides=dict(cfg.env_overrides), phase_threads=phase_threads),
+        env_overrides=dict(cfg.env_overrides)),
         agent_cfg, registries["learner"])
     if cfg.minutes is not None:
         learner.deadline = t0 + 60.0 * cfg.minutes

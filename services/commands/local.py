@@ -72,9 +72,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="continue --run-dir (or the newest runs/<task>-<fusion>-*) from its checkpoint")
     p.add_argument("--metrics-port", type=int, default=9100,
                    help="Prometheus /metrics port (0: any free; -1: none)")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch intra-op threads of the process (default: the cores left by "
-                        "the env workers, at least 1: 1 on 2 cores)")
+    p.add_argument("--threads", type=int, default=2,
+                   help="torch intra-op threads of the process (1 where other work shares "
+                        "the cores: docs/RESULTS.md \"Local run\")")
     p.add_argument("--device", default="cpu", help="learner device: cpu, cuda, auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--progress-every", type=float, default=5.0, help="seconds between progress lines")

@@ -85,9 +85,6 @@ class LearnerConfig:
     status_every_s: float = 1.0  # how often the replay's step count is read
     resume: bool = False  # continue from run_dir/checkpoints/latest.pt
     env_overrides: dict = field(default_factory=dict)  # the eval env's options (--env-set)
-    # torch intra-op threads per phase, e.g. {"pretrain": 2, "slac": 1} (local mode: the
-    # actor is idle while the model pre-trains, and steps beside the SLAC phase); {}: as set
-    phase_threads: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         keys.check_id(self.run, "run")
@@ -337,10 +334,6 @@ class Learner:
 
     def _set_phase(self, phase: str) -> None:
         self.phase = phase
-        if phase in self.cfg.phase_threads:
-            from services.builder import set_torch_threads
-
-            set_torch_threads(self.cfg.phase_threads[phase])
         self.m.phase.set({"collect": 0, "pretrain": 1, "slac": 2, "done": 3}[phase])
 
     def _status_loop(self) -> None:

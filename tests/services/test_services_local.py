@@ -100,11 +100,3 @@ def test_final_eval_seeds_must_be_held_out():
         LocalConfig(minutes=0)
 
 
-
-def test_local_learner_threads_leave_the_env_workers_their_cores():
-    from services.local import local_threads
-
-    assert local_threads(2, cores=2) == 1  # this machine: the SLAC phase
-    assert local_threads(0, cores=2) == 2  # pre-training: the actor waits
-    assert local_threads(4, cores=2) == 1
-    assert local_threads(2, cores=16) == 14
