@@ -161,7 +161,6 @@ def stage_argv(name: str, args: argparse.Namespace, out) -> list[str]:
 def train(cfg: dict) -> dict:
     """Router, replay, a learner on cfg['device'], cfg['actors'] CPU actors; the flow over
     cfg['seconds'] once every actor has weights. Every process is stopped at the end."""
-    import signal
     import time
 
     from bench.system import Cluster
@@ -200,26 +199,7 @@ def train(cfg: dict) -> dict:
         end_l = cluster.scrape("learner")
         alive = {n: cluster.alive(n) for n in ("replay", "learner", *actors)}
     finally:
-        # SIGTERM all actors at once (each drains for --drain s), then the rest; kill stragglers.
-        procs = dict(cluster.procs)
-        for group in (actors, ["learner"], ["replay"], ["router"]):
-            for n in group:
-                p = procs.get(n)
-                if p is not None and p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            until = time.monotonic() + 15.0
-            for n in group:
-                p = procs.get(n)
-                if p is None:
-                    continue
-                try:
-                    p.wait(timeout=max(0.1, until - time.monotonic()))
-                except Exception:
-                    p.kill()
-                    p.wait(timeout=5)
-        cluster.procs.clear()
-        for log in cluster.logs.values():
-            log.close()
+        cluster.stop(timeout_s=15.0)  # all actors at once (each drains), then the rest
 
     def delta(m0, m1, name, label=None):
         def total(m):

@@ -106,21 +106,27 @@ class Cluster:
         proc = self.procs.get(name)
         return proc is not None and proc.poll() is None
 
-    def stop(self) -> None:
-        """SIGTERM everything (actors first, while the replay still acks; the router last)."""
+    def stop(self, timeout_s: float = 20.0) -> None:
+        """SIGTERM everything, one group at a time: every actor at once (while the replay still
+        acks), then the learner, the replay and the router; whatever a group leaves running
+        after `timeout_s` is killed."""
         import signal
+        import time
 
         order = ["learner", "replay", "router"]
-        names = [n for n in self.procs if n not in order] + [n for n in order if n in self.procs]
-        for name in names:
-            proc = self.procs[name]
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=20)
-            except Exception:
-                proc.kill()
-                proc.wait(timeout=10)
+        groups = [[n for n in self.procs if n not in order]] + [[n] for n in order]
+        for group in groups:
+            procs = [self.procs[n] for n in group if n in self.procs]
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGTERM)
+            until = time.monotonic() + timeout_s
+            for proc in procs:
+                try:
+                    proc.wait(timeout=max(0.1, until - time.monotonic()))
+                except Exception:
+                    proc.kill()
+                    proc.wait(timeout=10)
         self.procs.clear()
         for log in self.logs.values():
             log.close()

@@ -95,18 +95,12 @@ def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
         _, zenoh_section = load_robot_config(cfg.robot_config)
         return [make_robot_env(cfg.robot_config, session=None if zenoh_section else session)]
     from vtt import envs
-    from vtt.envs.worker import ProcessEnv
+    from vtt.envs.worker import start_envs
 
-    make = ProcessEnv if cfg.env_workers else envs.make
-    made: list = []
-    try:
-        for i in range(cfg.num_envs):
-            made.append(make(cfg.task, seed=cfg.seed * 1000 + i, **cfg.env_overrides))
-    except BaseException:
-        for env in made:
-            env.close()
-        raise
-    return made
+    seeds = [cfg.seed * 1000 + i for i in range(cfg.num_envs)]
+    if cfg.env_workers:
+        return start_envs(cfg.task, seeds, **cfg.env_overrides)
+    return [envs.make(cfg.task, seed=s, **cfg.env_overrides) for s in seeds]
 
 
 class _Metrics:

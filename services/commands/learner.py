@@ -80,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         min_env_steps=args.min_steps, pretrain_updates=args.pretrain, env_steps=args.steps,
         max_updates=args.max_updates, publish_every=args.publish_every,
         checkpoint_every=args.checkpoint_every, eval_every_steps=args.eval_every,
-        eval_episodes=args.eval_episodes, eval_workers=args.eval_workers, prefetch_depth=args.prefetch, resume=args.resume,
+        eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
+        prefetch_depth=args.prefetch, resume=args.resume,
         eval_seed=10_000 + args.seed, env_overrides=env_overrides,
     )
     stop = install_stop_signals()

@@ -28,32 +28,11 @@ and optionally the random policy on the same episodes.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 EVAL_OVERRIDES = {"door": {"curriculum": False}}
 DEFAULT_WORKERS = 2
-
-
-def _process_envs(task: str, n: int, seed: int, overrides: dict) -> list:
-    """`n` ProcessEnvs, started at once (each start waits on its worker's pipe, GIL released);
-    if one fails to start, the others are closed and the error raised."""
-    from vtt.envs.worker import ProcessEnv
-
-    with ThreadPoolExecutor(max_workers=n) as pool:
-        futures = [pool.submit(ProcessEnv, task, seed, **overrides) for _ in range(n)]
-    started, error = [], None
-    for f in futures:
-        try:
-            started.append(f.result())
-        except BaseException as exc:  # noqa: BLE001 - re-raised below, after the cleanup
-            error = error or exc
-    if error is not None:
-        for env in started:
-            env.close()
-        raise error
-    return started
 
 
 class Evaluator:
@@ -69,14 +48,15 @@ class Evaluator:
             raise ValueError(f"eval workers must be >= 1, got {workers}")
         overrides = {**EVAL_OVERRIDES.get(task, {}), **(env_overrides or {})}
         self.workers = workers
-        self.envs: list = []  # the worker-process envs (workers > 1)
-        if workers == 1:
-            self.env = envs.make(task, seed=seed, **overrides)
+        if workers == 1:  # the one slot: an env in this process
+            self.envs: list = [envs.make(task, seed=seed, **overrides)]
         else:  # no more slots than episodes
-            self.envs = _process_envs(task, min(workers, episodes), seed, overrides)
-            self.env = self.envs[0]
+            from vtt.envs.worker import start_envs
+
+            self.envs = start_envs(task, [seed] * min(workers, episodes), **overrides)
+        self.env = self.envs[0]
         try:
-            self.policy = Policy(agent_cfg, num_envs=max(1, len(self.envs)), seed=seed)
+            self.policy = Policy(agent_cfg, num_envs=len(self.envs), seed=seed)
         except BaseException:
             self.close()
             raise
@@ -89,52 +69,21 @@ class Evaluator:
     def evaluate(self, weights, progress=None) -> dict:
         """Run the evaluation episodes with `weights` ({'encoder.*', 'actor.*': tensor})."""
         self.policy.load_weights(weights)
-        if self.envs:
-            def act_all(obs_list, _rngs):
-                return list(self.policy.act(obs_list, explore=False))
 
-            return self._parallel_episodes(act_all, reset_policy=True, progress=progress)
+        def act_all(obs_list, _rngs):
+            return list(self.policy.act(obs_list, explore=False))
 
-        def act(obs, _rng):
-            return self.policy.act([obs], explore=False)[0]
-
-        return self._episodes(act, reset_policy=True, progress=progress)
+        return self._parallel_episodes(act_all, reset_policy=True, progress=progress)
 
     def evaluate_random(self, progress=None) -> dict:
         """The same episodes with uniform random actions: the baseline to beat."""
         shape = self.env.action_space.shape
 
-        def act(_obs, rng):
-            return rng.uniform(-1.0, 1.0, shape).astype(np.float32)
+        def act_all(_obs_list, rngs):  # an idle slot (rng None) draws nothing
+            return [None if rng is None else rng.uniform(-1.0, 1.0, shape).astype(np.float32)
+                    for rng in rngs]
 
-        if self.envs:
-            def act_all(_obs_list, rngs):  # an idle slot (rng None) draws nothing
-                return [None if rng is None else act(None, rng) for rng in rngs]
-
-            return self._parallel_episodes(act_all, reset_policy=False, progress=progress)
-        return self._episodes(act, reset_policy=False, progress=progress)
-
-    def _episodes(self, act, reset_policy: bool, progress=None) -> dict:
-        t0 = time.perf_counter()
-        returns, successes, lengths = [], [], []
-        for k in range(self.episodes):
-            obs, _ = self.env.reset(seed=self.seed + k)
-            rng = np.random.default_rng(self.seed + k)
-            if reset_policy:
-                self.policy.reset()
-            total, success, steps = 0.0, False, 0
-            for steps in range(1, self.max_steps + 1):  # noqa: B007 - steps used below
-                obs, reward, terminated, truncated, info = self.env.step(act(obs, rng))
-                total += float(reward)
-                success = success or bool(info.get("success", False))
-                if terminated or truncated:
-                    break
-            returns.append(total)
-            successes.append(float(success))
-            lengths.append(steps)
-            if progress is not None:
-                progress(k + 1, self.episodes, int(sum(successes)))
-        return self._result(returns, successes, lengths, t0)
+        return self._parallel_episodes(act_all, reset_policy=False, progress=progress)
 
     def _parallel_episodes(self, act_all, reset_policy: bool, progress=None) -> dict:
         """Episodes 0..N-1 over the slots of `self.envs`, stepped together. `act_all(obs_list,
@@ -198,8 +147,6 @@ class Evaluator:
         }
 
     def close(self) -> None:
-        if not self.envs:
-            self.env.close()
         for env in self.envs:
             env.close()
 

@@ -12,7 +12,8 @@ rate about 9x. In `vtt local` the learner and the actor's env loop share one pro
 the learner's update is mostly small ops dispatched from Python. In a worker process the
 physics runs on its own core and the parent waits on a pipe with the GIL released.
 
-`step_all(envs, actions)` steps a list of envs at once: the process envs' steps run in
+`start_envs(task, seeds)` starts several at once; `step_all(envs, actions)` steps a list of
+envs at once: the process envs' steps run in
 parallel, in-process envs (the real robot, tests) one after another.
 
 The worker is a fresh interpreter (`python -m vtt.envs.worker`, never a fork: the parent
@@ -198,6 +199,27 @@ class ProcessEnv:
     def __del__(self):
         with contextlib.suppress(Exception):  # interpreter shutdown
             self.close()
+
+
+def start_envs(task: str, seeds: list[int | None], **overrides: Any) -> list[ProcessEnv]:
+    """One ProcessEnv of `task` per seed, started at once (each start waits on its worker's
+    pipe with the GIL released); if one fails to start, the others are closed and its error
+    raised."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=max(1, len(seeds))) as pool:
+        futures = [pool.submit(ProcessEnv, task, seed, **overrides) for seed in seeds]
+    started, error = [], None
+    for f in futures:
+        try:
+            started.append(f.result())
+        except BaseException as exc:  # noqa: BLE001 - re-raised below, after the cleanup
+            error = error or exc
+    if error is not None:
+        for env in started:
+            env.close()
+        raise error
+    return started
 
 
 def step_all(envs: list, actions) -> list[tuple]:
