@@ -8,15 +8,36 @@ Metric names follow `vtt_<service>_<what>_<unit>` (counters get Prometheus' `_to
     lat = m.histogram("ingest_latency", "seconds", "receive->ack")  # vtt_replay_ingest_latency_seconds
     server = MetricsServer(9100, [m.registry])                   # http://127.0.0.1:9100/metrics
 
-Local mode serves several services' registries from one endpoint (pass them all).
+Prometheus conventions kept here: a gauge never ends in `_count`, `_total` or `_info`
+(`vtt_build_info` is the one info-style gauge: value 1, facts in labels); a state is one
+gauge with a label per state (1 for the current one, 0 for the others), not a number code;
+a labelled counter gets every known label value up front (`known=`), so it reads 0 rather
+than "No data" on a healthy run.
+
+Each /metrics endpoint (a MetricsServer) adds the process, platform and GC collectors and
+`vtt_build_info{version,python,torch}` once, however many service registries it serves:
+local mode serves the replay's, the learner's and the actor's registries from one endpoint
+(pass them all) without duplicate series.
 """
 
 from __future__ import annotations
 
+import itertools
+import platform
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    GCCollector,
+    Histogram,
+    PlatformCollector,
+    ProcessCollector,
+    start_http_server,
+)
+from prometheus_client.core import GaugeMetricFamily
 
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
 UNITS = (
@@ -30,10 +51,9 @@ UNITS = (
     "actors",
     "ratio",
     "per_second",
-    "info",
     "version",
-    "count",
 )
+_NOT_GAUGE = ("_total", "_count", "_sum", "_bucket", "_info", "_created")
 LATENCY_BUCKETS = (
     0.0005,
     0.001,
@@ -73,12 +93,29 @@ class ServiceMetrics:
             raise ValueError(f"metric unit {unit!r} not one of {UNITS}")
         return f"{base}_{unit}"
 
-    def counter(self, what: str, doc: str, labels: Sequence[str] = ()) -> Counter:
-        """A counter `vtt_<service>_<what>_total`."""
-        return Counter(self.name(what, None), doc, list(labels), registry=self.registry)
+    def counter(
+        self,
+        what: str,
+        doc: str,
+        labels: Sequence[str] = (),
+        known: Mapping[str, Iterable[str]] | None = None,
+    ) -> Counter:
+        """A counter `vtt_<service>_<what>_total`.
 
-    def gauge(self, what: str, unit: str, doc: str, labels: Sequence[str] = ()) -> Gauge:
-        return Gauge(self.name(what, unit), doc, list(labels), registry=self.registry)
+        `known` maps each label to all its values: every combination is created at 0 now,
+        so `rate()` and `sum by (label)` read 0 on a healthy run instead of "No data".
+        """
+        c = Counter(self.name(what, None), doc, list(labels), registry=self.registry)
+        if known is not None:
+            preset(c, labels, known)
+        return c
+
+    def gauge(self, what: str, unit: str | None, doc: str, labels: Sequence[str] = ()) -> Gauge:
+        """A gauge `vtt_<service>_<what>[_<unit>]`; a state is a gauge labelled by state."""
+        name = self.name(what, unit)
+        if name.endswith(_NOT_GAUGE):
+            raise ValueError(f"gauge {name!r}: the suffixes {_NOT_GAUGE} belong to other types")
+        return Gauge(name, doc, list(labels), registry=self.registry)
 
     def histogram(
         self, what: str, unit: str, doc: str, labels: Sequence[str] = (), buckets=LATENCY_BUCKETS
@@ -86,6 +123,56 @@ class ServiceMetrics:
         return Histogram(
             self.name(what, unit), doc, list(labels), registry=self.registry, buckets=buckets
         )
+
+
+def preset(metric, labels: Sequence[str], known: Mapping[str, Iterable[str]]) -> None:
+    """Create `metric`'s child for every combination of the `known` label values."""
+    if set(known) != set(labels):
+        raise ValueError(f"known= must give values for exactly the labels {list(labels)}")
+    values = [list(known[name]) for name in labels]
+    for combo in itertools.product(*values):
+        metric.labels(*combo)
+
+
+class Bound:
+    """A labelled metric with some labels fixed (an actor's `actor_id`):
+    `.labels(**rest)` gives the child."""
+
+    def __init__(self, metric, **fixed: str):
+        self.metric = metric
+        self.fixed = fixed
+
+    def labels(self, **rest: str):
+        return self.metric.labels(**self.fixed, **rest)
+
+
+def versions() -> dict[str, str]:
+    """What `vtt_build_info` reports: this package's, Python's and torch's versions."""
+    from importlib import metadata
+
+    out = {}
+    for label, dist in (("version", "vtt-slac"), ("torch", "torch")):
+        try:
+            out[label] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[label] = "unknown"
+    out["python"] = platform.python_version()
+    return {k: out[k] for k in ("version", "python", "torch")}
+
+
+class _BuildInfo:
+    """`vtt_build_info{version,python,torch} 1`: the one info-style gauge."""
+
+    def __init__(self):
+        self.labels = versions()
+
+    def collect(self):
+        g = GaugeMetricFamily(
+            "vtt_build_info", "vtt-slac build: package, Python and torch versions (always 1)",
+            labels=list(self.labels),
+        )
+        g.add_metric(list(self.labels.values()), 1.0)
+        yield g
 
 
 class _Union:
@@ -107,6 +194,11 @@ class MetricsServer:
             raise ValueError(f"metrics port must be in 0..65535, got {port}")
         registry = CollectorRegistry(auto_describe=False)
         registry.register(_Union(registries))
+        # once per endpoint, not per service: local mode serves three registries here
+        ProcessCollector(registry=registry)
+        PlatformCollector(registry=registry)
+        GCCollector(registry=registry)
+        registry.register(_BuildInfo())
         self._server, self._thread = start_http_server(int(port), addr=addr, registry=registry)
         self.addr = addr
         self.port = int(self._server.server_port)

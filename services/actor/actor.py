@@ -36,12 +36,12 @@ import numpy as np
 import zenoh
 
 from proto import keys
-from proto.errors import ProtocolError
+from proto.errors import REASONS, ProtocolError
 from proto.limits import DEFAULT_LIMITS, Limits
-from proto.messages import Ack, StepChunk, Weights, WeightsAnnounce
+from proto.messages import ACK_STATUSES, Ack, StepChunk, Weights, WeightsAnnounce
 from services.actor.chunker import EpisodeChunker
 from services.actor.outbox import Outbox
-from services.metrics import ServiceMetrics
+from services.metrics import Bound, ServiceMetrics
 from vtt.envs.worker import step_all
 
 log = logging.getLogger(__name__)
@@ -104,27 +104,41 @@ def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
 
 
 class _Metrics:
-    def __init__(self, m: ServiceMetrics, task: str):
-        t = {"task": task}
-        self.steps = m.counter("env_steps", "env steps taken", ["task"]).labels(**t)
-        self.episodes = m.counter("episodes", "episodes finished", ["task"]).labels(**t)
+    """The actor's metrics, every one labelled with its `actor_id` (and `task` where it
+    describes episodes); the labelled counters start at 0 for every known value."""
+
+    def __init__(self, m: ServiceMetrics, task: str, actor_id: str):
+        a = {"actor_id": actor_id}
+        t = {**a, "task": task}
+        at = ["actor_id", "task"]
+        self.steps = m.counter("env_steps", "env steps taken", at).labels(**t)
+        self.episodes = m.counter("episodes", "episodes finished", at).labels(**t)
         self.successes = m.counter("episode_successes", "episodes ended in success",
-                                   ["task"]).labels(**t)
+                                   at).labels(**t)
         self.ep_return = m.gauge("episode_return", None, "mean return of the last 20 episodes",
-                                 ["task"]).labels(**t)
+                                 at).labels(**t)
         self.success = m.gauge("episode_success", "ratio", "success rate of the last 20 episodes",
-                               ["task"]).labels(**t)
-        self.rate = m.gauge("env_steps", "per_second", "env steps per second (last interval)")
-        self.inference = m.histogram("inference", "seconds", "batched policy step over E envs")
-        self.outbox = m.gauge("outbox", "chunks", "chunks waiting for an ack")
-        self.sent = m.counter("chunks_sent", "chunks published (first sends)")
-        self.resends = m.counter("resends", "chunks published again after an ack timeout")
-        self.acks = m.counter("acks", "acks received, by status", ["status"])
-        self.rejected = m.counter("rejected", "chunks or messages refused, by reason", ["reason"])
-        self.blocked = m.counter("backpressure_seconds", "seconds stepping paused, outbox full")
-        self.version = m.gauge("policy", "version", "weights version acting now")
-        self.lag = m.gauge("policy_lag", "version", "newest announced version minus acting one")
-        self.weights = m.counter("weights_received", "weight versions loaded")
+                               at).labels(**t)
+        ids = ["actor_id"]
+        self.rate = m.gauge("env_steps", "per_second", "env steps per second (last interval)",
+                            ids).labels(**a)
+        self.inference = m.histogram("inference", "seconds", "batched policy step over E envs",
+                                     ids).labels(**a)
+        self.outbox = m.gauge("outbox", "chunks", "chunks waiting for an ack", ids).labels(**a)
+        self.sent = m.counter("chunks_sent", "chunks published (first sends)", ids).labels(**a)
+        self.resends = m.counter("resends", "chunks published again after an ack timeout",
+                                 ids).labels(**a)
+        self.acks = Bound(m.counter("acks", "acks received, by status", ["actor_id", "status"],
+                                    known={"actor_id": [actor_id], "status": ACK_STATUSES}), **a)
+        self.rejected = Bound(m.counter(
+            "rejected", "chunks or messages refused, by reason", ["actor_id", "reason"],
+            known={"actor_id": [actor_id], "reason": REASONS}), **a)
+        self.blocked = m.counter("backpressure_seconds", "seconds stepping paused, outbox full",
+                                 ids).labels(**a)
+        self.version = m.gauge("policy", "version", "weights version acting now", ids).labels(**a)
+        self.lag = m.gauge("policy_lag", "version", "newest announced version minus acting one",
+                           ids).labels(**a)
+        self.weights = m.counter("weights_received", "weight versions loaded", ids).labels(**a)
 
 
 class Actor:
@@ -144,7 +158,7 @@ class Actor:
         self.cfg = cfg
         self.agent_cfg = agent_cfg
         self.metrics = metrics or ServiceMetrics("actor")
-        self.m = _Metrics(self.metrics, cfg.task)
+        self.m = _Metrics(self.metrics, cfg.task, cfg.actor_id)
         self.envs = envs if envs is not None else make_envs(cfg, session)
         if len(self.envs) != cfg.num_envs:
             raise ValueError(f"got {len(self.envs)} envs for num_envs={cfg.num_envs}")

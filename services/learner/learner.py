@@ -97,9 +97,14 @@ class LearnerConfig:
                 raise ValueError(f"LearnerConfig.{name} must be >= 0, got {getattr(self, name)}")
 
 
+PHASES = ("collect", "pretrain", "slac", "done")
+UPDATE_KINDS = ("model", "sac", "alignment")
+
+
 class _Metrics:
     def __init__(self, m: ServiceMetrics):
-        self.updates = m.counter("updates", "updates made, by kind", ["kind"])
+        self.updates = m.counter("updates", "updates made, by kind", ["kind"],
+                                 known={"kind": UPDATE_KINDS})
         self.loss = m.gauge("loss", None, "last value of each loss term", ["term"])
         self.alpha = m.gauge("alpha", None, "SAC temperature")
         self.q = m.gauge("q_value", None, "mean Q of the last SAC batch")
@@ -108,14 +113,22 @@ class _Metrics:
         self.wait_s = m.histogram("batch_wait", "seconds", "time an update waited for its batch",
                                   ["kind"])
         self.version = m.gauge("weights", "version", "last weights version published")
-        self.step = m.gauge("step", "count", "updates of any kind so far")
+        self.step = m.gauge("step", None, "updates of any kind so far (kept across --resume)")
         self.env_steps = m.gauge("env", "steps", "steps the replay has inserted")
         self.eval_success = m.gauge("eval_success", "ratio", "success rate of the last eval")
         self.eval_return = m.gauge("eval_return", None, "mean return of the last eval")
-        self.phase = m.gauge("phase", "info", "0 collect, 1 pre-train, 2 SLAC, 3 done")
+        self.phase = m.gauge("phase", None, "1 for the learner's current phase, 0 for the others",
+                             ["phase"])
+        self.set_phase("collect")
         self.collect_blocked = m.gauge(
-            "collect_blocked", "info",
+            "collect_blocked", None,
             "1 while the replay's rate limiter holds inserts before the initial collection ends")
+
+    def set_phase(self, phase: str) -> None:
+        if phase not in PHASES:
+            raise ValueError(f"learner phase {phase!r} not one of {PHASES}")
+        for p in PHASES:
+            self.phase.labels(phase=p).set(int(p == phase))
 
 
 class Learner:
@@ -334,7 +347,7 @@ class Learner:
 
     def _set_phase(self, phase: str) -> None:
         self.phase = phase
-        self.m.phase.set({"collect": 0, "pretrain": 1, "slac": 2, "done": 3}[phase])
+        self.m.set_phase(phase)
 
     def _status_loop(self) -> None:
         while not self._stop.is_set():

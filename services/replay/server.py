@@ -43,10 +43,11 @@ import zenoh
 
 from proto import keys
 from proto.codec import unpack_views
-from proto.errors import ProtocolError
+from proto.errors import REASONS, ProtocolError
 from proto.limits import DEFAULT_LIMITS, Limits
 from proto.messages import (
     MAX_RETRY_AFTER_S,
+    SAMPLE_KINDS,
     Ack,
     Batch,
     ErrorReply,
@@ -241,8 +242,10 @@ class ReplayServer:
         self.m_dedup = m.counter(
             "chunks_deduplicated", "chunks received again and re-acked, not stored"
         )
-        self.m_rejected = m.counter("rejected", "chunks or requests refused, by reason", ["reason"])
-        self.m_samples = m.counter("samples_served", "batches served, by kind", ["kind"])
+        self.m_rejected = m.counter("rejected", "chunks or requests refused, by reason", ["reason"],
+                                    known={"reason": REASONS})
+        self.m_samples = m.counter("samples_served", "batches served, by kind", ["kind"],
+                                   known={"kind": SAMPLE_KINDS})
         self.m_windows = m.counter("windows_served", "windows served in batches")
         self.m_reloaded = m.counter(
             "chunks_reloaded", "chunks restored from the segment log at start"

@@ -232,19 +232,19 @@ def test_training_across_four_hosts_survives_losing_an_actor_host(network, cert_
         hosts.wait_for(lambda: all(hosts.metric(a, "vtt_actor_weights_received_total") >= 3
                                    for a in ("a1", "a2")), 420,
                        "three weight versions at both actor hosts")
-        assert hosts.metric("learner", "vtt_learner_step_count") > 0
+        assert hosts.metric("learner", "vtt_learner_step") > 0
         assert hosts.metric("replay", "vtt_replay_steps_inserted_total") > 0
         for a in ("a1", "a2"):
             assert hosts.metric(a, "vtt_actor_policy_version") >= 2
 
         # lose actor host 1: the others go on (router, replay, learner, actor host 2)
         hosts.kill("a1")
-        before = {"learner": hosts.metric("learner", "vtt_learner_step_count"),
+        before = {"learner": hosts.metric("learner", "vtt_learner_step"),
                   "replay": hosts.metric("replay", "vtt_replay_steps_inserted_total"),
                   "a2": hosts.metric("a2", "vtt_actor_env_steps_total"),
                   "weights": hosts.metric("a2", "vtt_actor_weights_received_total")}
         hosts.wait_for(lambda: (
-            hosts.metric("learner", "vtt_learner_step_count") >= before["learner"] + 4
+            hosts.metric("learner", "vtt_learner_step") >= before["learner"] + 4
             and hosts.metric("replay", "vtt_replay_steps_inserted_total") > before["replay"]
             and hosts.metric("a2", "vtt_actor_env_steps_total") > before["a2"]
             and hosts.metric("a2", "vtt_actor_weights_received_total") > before["weights"]),

@@ -66,7 +66,7 @@ def test_versions_never_repeat_after_a_crash_and_resume(sessions, tmp_path):
         a.close(checkpoint=False)  # the crash: nothing written after v3
     b = learner(server_s, tmp_path, resume=True)
     reg = b.metrics.registry
-    assert reg.get_sample_value("vtt_learner_step_count") == 123  # before any update
+    assert reg.get_sample_value("vtt_learner_step") == 123  # before any update
     assert reg.get_sample_value("vtt_learner_weights_version") == 2
     try:
         b.start()  # a resumed learner serves its weights right away

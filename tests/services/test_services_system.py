@@ -26,7 +26,7 @@ def _client(cluster: Cluster):
 
 
 def _updates(cluster: Cluster) -> float:
-    return cluster.total(cluster.scrape("learner"), "vtt_learner_step_count")
+    return cluster.total(cluster.scrape("learner"), "vtt_learner_step")
 
 
 def _received(cluster: Cluster, actor: str) -> float:
