@@ -37,6 +37,10 @@ class FusionConfig:
     # VTT and MulT: the patch embedding sees the image in [-1, 1] (False: [0, 1], as the
     # reference); concat and poe always see [0, 1] (vtt/models/fusion.py TokenFusion).
     center_patches: bool = True
+    # VTT and MulT: the patch embedding's xavier init counts its fan-out as a Linear's
+    # ("linear": d, as ViT/MAE) or as a convolution's ("conv": d * patch_size**2, the
+    # reference's `xavier_uniform_` on the Conv2d, ~4.6x smaller weights at 14x14 patches).
+    patch_init: str = "conv"
     # Standardise each feature dimension with running statistics that only the model step
     # moves, before the latent model; without it the posterior may ignore the near-constant
     # feature of these scenes (vtt/models/feature_norm.py). False: the reference's raw feature.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -159,6 +161,31 @@ def test_encoders_get_the_reference_init(name):
         assert abs(w.std().item() / (bound / 3**0.5) - 1.0) < 0.25, m
         if m.bias is not None:
             assert torch.count_nonzero(m.bias) == 0
+
+
+@pytest.mark.parametrize("name", ["vtt", "mult"])
+@pytest.mark.parametrize("patch_init", ["conv", "linear"])
+def test_patch_embedding_init(name, patch_init):
+    """`patch_init` sets the fan-out the patch embedding's xavier bound counts: a Linear's
+    (d) or the reference's Conv2d's (d * patch area); the rest of the encoder is unchanged."""
+    cfg = dataclasses.replace(cpu_cfg(name), patch_init=patch_init)
+    enc = make_encoder(cfg, seed=0)
+    w = enc.patch_embed.weight.detach()
+    fan_out, fan_in = w.shape[0], w[0].numel()
+    if patch_init == "conv":
+        fan_out *= w[0, 0].numel()
+    bound = (6.0 / (fan_in + fan_out)) ** 0.5
+    assert w.abs().max() <= bound
+    assert abs(w.std().item() / (bound / 3**0.5) - 1.0) < 0.1
+    other = make_encoder(dataclasses.replace(cfg, patch_init="conv" if patch_init == "linear"
+                                             else "linear"), seed=0)
+    differ = [k for k, v in enc.state_dict().items() if not torch.equal(v, other.state_dict()[k])]
+    assert differ == ["patch_embed.weight"]
+
+
+def test_patch_init_is_checked():
+    with pytest.raises(ValueError, match="patch_init"):
+        make_encoder(dataclasses.replace(cpu_cfg("vtt"), patch_init="lecun"))
 
 
 @pytest.mark.parametrize("name", FUSIONS)

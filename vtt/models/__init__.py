@@ -43,11 +43,22 @@ def make_encoder(cfg: FusionConfig, seed: int | None = None) -> FusionEncoder:
     feature's spread across frames about 8x smaller (docs/MODELS.md "Init")."""
     if cfg.name not in ENCODERS:
         raise ValueError(f"unknown fusion {cfg.name!r}; choose one of {sorted(ENCODERS)}")
+    if cfg.patch_init not in ("conv", "linear"):
+        raise ValueError(f"patch_init must be 'conv' or 'linear', got {cfg.patch_init!r}")
     if seed is None:
-        return ENCODERS[cfg.name](cfg).apply(init_weights)
+        return _init(ENCODERS[cfg.name](cfg))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return ENCODERS[cfg.name](cfg).apply(init_weights)
+        return _init(ENCODERS[cfg.name](cfg))
+
+
+def _init(encoder: FusionEncoder) -> FusionEncoder:
+    encoder.apply(init_weights)
+    patch_embed = getattr(encoder, "patch_embed", None)
+    if patch_embed is not None and encoder.cfg.patch_init == "linear":
+        weight = patch_embed.weight
+        torch.nn.init.xavier_uniform_(weight.data.view(weight.shape[0], -1))
+    return encoder
 
 
 def count_parameters(module: torch.nn.Module, trainable_only: bool = True) -> int:
