@@ -209,7 +209,7 @@ def train(cfg: dict) -> dict:
         return total(m1) - total(m0)
 
     steps = sum(delta(start[a], end[a], "vtt_actor_env_steps_total") for a in actors)
-    updates = delta(start_l, end_l, "vtt_learner_step_count")
+    updates = delta(start_l, end_l, "vtt_learner_step")
     iterations = delta(start_l, end_l, "vtt_learner_updates_total", 'kind="sac"')
     return {
         "device": cfg["device"], "task": cfg["task"], "preset": cfg["preset"],

@@ -17,10 +17,9 @@ them, and every `--every` model steps reports, on held-out windows (other reset 
   (the arm where it is not on average, the block in reach); most of a frame is static table,
   so a model can beat the mean image overall while still not drawing the hand or the block.
 
-The question it answers is the one behind `FusionConfig.feature_norm` (compare
-`--feature-norm on` with `off`) and the cpu preset's model learning rates (`--lr`,
-`--encoder-lr`). Seconds
-are wall time on this machine; the figures, not the time, are the point.
+It is the A/B bench of the encoder's representation: fusions (`--fusion`), the model lr
+(`--lr`) and any config knob (`--set fusion.patch_init=conv`) on the same frames (`--data`).
+Seconds are wall time on this machine; the figures, not the time, are the point.
 """
 
 from __future__ import annotations
@@ -37,15 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="reach")
     parser.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
     parser.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
-    parser.add_argument("--feature-norm", default="on", choices=("on", "off"),
-                        help="standardise the fusion feature (FusionConfig.feature_norm)")
-    parser.add_argument("--feature-norm-momentum", type=float, default=None,
-                        help="FusionConfig.feature_norm_momentum (default: the preset's)")
-    parser.add_argument("--feature-norm-clip", type=float, default=None,
-                        help="FusionConfig.feature_norm_clip, 0: no clamp (default: the preset's)")
-    parser.add_argument("--lr", type=float, default=None, help="model lr (default: the preset's)")
-    parser.add_argument("--encoder-lr", type=float, default=None,
-                        help="the model step's encoder lr (default: the preset's)")
+    parser.add_argument("--lr", type=float, default=None,
+                        help="the model step's lr, encoder and latent model (default: the preset's)")
     parser.add_argument("--episodes", type=int, default=40, help="random episodes to train on")
     parser.add_argument("--episode-steps", type=int, default=100)
     parser.add_argument("--eval-windows", type=int, default=10, help="held-out windows")
@@ -180,15 +172,9 @@ def run(args: argparse.Namespace) -> int:
     for name in ("episodes", "episode_steps", "eval_windows", "steps", "every", "threads"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name.replace('_', '-')} must be >= 1")
-    overrides = {"fusion": {"feature_norm": args.feature_norm == "on"}}
-    if args.feature_norm_momentum is not None:
-        overrides["fusion"]["feature_norm_momentum"] = args.feature_norm_momentum
-    if args.feature_norm_clip is not None:
-        overrides["fusion"]["feature_norm_clip"] = args.feature_norm_clip or None
+    overrides: dict = {}
     if args.lr is not None:
-        overrides.setdefault("latent", {})["lr"] = args.lr
-    if args.encoder_lr is not None:
-        overrides.setdefault("latent", {})["encoder_lr"] = args.encoder_lr
+        overrides["latent"] = {"lr": args.lr}
     for section, value in parse_overrides(args.overrides).items():
         if isinstance(value, dict):
             overrides.setdefault(section, {}).update(value)
@@ -236,10 +222,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{row['recon_mse']:.5f} (mean image {mean_image_mse:.5f})  moving "
                   f"{row['moving_recon_mse']:.5f} ({moving_mean_image_mse:.5f})", flush=True)
     summary = {"task": args.task, "fusion": args.fusion, "preset": args.preset,
-               "feature_norm": args.feature_norm == "on", "lr": cfg.latent.lr,
-               "encoder_lr": cfg.latent.encoder_lr,
-               "feature_norm_momentum": cfg.fusion.feature_norm_momentum,
-               "feature_norm_clip": cfg.fusion.feature_norm_clip,
+               "lr": cfg.latent.lr, "patch_init": cfg.fusion.patch_init,
+               "center_patches": cfg.fusion.center_patches,
                "episodes": args.episodes, "episode_steps": args.episode_steps,
                "mean_image_mse": mean_image_mse,
                "moving_mean_image_mse": moving_mean_image_mse,

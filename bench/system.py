@@ -158,9 +158,16 @@ class Cluster:
         return out
 
     @staticmethod
-    def total(metrics: dict[str, float], name: str) -> float:
-        """Sum of a metric over all its label sets."""
-        return sum(v for k, v in metrics.items() if k == name or k.startswith(name + "{"))
+    def total(metrics: dict[str, float], name: str, default: float | None = None) -> float:
+        """Sum of a metric over all its label sets; 0 for an empty scrape (the process was
+        unreachable). A metric that a non-empty scrape lacks raises KeyError (a renamed metric
+        must not read 0), unless a `default` is given (a labelled series not yet created)."""
+        values = [v for k, v in metrics.items() if k == name or k.startswith(name + "{")]
+        if values:
+            return sum(values)
+        if metrics and default is None:
+            raise KeyError(f"metric {name!r} is not in the scrape")
+        return 0.0 if default is None else default
 
     def wait_for(self, predicate, timeout: float, what: str, every: float = 0.5):
         import time
@@ -227,8 +234,8 @@ def run(args: argparse.Namespace) -> int:
         return cluster.total(end[a], name) - cluster.total(start[a], name)
 
     steps = sum(delta(a, "vtt_actor_env_steps_total") for a in actors)
-    updates = (cluster.total(end_l, "vtt_learner_step_count")
-               - cluster.total(start_l, "vtt_learner_step_count"))
+    updates = (cluster.total(end_l, "vtt_learner_step")
+               - cluster.total(start_l, "vtt_learner_step"))
     result = {
         "actors": args.actors,
         "num_envs": args.num_envs,

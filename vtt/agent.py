@@ -170,11 +170,7 @@ class SlacAgent:
             return torch.optim.Adam(params, lr=lr, fused=True)
 
         enc_params = list(self.encoder.parameters())
-        # Two groups, encoder first: `latent.encoder_lr` applies to the first.
-        enc_lr, latent_lr = self._model_lrs()
-        self.optim_model = torch.optim.Adam(
-            [{"params": enc_params, "lr": enc_lr},
-             {"params": list(self.latent.parameters()), "lr": latent_lr}], fused=True)
+        self.optim_model = adam(enc_params + list(self.latent.parameters()), cfg.latent.lr)
         critic_params = list(self.critic.parameters())
         if cfg.sac.critic_grad_to_encoder:
             critic_params += enc_params
@@ -287,8 +283,7 @@ class SlacAgent:
         rgb = b["rgb"]
         images = rgb.reshape(-1, *IMAGE_SHAPE).to(torch.float32, memory_format=torch.channels_last)
         images = images.mul_(1.0 / 255.0).view(rgb.shape)
-        with self.encoder.updating_feature_norm():  # the norm's statistics move here only
-            out, aux = self.encode(images, b["wrench"], with_aux=True)  # B*(S+1) frames, once
+        out, aux = self.encode(images, b["wrench"], with_aux=True)  # B*(S+1) frames, once
         losses = self.latent.calculate_loss(
             out.feature,
             images,
@@ -480,14 +475,12 @@ class SlacAgent:
             except RuntimeError as exc:  # another config, or a checkpoint of an older version
                 raise ValueError(f"the checkpoint's {name} does not fit this agent: {exc}") from exc
         for name, opt in self.optimisers.items():
-            saved = state[name]
-            if name == "optim_model":
-                saved = self._two_model_groups(saved)
-            opt.load_state_dict(saved)
-        # The configured model lrs hold on resume (a state dict carries the lrs it was saved
-        # with: an older run's, or one before `latent.encoder_lr` existed).
-        for group, lr in zip(self.optim_model.param_groups, self._model_lrs(), strict=True):
-            group["lr"] = lr
+            try:
+                opt.load_state_dict(state[name])
+            except ValueError as exc:  # e.g. the two model groups of the removed encoder lr
+                raise ValueError(f"the checkpoint's {name} does not fit this agent: {exc}") from exc
+        for group in self.optim_model.param_groups:  # the configured lr holds on resume
+            group["lr"] = self.cfg.latent.lr
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"].to(self.device))
         self.steps = {k: int(v) for k, v in state["steps"].items()}
@@ -505,23 +498,6 @@ class SlacAgent:
                 f"the checkpoint's random generator state ({saved.numel()} bytes) was saved on "
                 f"another device kind than {self.device.type}; reseeding it", stacklevel=3)
             self.generator.manual_seed(self.cfg.seed + sum(self.steps.values()))
-
-    def _model_lrs(self) -> tuple[float, float]:
-        """(encoder, latent model) learning rates of the model optimiser."""
-        lat = self.cfg.latent
-        return (lat.lr if lat.encoder_lr is None else float(lat.encoder_lr)), lat.lr
-
-    def _two_model_groups(self, saved: Mapping[str, Any]) -> Mapping[str, Any]:
-        """A model-optimiser state saved with one parameter group (encoder parameters first,
-        then the latent model's: checkpoints before `latent.encoder_lr`) split into this
-        optimiser's two; states are keyed by the running parameter index, which stays."""
-        groups = saved["param_groups"]
-        if len(groups) != 1:
-            return saved
-        n_enc = len(self.optim_model.param_groups[0]["params"])
-        ids = groups[0]["params"]
-        return {**saved, "param_groups": [{**groups[0], "params": ids[:n_enc]},
-                                          {**groups[0], "params": ids[n_enc:]}]}
 
     def actor_weights(self) -> dict[str, Tensor]:
         """What actors need, as 'encoder.*' and 'actor.*' fp32 CPU tensors (Policy.load_weights)."""

@@ -40,18 +40,9 @@ class FusionConfig:
     # VTT and MulT: the patch embedding's xavier init counts its fan-out as a Linear's
     # ("linear": d, as ViT/MAE) or as a convolution's ("conv": d * patch_size**2, the
     # reference's `xavier_uniform_` on the Conv2d, ~4.6x smaller weights at 14x14 patches).
-    patch_init: str = "conv"
-    # Standardise each feature dimension with running statistics that only the model step
-    # moves, before the latent model; without it the posterior may ignore the near-constant
-    # feature of these scenes (vtt/models/feature_norm.py). False: the reference's raw feature.
-    feature_norm: bool = True
-    # How far each model step moves the norm's statistics toward its batch's (1: all the way).
-    # 0.5 (a lag of ~1 step instead of ~9) blew up in both `vtt bench representation` seeds
-    # measured (docs/RESULTS.md "Representation").
-    feature_norm_momentum: float = 0.1
-    # The normalised feature is clamped to +-this (None: not clamped). A lagging statistic can
-    # send it past 1,000 and the model's KL to 1e11; +-10 bounds that (vtt/models/feature_norm.py).
-    feature_norm_clip: float | None = 10.0
+    # The feature's spread across frames at init is 2-3x the "conv" one's, and the latent
+    # model leaves the mean-image plateau earlier on 2 of 3 seeds (docs/RESULTS.md).
+    patch_init: str = "linear"
 
 
 @dataclass
@@ -63,11 +54,7 @@ class LatentConfig:
     hidden: int = 256  # width of the 2-layer MLP Gaussians
     decoder_channels: int = 256  # width of the transposed-conv image decoder's first layer
     image_std: float = 0.316227766  # fixed decoder std, sqrt(0.1)
-    lr: float = 1e-4
-    # The model step's lr for the fusion encoder; None: `lr`. With the feature norm on, the
-    # encoder's steps reach the latent model magnified by 1 / (the raw feature's std), so the
-    # cpu preset gives it less (docs/RESULTS.md "Representation").
-    encoder_lr: float | None = None
+    lr: float = 1e-4  # the model step's, for the fusion encoder and the latent model
     batch_size: int = 32
 
 
@@ -135,10 +122,6 @@ def _cpu() -> AgentConfig:
     # within a few hundred (docs/RESULTS.md "Representation"). A CPU run affords thousands of
     # model steps, not the reference's 100k of pre-training.
     cfg.latent.lr = 1e-3
-    # The encoder stays at the reference's 1e-4: behind the feature norm its steps reach the
-    # latent model magnified by 1 / (raw feature std ~0.001), and at 1e-3 a seed's model blew
-    # up within 300 steps (loss to 1e14; docs/RESULTS.md "Representation").
-    cfg.latent.encoder_lr = 1e-4
     return cfg
 
 
@@ -175,17 +158,12 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def from_dict(data: dict[str, Any]) -> AgentConfig:
-    """Inverse of `to_dict` for AgentConfig (unknown keys raise). A config saved before
-    `FusionConfig.feature_norm` existed describes an encoder without the norm, and one saved
-    before `feature_norm_clip` existed a norm without the clamp, and one saved before
-    `center_patches` existed token fusions that see [0, 1] images."""
+    """Inverse of `to_dict` for AgentConfig (unknown keys raise: a config of the removed
+    feature norm, `fusion.feature_norm*` or `latent.encoder_lr`, does not load). A config
+    saved before `center_patches` existed describes token fusions that see [0, 1] images, and
+    one saved before `patch_init` existed the reference's "conv" init."""
     fusion = data.get("fusion")
-    if isinstance(fusion, dict) and "feature_norm" not in fusion:
-        data = {**data, "fusion": {**fusion, "feature_norm": False}}
-    fusion = data.get("fusion")
-    if isinstance(fusion, dict) and "center_patches" not in fusion:
-        data = {**data, "fusion": {**fusion, "center_patches": False}}
-    fusion = data.get("fusion")
-    if isinstance(fusion, dict) and "feature_norm_clip" not in fusion:
-        data = {**data, "fusion": {**fusion, "feature_norm_clip": None}}
+    if isinstance(fusion, dict):
+        defaults = {"center_patches": False, "patch_init": "conv"}
+        data = {**data, "fusion": {**defaults, **fusion}}
     return _apply(AgentConfig(), data, "")

@@ -109,4 +109,6 @@ def test_chunked_encoding_computes_the_same(make_cfg, make_batch, fusion):
     assert abs(la - lb) < 1e-5
     for (name, p), q in zip(whole.encoder.named_parameters(), chunked.encoder.parameters(),
                             strict=True):
-        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+        # Adam's first step is ~lr * sign(grad): where a gradient is ~eps (1e-8) the summation
+        # order can move an element by a few % of the lr (1e-3); a chunking bug moves many by ~lr
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=5e-5, msg=name)

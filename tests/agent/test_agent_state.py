@@ -85,51 +85,28 @@ def test_bad_batches_and_devices_are_refused(make_cfg, make_batch):
         SlacAgent(make_cfg(device="tpu9"))
 
 
-def test_encoder_lr_is_the_first_model_group_and_holds_on_resume(make_cfg, make_batch):
-    """`latent.encoder_lr` sets the encoder's group of the model optimiser (None: `lr`); a
-    one-group state (checkpoints from before the knob) loads into the two groups with the same
-    per-parameter moments, and the configured lrs hold over the saved ones."""
-    cfg = make_cfg(latent={"lr": 1e-3, "encoder_lr": 1e-4})
-    agent = SlacAgent(cfg)
-    enc, lat = agent.optim_model.param_groups
-    assert (enc["lr"], lat["lr"]) == (1e-4, 1e-3)
-    assert {id(p) for p in enc["params"]} == {id(p) for p in agent.encoder.parameters()}
-    same = SlacAgent(make_cfg(latent={"lr": 1e-3, "encoder_lr": None}))
-    assert [g["lr"] for g in same.optim_model.param_groups] == [1e-3, 1e-3]
+def test_one_model_lr_for_encoder_and_latent_model_and_it_holds_on_resume(make_cfg, make_batch):
+    """The model step trains the encoder and the latent model at `latent.lr` (one group);
+    the configured lr holds over the one a checkpoint was saved with, and a state of another
+    group layout is refused with a clear error."""
+    agent = SlacAgent(make_cfg(latent={"lr": 1e-3}))
+    (group,) = agent.optim_model.param_groups
+    params = {id(p) for p in group["params"]}
+    assert params == {id(p) for p in [*agent.encoder.parameters(), *agent.latent.parameters()]}
+    batch = make_batch(4, agent.cfg.seq_len, agent.cfg.action_dim, 3)
+    before = [p.detach().clone() for p in agent.encoder.parameters()]
+    agent.update_model(batch)
+    moved = max((p - b).abs().max().item()
+                for p, b in zip(agent.encoder.parameters(), before, strict=True))
+    assert moved == pytest.approx(1e-3, rel=0.05)  # Adam's first step: about the lr
 
-    s, a = cfg.seq_len, cfg.action_dim
-    same.update_model(make_batch(4, s, a, 0))
-    state = same.state_dict()
+    state = agent.state_dict()
+    resumed = SlacAgent(make_cfg(latent={"lr": 2e-4}))
+    resumed.load_state_dict(state)
+    assert [g["lr"] for g in resumed.optim_model.param_groups] == [2e-4]
     opt = state["optim_model"]
-    ids = [i for g in opt["param_groups"] for i in g["params"]]
-    one_group = {"state": opt["state"], "param_groups": [{**opt["param_groups"][0],
-                                                          "params": ids, "lr": 5e-2}]}
-    agent.load_state_dict({**state, "optim_model": one_group})
-    assert [g["lr"] for g in agent.optim_model.param_groups] == [1e-4, 1e-3]
-    first_enc = next(agent.encoder.parameters())
-    first_lat = next(agent.latent.parameters())
-    for p, q in ((first_enc, next(same.encoder.parameters())),
-                 (first_lat, next(same.latent.parameters()))):
-        assert torch.equal(agent.optim_model.state[p]["exp_avg"],
-                           same.optim_model.state[q]["exp_avg"])
-
-
-def test_a_smaller_encoder_lr_moves_the_encoder_less(make_cfg, make_batch):
-    cfg = make_cfg(latent={"lr": 1e-3, "encoder_lr": 1e-5})
-    slow, fast = SlacAgent(cfg), SlacAgent(make_cfg(latent={"lr": 1e-3, "encoder_lr": None}))
-    batch = make_batch(4, cfg.seq_len, cfg.action_dim, 3)
-
-    def moved(agent):
-        before = [p.detach().clone() for p in agent.encoder.parameters()]
-        lat = [p.detach().clone() for p in agent.latent.parameters()]
-        agent.update_model(batch)
-        enc = max((p - b).abs().max().item()
-                  for p, b in zip(agent.encoder.parameters(), before, strict=True))
-        lat_moved = max((p - b).abs().max().item()
-                        for p, b in zip(agent.latent.parameters(), lat, strict=True))
-        return enc, lat_moved
-
-    (enc_slow, lat_slow), (enc_fast, lat_fast) = moved(slow), moved(fast)
-    # Adam's first step moves every parameter with a gradient by about its lr
-    assert enc_slow == pytest.approx(1e-5, rel=0.05) and enc_fast == pytest.approx(1e-3, rel=0.05)
-    assert lat_slow == pytest.approx(lat_fast, rel=1e-6)
+    ids = opt["param_groups"][0]["params"]
+    two_groups = {**opt, "param_groups": [{**opt["param_groups"][0], "params": ids[:5]},
+                                          {**opt["param_groups"][0], "params": ids[5:]}]}
+    with pytest.raises(ValueError, match="optim_model does not fit"):
+        resumed.load_state_dict({**state, "optim_model": two_groups})

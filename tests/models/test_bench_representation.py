@@ -15,9 +15,7 @@ def test_reports_a_row_per_interval_against_the_mean_image(capsys):
                  "--json"])
     assert code == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["feature_norm"] is True and result["lr"] == 1e-3  # the cpu preset's
-    assert result["encoder_lr"] == 1e-4 and result["feature_norm_momentum"] == 0.1
-    assert result["feature_norm_clip"] == 10.0
+    assert result["lr"] == 1e-3 and result["patch_init"] == "linear"  # the cpu preset's
     # steps 3 and 4 come after the first report; step 4's losses are the last row's
     last = result["rows"][-1]
     assert result["worst_loss_after_first_report"] >= last["image"] + last["kld"]
@@ -54,14 +52,12 @@ def test_refuses_windows_longer_than_the_episodes():
         main(["bench", "representation", "--episode-steps", "5", "--steps", "1"])
 
 
-def test_learning_rates_and_norm_momentum_reach_the_agent(capsys):
+def test_the_lr_and_config_overrides_reach_the_agent(capsys):
     code = main(["bench", "representation", "--episodes", "2", "--episode-steps", "12",
                  "--eval-windows", "2", "--steps", "1", "--every", "1", "--threads", "1",
-                 "--lr", "2e-3", "--encoder-lr", "3e-4", "--feature-norm-momentum", "0.3",
-                 "--feature-norm-clip", "0", "--json"])
+                 "--lr", "2e-3", "--set", "fusion.patch_init=conv",
+                 "--set", "fusion.center_patches=false", "--json"])
     assert code == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert (result["lr"], result["encoder_lr"], result["feature_norm_momentum"]) == (
-        2e-3, 3e-4, 0.3)
-    assert result["feature_norm_clip"] is None  # 0: no clamp
+    assert (result["lr"], result["patch_init"], result["center_patches"]) == (2e-3, "conv", False)
     assert result["worst_loss_after_first_report"] is None  # no step after the first report

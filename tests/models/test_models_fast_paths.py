@@ -74,7 +74,7 @@ def test_image_nll_is_the_gaussian_nll():
 def test_encoder_input_conversion_under_autocast_is_exact(name):
     """uint8 frames converted straight to bf16 (channels-last) give bitwise the features the
     fp32 conversion followed by autocast's own cast gives (before the feature norm)."""
-    enc = make_encoder(preset("cpu", fusion={"name": name, "feature_norm": False}).fusion, seed=0)
+    enc = make_encoder(preset("cpu", fusion={"name": name}).fusion, seed=0)
     rgb = torch.randint(0, 256, (5, 3, 84, 84), dtype=torch.uint8)
     wrench = torch.randn(5, 6) * 20.0
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):

@@ -146,8 +146,9 @@ def test_gradients_reach_every_parameter(name):
 @pytest.mark.parametrize("name", FUSIONS)
 def test_encoders_get_the_reference_init(name):
     """make_encoder gives every Linear and conv xavier-uniform weights and zero biases (the
-    reference's init of its whole latent model, encoder included), not PyTorch's default."""
-    enc = make_encoder(cpu_cfg(name), seed=0)
+    reference's init of its whole latent model, encoder included), not PyTorch's default;
+    with `patch_init="conv"` the patch embedding too (test_patch_embedding_init: "linear")."""
+    enc = make_encoder(dataclasses.replace(cpu_cfg(name), patch_init="conv"), seed=0)
     layers = [m for m in enc.modules() if isinstance(m, torch.nn.Linear | torch.nn.Conv2d)]
     assert layers
     for m in layers:

@@ -7,10 +7,6 @@ shape is allowed as long as both inputs share it, and the outputs keep it. Outpu
 float32, also under `torch.autocast(..., dtype=torch.bfloat16)`, so they feed fp32 losses and
 fp32 downstream networks directly.
 
-With `cfg.feature_norm` (the default) the feature leaves through a `FeatureNorm`: each
-dimension standardised with running statistics, which only move inside
-`updating_feature_norm()` (the agent's model step).
-
 `forward_with_aux` also returns a dict of extra loss terms (only PoE has one: `kl`, the KL of
 the fused posterior to the unit Gaussian prior, per sample). `attention(rgb, wrench, layer)`
 returns a layer's head-averaged attention weights for transformer fusions; the others raise
@@ -29,7 +25,6 @@ Baselines (same feature size, same heads, so the SLAC side cannot tell them apar
 
 from __future__ import annotations
 
-import contextlib
 from typing import NamedTuple
 
 import torch
@@ -37,7 +32,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vtt.config import FusionConfig
-from vtt.models.feature_norm import FeatureNorm
 from vtt.models.layers import build_mlp
 
 WRENCH_DIM = 6
@@ -99,9 +93,6 @@ class FusionEncoder(nn.Module):
         # Memory format of the image handed to the first convolution (the agent, whose
         # convolutions run channels-last, sets torch.channels_last).
         self.image_memory_format = torch.preserve_format
-        self.feature_norm = (FeatureNorm(cfg.feature_dim, momentum=cfg.feature_norm_momentum,
-                                         clip=cfg.feature_norm_clip)
-                             if cfg.feature_norm else None)
 
     # -- inputs -------------------------------------------------------------------------
 
@@ -156,13 +147,6 @@ class FusionEncoder(nn.Module):
         wrench = (wrench.reshape(-1, WRENCH_DIM).float() / self.wrench_scale).to(dtype)
         return lead, image, wrench
 
-    def updating_feature_norm(self) -> contextlib.AbstractContextManager:
-        """Within this block the feature norm's statistics follow the batches (the model
-        step); a no-op without a feature norm."""
-        if self.feature_norm is None:
-            return contextlib.nullcontext()
-        return self.feature_norm.updating()
-
     def param_dtype(self) -> torch.dtype:
         """The floating dtype of the parameters (inputs are converted to it)."""
         return next(self.parameters()).dtype
@@ -176,8 +160,6 @@ class FusionEncoder(nn.Module):
         """`forward` plus a dict of extra per-sample loss terms (leading shape, float32)."""
         lead, image, wrench = self._inputs(rgb, wrench)
         feature, align, contact, aux = self._encode(image, wrench)
-        if self.feature_norm is not None:
-            feature = self.feature_norm(feature)
         out = FusionOutput(
             feature.float().reshape(*lead, self.feature_dim),
             align.float().reshape(lead),
