@@ -259,8 +259,8 @@ class Actor:
                 ep_versions[i] = version
                 chunk = chunkers[i].add(actions[i], reward, terminated, truncated, o,
                                         info.get("contact", False))
-                if chunk is not None and not self._send(chunk, ep_versions[i], stop):
-                    return self.summary()
+                if chunk is not None:
+                    self._send(chunk, ep_versions[i], stop)
                 self.steps += 1
                 self.m.steps.inc()
                 if terminated or truncated:
@@ -277,8 +277,8 @@ class Actor:
             self.m.outbox.set(len(self.outbox))
         for i, chunker in enumerate(chunkers):  # no step taken is left unsent
             chunk = chunker.flush()
-            if chunk is not None and not self._send(chunk, ep_versions[i], stop):
-                break
+            if chunk is not None:
+                self._send(chunk, ep_versions[i], stop)
         return self.summary()
 
     def _act(self, obs: list[dict]) -> tuple[np.ndarray, int]:
@@ -310,7 +310,10 @@ class Actor:
         self.m.ep_return.set(float(np.mean(self.returns)))
         self.m.success.set(float(np.mean(self.success)))
 
-    def _send(self, chunk: dict, version: int, stop: threading.Event) -> bool:
+    def _send(self, chunk: dict, version: int, stop: threading.Event) -> None:
+        """Publish a chunk and hold it in the outbox until acked, waiting while the outbox is
+        full; once `stop` is set the chunk is held over capacity instead (the steps it carries
+        were taken: the shutdown's drain sends them)."""
         first = chunk["first_step"] == 0
         msg = StepChunk(
             run=self.cfg.run,
@@ -336,14 +339,13 @@ class Actor:
         payload = msg.encode()
         t0 = time.monotonic()
         if not self.outbox.put(seq, payload, stop, episode=chunk["episode_id"]):
-            return False
+            self.outbox.put(seq, payload, episode=chunk["episode_id"], force=True)
         waited = time.monotonic() - t0
         if waited > 0.01:
             self.m.blocked.inc(waited)
         self._publisher.put(payload)
         self.m.sent.inc()
         self.m.outbox.set(len(self.outbox))
-        return True
 
     # ------------------------------------------------------------------ acks and resends
     def _on_ack(self, sample: zenoh.Sample) -> None:

@@ -57,11 +57,13 @@ class Outbox:
         payload: bytes,
         stop: threading.Event | None = None,
         episode: int | None = None,
+        force: bool = False,
     ) -> bool:
-        """Hold `payload` under `seq`, waiting while full; False only if `stop` was set."""
+        """Hold `payload` under `seq`, waiting while full; False only if `stop` was set.
+        `force` holds it at once, over capacity (a stopping actor's last chunks)."""
         t0 = time.monotonic()
         with self._cond:
-            while len(self._entries) >= self.capacity:
+            while not force and len(self._entries) >= self.capacity:
                 if stop is not None and stop.is_set():
                     return False
                 self._cond.wait(0.05)

@@ -44,9 +44,13 @@ def test_actor_does_not_resend_chunks_the_limiter_holds(make_replay, sessions):
             "the actor resent chunks the replay holds", getattr(actor.outbox, "holds", None))
         assert srv.counts["duplicate"] == dup0
         assert actor.outbox.holds >= 4
-        srv.limiter.close()  # a learner catching up: inserts pass again
+        # Stopped while blocked on the full outbox: the chunk it was sending is held over
+        # capacity, not dropped, and the rest of the episode is flushed (all steps taken
+        # reach the replay once a learner catches up and inserts pass again).
         stop.set()
         t.join(30)
+        assert not t.is_alive()
+        srv.limiter.close()
         assert actor.outbox.wait_empty(20), actor.outbox.pending()
         assert srv.store.num_steps == actor.steps
         assert srv.counts["duplicate"] == dup0

@@ -45,6 +45,7 @@ def test_outbox_backpressure_ack_and_resend():
     stop.set()
     box.put(4, b"d", stop)
     assert not box.put(5, b"e", stop), "a stopped put returns False instead of blocking"
+    assert box.put(5, b"e", force=True) and len(box) == 3, "force holds it over capacity"
     with pytest.raises(ValueError):
         Outbox(capacity=0)
 
