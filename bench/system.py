@@ -158,16 +158,14 @@ class Cluster:
         return out
 
     @staticmethod
-    def total(metrics: dict[str, float], name: str, default: float | None = None) -> float:
+    def total(metrics: dict[str, float], name: str) -> float:
         """Sum of a metric over all its label sets; 0 for an empty scrape (the process was
         unreachable). A metric that a non-empty scrape lacks raises KeyError (a renamed metric
-        must not read 0), unless a `default` is given (a labelled series not yet created)."""
+        must not read 0)."""
         values = [v for k, v in metrics.items() if k == name or k.startswith(name + "{")]
-        if values:
-            return sum(values)
-        if metrics and default is None:
+        if not values and metrics:
             raise KeyError(f"metric {name!r} is not in the scrape")
-        return 0.0 if default is None else default
+        return sum(values)
 
     def wait_for(self, predicate, timeout: float, what: str, every: float = 0.5):
         import time
