@@ -34,8 +34,12 @@ width whose encoder parameter count is closest to the VTT's at the same preset a
 
 Every run is a folder `<out>/runs/<task>-<fusion>-<ablation>-s<seed>/` (the `vtt local`
 run folder, with its `local.log` and the `command.json` that launched it). A run is finished
-when its `final_eval.json` exists; a restart skips finished runs and starts unfinished ones
-afresh (their partial folder is replaced). SIGTERM or SIGINT (Ctrl-C) stops the experiment:
+when its `final_eval.json` exists; a restart skips finished runs and resumes unfinished ones
+that hold a checkpoint (`vtt local --resume`: the learner from its checkpoint, the replay
+from its saved chunks, the wall-clock budget counting the earlier segments; a run whose
+spec changed since is refused by `vtt local` and fails, naming the fields: delete its folder
+to start it afresh); an unfinished run without a checkpoint starts afresh (its partial
+folder is replaced). SIGTERM or SIGINT (Ctrl-C) stops the experiment:
 the runner sends SIGTERM to every running child, waits `stop_timeout_s` (then SIGKILL; a
 second signal kills at once), writes `interrupted.json` into each stopped run's folder (and
 moves away a final_eval.json of a child that did not exit cleanly), so a restart runs them
@@ -122,6 +126,11 @@ class Run:
     @property
     def finished(self) -> bool:
         return (self.folder / "final_eval.json").exists()
+
+    @property
+    def resumable(self) -> bool:
+        """Unfinished with a checkpoint: the next start continues it with `--resume`."""
+        return not self.finished and (self.folder / "checkpoints" / "latest.pt").exists()
 
 
 # ---------------------------------------------------------------------------------- the spec
@@ -302,13 +311,15 @@ def matched_width(preset: str, fusion: str, task: str, sets: list[str]) -> int:
 
 
 def plan(spec: Spec, jobs: int = 1) -> list[Run]:
-    """Every run of the grid, in order task, fusion, ablation, seed."""
+    """Every run of the grid, in order task, seed, ablation, fusion: with `jobs` > 1 the runs
+    side by side are the fusions (then the ablations) of one seed, which share the machine's
+    load and, across resumed segments, its sessions, so they compare."""
     runs = []
     for task in spec.tasks:
-        for fusion in spec.fusions:
+        for seed in spec.seeds:
             for label, switches in spec.ablations.items():
-                sets = ablation_sets(spec, fusion, task, switches)
-                for seed in spec.seeds:
+                for fusion in spec.fusions:
+                    sets = ablation_sets(spec, fusion, task, switches)
                     folder = spec.out / "runs" / f"{task}-{fusion}-{label}-s{seed}"
                     argv = ["--task", task, "--fusion", fusion, "--preset", spec.preset,
                             "--seed", str(seed), "--minutes", f"{spec.minutes:g}",
@@ -446,20 +457,26 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
             while (pending or running) and not signals.event.is_set():
                 while pending and len(running) < jobs and not signals.event.is_set():
                     run = pending.pop(0)
-                    if run.folder.exists():  # an unfinished run starts afresh
-                        shutil.rmtree(run.folder)
-                    run.folder.mkdir(parents=True)
-                    cmd = [python, "-m", "services.cli", "local", *run.argv]
+                    resume = run.resumable
+                    if resume:
+                        (run.folder / "interrupted.json").unlink(missing_ok=True)
+                    else:
+                        if run.folder.exists():  # no checkpoint to continue: afresh
+                            shutil.rmtree(run.folder)
+                        run.folder.mkdir(parents=True)
+                    argv = [*run.argv, "--resume"] if resume else run.argv
+                    cmd = [python, "-m", "services.cli", "local", *argv]
                     (run.folder / "command.json").write_text(json.dumps(
                         {"argv": ["vtt", "local", *run.argv], "task": run.task,
                          "fusion": run.fusion, "ablation": run.ablation, "seed": run.seed},
                         indent=1))
-                    log = (run.folder / "local.log").open("w")
+                    log = (run.folder / "local.log").open("a" if resume else "w")
                     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                             env=_child_env(jobs))
                     running[run.name] = (run, proc, log, time.monotonic())
-                    print(f"[{time.monotonic() - t0:7.0f}s] start  {run.name} (pid {proc.pid}): "
-                          f"vtt local {' '.join(run.argv)}", file=out, flush=True)
+                    print(f"[{time.monotonic() - t0:7.0f}s] {'resume' if resume else 'start '} "
+                          f"{run.name} (pid {proc.pid}): vtt local {' '.join(argv)}", file=out,
+                          flush=True)
                 signals.event.wait(0.5)
                 for name, (run, proc, log, started) in list(running.items()):
                     rc = proc.poll()

@@ -21,6 +21,16 @@ not overlap the periodic evaluation's seeds), beside the random policy on the sa
 and writes `final_eval.json`; its figures become the summary's `final_eval_*` keys (without
 it those are the last periodic evaluation's).
 
+Resume: the replay persists its chunks in `<run_dir>/replay/` (a segment log, acked only once
+fsynced), so a run stopped by SIGTERM or killed outright continues with `--resume`: the
+learner from its latest checkpoint (every `checkpoint_every` iterations and at shutdown),
+the replay from every chunk it acked, its rate limiter counting the reloaded steps as
+already trained on (no burst of updates on old data). The budget spans the segments: with
+`minutes`, the run's wall time at its last checkpoint counts against it. A resumed run must
+be the same run: `check_resumable` refuses a config that differs from the folder's saved
+one in anything but the budget and this process's resources, naming the fields; a folder
+that already holds a run is refused without `--resume`.
+
 Memory stays bounded: the replay holds at most `replay_capacity` steps (FIFO eviction of whole
 episodes), the actor's outbox at most `outbox_capacity` chunks, every prefetch queue a few
 batches; the rate limiter (`updates_per_step`) keeps the actor from outrunning the learner.
@@ -73,6 +83,7 @@ class LocalConfig:
     minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
     final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
     final_eval_seed: int = FINAL_EVAL_SEED
+    persist_replay: bool = True  # the replay's chunks in <run_dir>/replay/, reloaded on resume
 
     def __post_init__(self) -> None:
         if self.minutes is not None and not self.minutes > 0:
@@ -92,6 +103,60 @@ class LocalConfig:
     def eval_seed(self) -> int:
         """Reset seed of the periodic evaluation's first episode."""
         return 10_000 + self.seed
+
+
+class RunFolderError(ValueError):
+    """The run folder does not fit the command: nothing to resume, another run's, or taken."""
+
+
+# LocalConfig fields a resumed run may change: its budget and this process's resources.
+RESUME_FREE = frozenset({
+    "env_steps", "minutes", "max_updates", "final_eval_episodes", "final_eval_seed",
+    "replay_capacity", "run_root", "run_dir", "resume", "metrics_port", "threads", "device",
+    "progress_every_s", "eval_workers", "env_workers"})
+
+
+def _plain(value):
+    """A config value as JSON reads it back (tuples become lists)."""
+    import json
+
+    return json.loads(json.dumps(value))
+
+
+def check_resumable(cfg: LocalConfig, agent_cfg, folder: Path) -> None:
+    """Refuse (RunFolderError naming the fields) to resume `folder` with a config that is not
+    its run's: only the budget and the process's resources (RESUME_FREE) may change."""
+    import json
+
+    from vtt.config import to_dict
+
+    saved_path = folder / "config.json"
+    if not saved_path.exists():
+        raise RunFolderError(f"--resume: {folder} holds no run (no config.json)")
+    saved = json.loads(saved_path.read_text())
+    now = _plain({"local": asdict(cfg), "agent": to_dict(agent_cfg)})
+    diffs = [f"{k}={saved['local'][k]!r} (now {v!r})" for k, v in now["local"].items()
+             if k not in RESUME_FREE and k in saved["local"] and saved["local"][k] != v]
+
+    def walk(old: dict, new: dict, where: str) -> None:
+        for k, v in new.items():
+            if k not in old or where + k == "device":
+                continue
+            if isinstance(v, dict) and isinstance(old[k], dict):
+                walk(old[k], v, f"{where}{k}.")
+            elif old[k] != v:
+                diffs.append(f"agent {where}{k}={old[k]!r} (now {v!r})")
+
+    walk(saved["agent"], now["agent"], "")
+    if diffs:
+        raise RunFolderError(f"--resume: {folder} was started with " + ", ".join(diffs)
+                         + "; repeat the run's own flags (only the budget, --threads, "
+                           "--device, --metrics-port and the workers may change)")
+
+
+def _holds_run(folder: Path) -> bool:
+    return (folder / "checkpoints" / "latest.pt").exists() or any(
+        (folder / "replay").glob("seg-*.log"))
 
 
 def _progress_line(t0: float, learner, actor, replay, last: dict | None = None) -> str:
@@ -147,12 +212,18 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     elif cfg.resume:
         folder = latest_run_dir(cfg.task, cfg.fusion, cfg.run_root)
         if folder is None:
-            raise ValueError(f"--resume: no run {cfg.task}-{cfg.fusion}-* under {cfg.run_root}")
+            raise RunFolderError(
+                f"--resume: no run {cfg.task}-{cfg.fusion}-* under {cfg.run_root}")
     else:
         folder = new_run_dir(cfg.task, cfg.fusion, cfg.run_root)
-    folder.mkdir(parents=True, exist_ok=True)
     agent_cfg = agent_config(cfg.preset, cfg.fusion, cfg.task, device=cfg.device, seed=cfg.seed,
                              overrides=cfg.agent_overrides)
+    if cfg.resume:
+        check_resumable(cfg, agent_cfg, folder)
+    elif _holds_run(folder):
+        raise RunFolderError(f"{folder} already holds a run: pass --resume to continue it, or "
+                         "choose another --run-dir")
+    folder.mkdir(parents=True, exist_ok=True)
     run = "local"
     write_json(folder / "config.json", {"local": asdict(cfg), "agent": to_dict(agent_cfg)})
 
@@ -171,6 +242,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         seq_len=agent_cfg.seq_len, min_size=max(cfg.min_env_steps, agent_cfg.seq_len + 1),
         samples_per_insert=spi,
         error_buffer=error_buffer(agent_cfg, spi, cfg.chunk_steps * cfg.num_envs) if spi else None,
+        data_dir=str(folder / "replay") if cfg.persist_replay else None,
         seed=cfg.seed), registries["replay"])
     learner = Learner(session, LearnerConfig(
         run=run, task=cfg.task, run_dir=str(folder), min_env_steps=cfg.min_env_steps,
@@ -181,8 +253,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         eval_workers=cfg.eval_workers,
         env_overrides=dict(cfg.env_overrides)),
         agent_cfg, registries["learner"])
-    if cfg.minutes is not None:
-        learner.deadline = t0 + 60.0 * cfg.minutes
+    if cfg.minutes is not None:  # the budget spans resumed segments
+        learner.deadline = t0 + 60.0 * cfg.minutes - learner.wall_before
     actor = Actor(session, ActorConfig(
         run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
         chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
@@ -219,6 +291,11 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     learner_stop = _either(stop, failed)
     try:
         replay.start()
+        reloaded_steps = replay.store.num_steps if replay.store is not None else 0
+        if cfg.resume:
+            print(f"vtt local: resumed at learner step {learner.counters['learner_step']}, "
+                  f"env step {learner.env_steps}, {learner.wall_before:.0f}s of the run "
+                  f"trained; replay reloaded {reloaded_steps} steps", file=out, flush=True)
         learner.start()
         actor.start()
         for t in threads:
@@ -237,6 +314,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
             "best_eval": result["best_eval"],
             "worst_model_loss_after_pretrain": result["worst_model_loss_after_pretrain"],
         }
+        if cfg.resume:
+            summary["replay_reloaded_steps"] = reloaded_steps
     finally:
         halt.set()
         learner_stop.set()  # ends its watcher
@@ -249,7 +328,10 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         session.close()
     if actor_error:
         raise RuntimeError(f"the actor failed: {actor_error[0]!r}") from actor_error[0]
-    summary["wall_s"] = summary["train_wall_s"] = round(time.monotonic() - t0, 1)
+    summary["wall_s"] = round(time.monotonic() - t0, 1)
+    summary["train_wall_s"] = round(learner.wall_before + summary["wall_s"], 1)
+    if learner.wall_before:
+        summary["resumed_wall_s"] = round(learner.wall_before, 1)
     summary["run_dir"] = str(folder)
     summary["checkpoint"] = str(folder / "checkpoints" / "latest.pt")
     best = folder / "checkpoints" / "best.pt"

@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     runs = plan(spec, jobs)
     if args.dry_run:
         for r in runs:
-            state = ("finished, skipped" if r.finished else "interrupted, to run again"
+            state = ("finished, skipped" if r.finished else "unfinished, to resume"
+                     if r.resumable else "interrupted, to run again"
                      if (r.folder / "interrupted.json").exists() else "to run")
             print(f"{r.name} ({state}): vtt local {' '.join(r.argv)}")
         return 0

@@ -19,12 +19,12 @@ COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 # With --minutes, flags left unset take the learning recipe of docs/RESULTS.md ("Learning
 # evidence"): half an iteration per env step, 1,000 random steps, 20 evaluation episodes
-# every 1,000 env steps, and 1,000 model pre-training steps (the earlier runs' 3,000 take
-# ~15 of 30 minutes on 2 cores; the centred-patch VTT leaves the mean-image plateau within
-# 250-750 model steps, and every SLAC iteration trains the model too). Reach also drops the
-# alignment step: its scenes have no contact, the alignment logit stays at chance, and the
-# step costs ~30% of an iteration.
-TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 1000,
+# every 1,000 env steps, and 300 model pre-training steps: against 1,000, the same three
+# reach seeds ended at 0.44 / 0.40 / 0.56 held-out success instead of 0.17 / 0.20 / 0.32
+# in 30 minutes (the SLAC iterations train the model too, and get the time instead). Reach
+# also drops the alignment step: its scenes have no contact, the alignment logit stays at
+# chance, and the step costs ~30% of an iteration.
+TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
                 "eval_every": 1000, "eval_episodes": 20}
 TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false"]}
 HELP = "train in one process: replay + learner + actor envs on an in-process Zenoh session"
@@ -69,7 +69,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
     p.add_argument("--runs", default="runs", help="folder for new run folders")
     p.add_argument("--resume", action="store_true",
-                   help="continue --run-dir (or the newest runs/<task>-<fusion>-*) from its checkpoint")
+                   help="continue --run-dir (or the newest runs/<task>-<fusion>-*): the learner from "
+                        "its latest checkpoint, the replay from its saved chunks; give the run's "
+                        "own flags (only the budget and the process's resources may change)")
     p.add_argument("--metrics-port", type=int, default=9100,
                    help="Prometheus /metrics port (0: any free; -1: none)")
     p.add_argument("--threads", type=int, default=2,
@@ -91,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from services.builder import install_stop_signals, parse_overrides
-    from services.local import LocalConfig, run_local
+    from services.local import LocalConfig, RunFolderError, run_local
     from vtt.envs import parse_env_sets
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
@@ -142,7 +144,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise SystemExit(f"vtt local: {exc}") from exc
     stop = install_stop_signals()
-    summary = run_local(cfg, stop)
+    try:
+        summary = run_local(cfg, stop)
+    except RunFolderError as exc:
+        raise SystemExit(f"vtt local: error: {exc}") from exc
     final = "final_eval" in summary
     print(f"done in {summary['wall_s']:.0f}s: env_steps={summary['env_steps']} "
           f"updates={summary['updates']} "

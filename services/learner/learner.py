@@ -24,8 +24,9 @@ in the run folder. `stop` (SIGINT/SIGTERM in `vtt learner`) ends the loop after 
 update; `close()` then checkpoints.
 
 Counters that survive a resume: `learner_step` (every update of any kind), `iterations`,
-`pretrain_done`, `weights_version`, `next_eval_steps`; so do the best evaluation so far and
-the worst model loss after pre-training.
+`pretrain_done`, `weights_version`, `next_eval_steps`; so do the best evaluation so far, the
+worst model loss after pre-training and the run's wall time (`wall_s`: the seconds of every
+earlier segment up to its last checkpoint, plus this one's; eval.csv's `wall_s` column).
 
 Best checkpoint: after every evaluation that beats the best so far (`checkpoint.better_eval`:
 higher success, then higher return, then the later one) the state just evaluated is written
@@ -157,6 +158,7 @@ class Learner:
         self.last_eval: dict | None = None
         self.phase = "collect"
         self.t_start = time.monotonic()
+        self.wall_before = 0.0  # seconds the run had trained before this resume
         self._stop = threading.Event()
         self._entities: list = []
         self._prefetch: dict = {}
@@ -185,6 +187,7 @@ class Learner:
         self.best = state.get("best")
         worst = state.get("worst_model_loss_after_pretrain")
         self.worst_model_loss = None if worst is None else float(worst)
+        self.wall_before = float(state.get("wall_s", 0.0))
         self.env_steps = self._resumed_steps
         self.m.step.set(self.counters["learner_step"])  # not 0 until the first update
         self.m.version.set(self.counters["weights_version"])
@@ -417,6 +420,7 @@ class Learner:
             "config": to_dict(self.agent_cfg),
             "learner": asdict(self.cfg),
             "env_steps": int(self.env_steps),
+            "wall_s": self.wall_s,
         }
         if self.best is not None:
             state["best"] = dict(self.best)
@@ -447,7 +451,7 @@ class Learner:
             "success_rate": result["success_rate"],
             "mean_return": result["mean_return"],
             "episodes": result["episodes"],
-            "wall_s": round(time.monotonic() - self.t_start, 2),
+            "wall_s": round(self.wall_s, 2),
         })
         self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})", self.baseline)
         if better_eval(result, self.best):
@@ -475,6 +479,11 @@ class Learner:
         tmp.write_text(json.dumps(saved, indent=1))
         tmp.replace(path)
         return saved
+
+    @property
+    def wall_s(self) -> float:
+        """The run's seconds so far: earlier segments (to their last checkpoint) plus this one."""
+        return self.wall_before + time.monotonic() - self.t_start
 
     def summary(self) -> dict:
         return {

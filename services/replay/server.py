@@ -698,12 +698,23 @@ class ReplayServer:
                 self.m_reloaded.inc()
             else:
                 self.counts["reload_skipped"] += 1
+        self._consume_reloaded()
         log.info(
             "replay reloaded %d of %d logged chunks in %.2fs",
             self.counts["reloaded"],
             n,
             time.perf_counter() - t0,
         )
+
+    def _consume_reloaded(self) -> None:
+        """Count the reloaded steps as sampled at the ratio: the learner that trained on them
+        before the restart drew those windows already. Without this a restarted replay would
+        let its learner take `samples_per_insert` windows per reloaded step at once, with no
+        new data (a burst of as many updates as the whole run had made)."""
+        lim = self.limiter
+        spi = lim.samples_per_insert
+        if spi > 0 and lim.inserts > lim.min_size:
+            lim.sample(int(spi * (lim.inserts - lim.min_size)))
 
     # ------------------------------------------------------------------ sampling
     # A request never holds anything another request needs while it waits for the rate

@@ -89,6 +89,8 @@ def test_the_shipped_specs_plan_their_grids():
     runs = plan(push)
     assert sorted((r.fusion, r.seed) for r in runs) == [("concat", 0), ("concat", 1),
                                                         ("vtt", 0), ("vtt", 1)]
+    # one seed's fusions come together: with --jobs 2 they run side by side
+    assert [(r.fusion, r.seed) for r in runs[:2]] == [("vtt", 0), ("concat", 0)]
     assert push.minutes == 150 and {r.task for r in runs} == {"pushing"}
     assert len({r.folder for r in runs}) == 4
 
@@ -259,7 +261,7 @@ class _Experiment:
 
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            m = re.search(rf"start  {run_dir.name} \(pid (\d+)\)", self.text())
+            m = re.search(rf"(?:start |resume) {run_dir.name} \(pid (\d+)\)", self.text())
             if m and (run_dir / "config.json").exists():
                 return int(m.group(1))
             assert self.proc.poll() is None, self.text()[-3000:]
@@ -271,8 +273,11 @@ class _Experiment:
 def test_a_signal_stops_the_children_and_a_restart_runs_them_again(tmp_path):
     """SIGTERM, then on the restart SIGINT: the experiment forwards the stop to its real
     `vtt local` child, waits for it, leaves the run unfinished and exits 128 + signal; no
-    process of the run survives; the restart starts the interrupted run afresh."""
+    process of the run survives; the restart resumes the interrupted run from the checkpoint
+    its stop wrote."""
+    import re
     import signal
+    import time
 
     spec = tmp_path / "tiny.toml"
     spec.write_text(f"""
@@ -295,7 +300,11 @@ set = {json.dumps(TINY)}
             child = exp.wait_for_child(run_dir)
             assert _ppid(child) == exp.proc.pid  # a real child, running the run
             assert child in _procs_with(str(run_dir))
-            assert not (run_dir / "interrupted.json").exists()  # a fresh folder each start
+            assert not (run_dir / "interrupted.json").exists()  # cleared at each start
+            deadline = time.monotonic() + 120  # stopped once it trains: its stop checkpoints
+            while not re.search(r"\] (pretrain|slac) ", (run_dir / "local.log").read_text()):
+                assert time.monotonic() < deadline, (run_dir / "local.log").read_text()[-2000:]
+                time.sleep(0.2)
             exp.proc.send_signal(sig)
             rc = exp.proc.wait(timeout=90)
         finally:
@@ -313,7 +322,10 @@ set = {json.dumps(TINY)}
             dry = subprocess.run([sys.executable, "-m", "services.cli", "experiment", str(spec),
                                   "--dry-run"], capture_output=True, text=True, cwd=REPO,
                                  timeout=60)
-            assert "reach-vtt-full-s0 (interrupted, to run again)" in dry.stdout
+            assert "reach-vtt-full-s0 (unfinished, to resume)" in dry.stdout
+        else:
+            assert "resume reach-vtt-full-s0" in text
+            assert "vtt local: resumed at learner step" in (run_dir / "local.log").read_text()
 
 
 def test_stop_children_kills_a_child_that_ignores_sigterm():

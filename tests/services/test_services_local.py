@@ -100,3 +100,58 @@ def test_final_eval_seeds_must_be_held_out():
         LocalConfig(minutes=0)
 
 
+
+
+def _local_cmd(run_dir, *extra):
+    return [sys.executable, "-m", "services.cli", "local", "--steps", "900", "--min-steps", "100",
+            "--pretrain", "5", "--updates-per-step", "0.5", "--eval-every", "100000",
+            "--eval-episodes", "1", "--run-dir", str(run_dir), "--metrics-port", "-1",
+            "--threads", "1", "--progress-every", "1", "--json", *extra,
+            *[a for s in TINY for a in ("--set", s)]]
+
+
+def test_vtt_local_killed_outright_resumes_from_its_checkpoint_and_saved_replay(tmp_path):
+    import os
+    import signal
+    import time
+
+    run_dir = tmp_path / "run"
+    latest = run_dir / "checkpoints" / "latest.pt"
+    with open(tmp_path / "first.log", "wb") as log:
+        proc = subprocess.Popen(_local_cmd(run_dir), stdout=subprocess.DEVNULL, stderr=log)
+        deadline = time.monotonic() + 240
+        try:  # killed once a periodic checkpoint exists (100 iterations), mid-training
+            while not latest.exists() and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert latest.exists(), (tmp_path / "first.log").read_text()[-2000:]
+            time.sleep(1.0)
+            os.kill(proc.pid, signal.SIGKILL)
+        finally:
+            proc.kill()
+            proc.wait(30)
+    killed = torch.load(latest, weights_only=True)
+    assert 0 < killed["env_steps"] < 900 and killed["wall_s"] > 0
+    assert any((run_dir / "replay").glob("seg-*.log"))
+
+    # the same folder without --resume is refused, and so is another run's config
+    taken = subprocess.run(_local_cmd(run_dir), capture_output=True, text=True, timeout=120)
+    assert taken.returncode != 0 and "already holds a run" in taken.stderr
+    assert "Traceback" not in taken.stderr
+    other = subprocess.run(_local_cmd(run_dir, "--resume", "--seed", "3"), capture_output=True,
+                           text=True, timeout=120)
+    assert other.returncode != 0 and "seed=0 (now 3)" in other.stderr, other.stderr[-800:]
+
+    again = subprocess.run(_local_cmd(run_dir, "--resume"), capture_output=True, text=True,
+                           timeout=400)
+    assert again.returncode == 0, again.stderr[-3000:]
+    summary = json.loads(again.stdout.strip().splitlines()[-1])
+    assert summary["completed"] and summary["env_steps"] >= 900
+    # the replay came back with at least every step the checkpoint had counted
+    assert summary["replay_reloaded_steps"] >= killed["env_steps"]
+    assert summary["updates"] > killed["counters"]["learner_step"]
+    assert summary["resumed_wall_s"] >= killed["wall_s"] - 0.1
+    assert summary["train_wall_s"] > summary["resumed_wall_s"]
+    # the limiter held the ratio across the restart: no burst of updates on the old data
+    iterations_after = summary["iterations"] - killed["counters"]["iterations"]
+    new_steps = summary["env_steps"] - summary["replay_reloaded_steps"]
+    assert iterations_after <= 0.5 * new_steps + 40, (iterations_after, new_steps)
