@@ -50,7 +50,7 @@ for one seed; final return; the random policy on the same held-out episodes; env
 threshold, averaged over the seeds that got there, with how many did) and
 `success_vs_steps.png` (the paper's figure: periodic eval success against env steps, mean and
 a +-1 std band over seeds per fusion, one panel per task; the dashed line is the random
-policy).
+policy on the same periodic episodes, each run's `baseline.json`, averaged).
 """
 
 from __future__ import annotations
@@ -594,8 +594,11 @@ def collect(runs: list[Run]) -> list[dict]:
         final = json.loads((run.folder / "final_eval.json").read_text())
         csv_path = run.folder / "eval.csv"
         rows = CurveLog.read(csv_path) if csv_path.exists() else []
+        base_path = run.folder / "baseline.json"
+        baseline = json.loads(base_path.read_text()) if base_path.exists() else None
         out.append({"task": run.task, "fusion": run.fusion, "ablation": run.ablation,
-                    "seed": run.seed, "run_dir": str(run.folder), "final": final, "rows": rows})
+                    "seed": run.seed, "run_dir": str(run.folder), "final": final, "rows": rows,
+                    "baseline": baseline})
     return out
 
 
@@ -664,6 +667,15 @@ def markdown(spec: Spec, rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def figure_baseline(results: list[dict], task: str) -> float | None:
+    """The random policy's success for the figure's dashed line: the curves are the periodic
+    evaluation's, so it is the random policy on those episodes (each run's baseline.json),
+    averaged over the runs; a run without one counts its held-out random success."""
+    randoms = [r["baseline"]["success_rate"] if r.get("baseline") else
+               r["final"]["random_success"] for r in results if r["task"] == task]
+    return sum(randoms) / len(randoms) if randoms else None
+
+
 def report(spec: Spec, runs: list[Run], out=sys.stderr) -> dict:
     """Write table.md, table.json and the figure from the finished runs; returns the paths
     and the table."""
@@ -688,9 +700,8 @@ def report(spec: Spec, runs: list[Run], out=sys.stderr) -> dict:
                       == (task, row["fusion"], row["ablation"])]
             label = f"{row['fusion']} ({row['ablation']})" if several else row["fusion"]
             lines.append({"label": label, **mean_curve(curves)})
-        randoms = [r["final"]["random_success"] for r in results if r["task"] == task]
         panels.append({"title": task, "lines": lines,
-                       "baseline": sum(randoms) / len(randoms) if randoms else None})
+                       "baseline": figure_baseline(results, task)})
     plot_bands(panels, spec.out / FIGURE,
                f"{spec.name}: eval success (mean ± std over seeds)")
     write_json(spec.out / "table.json", {

@@ -66,6 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="envs (worker processes) the periodic and final evaluations step in "
                         "parallel (1: one in-process env)")
     p.add_argument("--max-updates", type=int, default=None, help="stop after this many iterations")
+    p.add_argument("--checkpoint-every", type=int, default=100,
+                   help="SLAC iterations between checkpoints (and at the end); a killed run "
+                        "resumes from the last one")
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
     p.add_argument("--runs", default="runs", help="folder for new run folders")
     p.add_argument("--resume", action="store_true",
@@ -102,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("--steps must be >= 100")
     if args.minutes is not None and not args.minutes > 0:
         raise SystemExit(f"--minutes must be > 0, got {args.minutes}")
+    if args.checkpoint_every < 1:
+        raise SystemExit(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
     if args.eval_workers < 1:
         raise SystemExit(f"--eval-workers must be >= 1, got {args.eval_workers}")
     if args.final_eval_episodes is not None and args.final_eval_episodes < 0:
@@ -133,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
             eval_every_steps=args.eval_every if args.eval_every is not None
             else max(1, steps // 4),  # with --minutes the recipe sets it
             eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
-            max_updates=args.max_updates,
+            max_updates=args.max_updates, checkpoint_every=args.checkpoint_every,
             run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
             metrics_port=None if args.metrics_port < 0 else args.metrics_port,
             threads=args.threads, device=args.device, seed=args.seed,

@@ -20,8 +20,9 @@ batch kind), so an update never waits on the network when data is ready. Weights
 every `publish_every` iterations (version +1 each time), a checkpoint is written every
 `checkpoint_every` iterations and at shutdown, and every `eval_every_steps` env steps a
 deterministic evaluation runs in a separate env; its results go to `eval.csv` and `eval.png`
-in the run folder. `stop` (SIGINT/SIGTERM in `vtt learner`) ends the loop after the current
-update; `close()` then checkpoints.
+in the run folder; every loss, averaged over `train_log_every` updates, goes to `train.csv`
+and `train.png` (`services.learner.train_log`). `stop` (SIGINT/SIGTERM in `vtt learner`)
+ends the loop after the current update; `close()` then checkpoints.
 
 Counters that survive a resume: `learner_step` (every update of any kind), `iterations`,
 `pretrain_done`, `weights_version`, `next_eval_steps`; so do the best evaluation so far, the
@@ -56,6 +57,7 @@ from services.learner.checkpoint import (
     save_checkpoint,
 )
 from services.learner.curves import CurveLog
+from services.learner.train_log import TrainLog
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
 
@@ -76,6 +78,7 @@ class LearnerConfig:
     max_updates: int | None = None  # or after this many SLAC iterations
     publish_every: int = 10  # iterations between weight publications
     checkpoint_every: int = 200  # iterations between checkpoints
+    train_log_every: int = 20  # updates averaged into one row of train.csv
     eval_every_steps: int = 2000  # env steps between evaluations (0: only at the end)
     eval_episodes: int = 5
     eval_seed: int = 10_000
@@ -90,7 +93,7 @@ class LearnerConfig:
     def __post_init__(self) -> None:
         keys.check_id(self.run, "run")
         for name in ("publish_every", "checkpoint_every", "eval_episodes", "prefetch_depth",
-                     "eval_workers"):
+                     "eval_workers", "train_log_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"LearnerConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("min_env_steps", "pretrain_updates", "env_steps", "eval_every_steps"):
@@ -145,6 +148,7 @@ class Learner:
         self.run_dir = Path(cfg.run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.curve = CurveLog(self.run_dir)
+        self.train_log = TrainLog(self.run_dir, cfg.train_log_every)
         self.agent = SlacAgent(agent_cfg)
         self.counters = {"learner_step": 0, "iterations": 0, "pretrain_done": 0,
                          "weights_version": 0, "next_eval_steps": cfg.eval_every_steps}
@@ -234,6 +238,12 @@ class Learner:
             p._stop.set()
         if checkpoint and self.started:
             self.checkpoint()
+        if self.started:
+            try:  # the last updates' row and the figure; a failure must not stop the close
+                self.train_log.flush(**self._train_counters())
+                self.train_log.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name}) training")
+            except Exception as exc:
+                log.warning("train log: %r", exc)
         for p in self._prefetch.values():
             p.close()
         if self.started:
@@ -260,10 +270,12 @@ class Learner:
             mis = self._batch("misaligned", stop) if "misaligned" in self._prefetch else None
             if batch is None or (mis is None and "misaligned" in self._prefetch):
                 break
-            self._timed("model", self.agent.update_model, batch, "model")
+            losses = self._timed("model", self.agent.update_model, batch, "model")
             if mis is not None:
-                self._timed("alignment", self.agent.update_alignment, mis, "alignment")
+                losses |= self._timed("alignment", self.agent.update_alignment, mis,
+                                      "alignment")
             self.counters["pretrain_done"] += 1
+            self._log_losses(losses)
         if self.counters["weights_version"] == 0 and not stop.is_set():
             self.publish()
         self._set_phase("slac")
@@ -320,10 +332,19 @@ class Learner:
         self.m.updates.labels(kind=kind).inc()
         self.counters["learner_step"] += 1
         self.m.step.set(self.counters["learner_step"])
-        for k, v in losses.items():
-            self.last_losses[f"{loss_prefix}/{k}"] = v
-            self.m.loss.labels(term=f"{loss_prefix}/{k}").set(v)
-        return losses
+        named = {f"{loss_prefix}/{k}": v for k, v in losses.items()}
+        for k, v in named.items():
+            self.last_losses[k] = v
+            self.m.loss.labels(term=k).set(v)
+        return named
+
+    def _log_losses(self, losses: dict) -> None:
+        self.train_log.add(losses, **self._train_counters())
+
+    def _train_counters(self) -> dict:
+        return {"env_steps": self.env_steps, "learner_step": self.counters["learner_step"],
+                "iterations": self.counters["iterations"], "phase": self.phase,
+                "wall_s": self.wall_s}
 
     def _record_iteration(self, out: dict) -> None:
         kinds = [k for k in ("model", "sac", "alignment") if f"time/{k}_s" in out]
@@ -347,8 +368,11 @@ class Learner:
             self.m.alpha.set(out["sac/alpha"])
         if "sac/q" in out:
             self.m.q.set(out["sac/q"])
+        self._log_losses(out)
 
     def _set_phase(self, phase: str) -> None:
+        if phase != self.phase:  # a row of train.csv holds updates of one phase
+            self.train_log.flush(**self._train_counters())
         self.phase = phase
         self.m.set_phase(phase)
 
@@ -454,6 +478,7 @@ class Learner:
             "wall_s": round(self.wall_s, 2),
         })
         self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})", self.baseline)
+        self.train_log.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name}) training")
         if better_eval(result, self.best):
             self.best = {"success_rate": float(result["success_rate"]),
                          "mean_return": float(result["mean_return"]),

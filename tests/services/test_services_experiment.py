@@ -13,6 +13,8 @@ import pytest
 from bench.system import TINY
 from services.experiment import (
     SpecError,
+    collect,
+    figure_baseline,
     load_spec,
     mean_curve,
     parse_spec,
@@ -176,6 +178,11 @@ def test_report_writes_the_table_and_the_figure(tmp_path):
     assert "| reach | vtt | full | 2/2 | 0.80 ± 0.14 | 0.20 |" in md
     assert "| reach | concat | full | 1/2 | 0.40 ± 0.00 |" in md and "- (0/1)" in md
     assert Path(out["figure"]).read_bytes()[:4] == b"\x89PNG"
+    # the figure's dashed line: the random policy on the periodic episodes where known
+    (runs["vtt", 0].folder / "baseline.json").write_text(json.dumps({"success_rate": 0.3}))
+    results = collect(list(runs.values()))
+    assert figure_baseline(results, "reach") == pytest.approx((0.3 + 0.2 + 0.2) / 3)
+    assert figure_baseline(results, "pushing") is None
 
 
 @pytest.mark.slow

@@ -38,6 +38,15 @@ def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path)
     assert 0.0 <= baseline["success_rate"] <= 1.0 and baseline["mean_return"] < 25.0
     config = json.loads((run_dir / "config.json").read_text())
     assert config["agent"]["fusion"]["embed_dim"] == 32
+    from services.learner.train_log import read
+
+    train = read(run_dir / "train.csv")  # every update's losses, a row per 20 of them
+    assert {r["phase"] for r in train} == {"pretrain", "slac"}
+    slac = [r for r in train if r["phase"] == "slac"]
+    assert all(r["sac/critic"] == r["sac/critic"] and r["model/total"] == r["model/total"]
+               for r in slac)  # not NaN: both steps ran in every window
+    assert train[-1]["learner_step"] == summary["updates"]
+    assert (run_dir / "train.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seeds(
@@ -103,7 +112,8 @@ def test_final_eval_seeds_must_be_held_out():
 
 
 def _local_cmd(run_dir, *extra):
-    return [sys.executable, "-m", "services.cli", "local", "--steps", "900", "--min-steps", "100",
+    return [sys.executable, "-m", "services.cli", "local", "--steps", "500", "--min-steps", "100",
+            "--checkpoint-every", "20",
             "--pretrain", "5", "--updates-per-step", "0.5", "--eval-every", "100000",
             "--eval-episodes", "1", "--run-dir", str(run_dir), "--metrics-port", "-1",
             "--threads", "1", "--progress-every", "1", "--json", *extra,
@@ -120,7 +130,7 @@ def test_vtt_local_killed_outright_resumes_from_its_checkpoint_and_saved_replay(
     with open(tmp_path / "first.log", "wb") as log:
         proc = subprocess.Popen(_local_cmd(run_dir), stdout=subprocess.DEVNULL, stderr=log)
         deadline = time.monotonic() + 240
-        try:  # killed once a periodic checkpoint exists (100 iterations), mid-training
+        try:  # killed once a periodic checkpoint exists (20 iterations), mid-training
             while not latest.exists() and proc.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.2)
             assert latest.exists(), (tmp_path / "first.log").read_text()[-2000:]
@@ -130,7 +140,7 @@ def test_vtt_local_killed_outright_resumes_from_its_checkpoint_and_saved_replay(
             proc.kill()
             proc.wait(30)
     killed = torch.load(latest, weights_only=True)
-    assert 0 < killed["env_steps"] < 900 and killed["wall_s"] > 0
+    assert 0 < killed["env_steps"] < 500 and killed["wall_s"] > 0
     assert any((run_dir / "replay").glob("seg-*.log"))
 
     # the same folder without --resume is refused, and so is another run's config
@@ -145,7 +155,7 @@ def test_vtt_local_killed_outright_resumes_from_its_checkpoint_and_saved_replay(
                            timeout=400)
     assert again.returncode == 0, again.stderr[-3000:]
     summary = json.loads(again.stdout.strip().splitlines()[-1])
-    assert summary["completed"] and summary["env_steps"] >= 900
+    assert summary["completed"] and summary["env_steps"] >= 500
     # the replay came back with at least every step the checkpoint had counted
     assert summary["replay_reloaded_steps"] >= killed["env_steps"]
     assert summary["updates"] > killed["counters"]["learner_step"]

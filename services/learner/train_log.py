@@ -1,0 +1,128 @@
+"""The learner's training log: every loss, averaged over a few updates, in `train.csv`, and
+a figure of it, `train.png`, so a finished run shows how it trained (Prometheus shows only
+the present).
+
+    log = TrainLog(run_dir, every=20)
+    log.add(losses, env_steps=..., learner_step=..., iterations=..., phase="slac", wall_s=...)
+    log.plot()          # after each evaluation and at the end
+
+A row holds the means over the last `every` updates of each loss in `COLUMNS` that was
+reported (an empty cell where none was: e.g. the SAC terms in pre-training), with the
+counters of the last of them (the learner also flushes a shorter row when its phase
+changes, so a row never mixes pre-training and SLAC updates). Rows are appended (a resumed run continues the file, with the
+same header). Losses outside `COLUMNS` (diagnostics such as `model/aux_*`) are not logged.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+COUNTERS = ("env_steps", "learner_step", "iterations", "phase", "wall_s")
+COLUMNS = ("model/total", "model/kld", "model/image", "model/reward", "model/contact",
+           "model/align", "sac/critic", "sac/q", "sac/actor", "sac/alpha", "sac/entropy",
+           "alignment/align")
+# the figure's panels: a title and the columns drawn in it
+PANELS = (("model loss (total)", ("model/total",)),
+          ("model terms", ("model/kld", "model/image", "model/reward")),
+          ("critic loss", ("sac/critic",)),
+          ("Q (mean over the batch)", ("sac/q",)),
+          ("actor loss", ("sac/actor",)),
+          ("temperature and entropy", ("sac/alpha", "sac/entropy")))
+
+
+class TrainLog:
+    def __init__(self, run_dir: str | Path, every: int = 20, name: str = "train"):
+        if every < 1:
+            raise ValueError(f"every must be >= 1, got {every}")
+        self.every = every
+        self.csv_path = Path(run_dir) / f"{name}.csv"
+        self.png_path = Path(run_dir) / f"{name}.png"
+        self._sums: dict[str, float] = {}
+        self._counts: dict[str, int] = {}
+        self._n = 0
+
+    def add(self, losses: dict[str, float], **counters) -> bool:
+        """Take one update's losses; every `every` calls a row is written (returns True)."""
+        for key, value in losses.items():
+            if key in COLUMNS:
+                self._sums[key] = self._sums.get(key, 0.0) + float(value)
+                self._counts[key] = self._counts.get(key, 0) + 1
+        self._n += 1
+        if self._n < self.every:
+            return False
+        self.flush(**counters)
+        return True
+
+    def flush(self, **counters) -> None:
+        """Write the row of the updates taken since the last one (none: nothing)."""
+        if self._n == 0:
+            return
+        missing = [c for c in COUNTERS if c not in counters]
+        if missing:
+            raise ValueError(f"a train row needs the counters {missing}")
+        row = {c: counters[c] for c in COUNTERS}
+        row["wall_s"] = round(float(row["wall_s"]), 2)
+        for key in COLUMNS:
+            if self._counts.get(key):
+                row[key] = f"{self._sums[key] / self._counts[key]:.6g}"
+        new = not self.csv_path.exists()
+        self.csv_path.parent.mkdir(parents=True, exist_ok=True)
+        with self.csv_path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=(*COUNTERS, *COLUMNS))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+        self._sums.clear()
+        self._counts.clear()
+        self._n = 0
+
+    def rows(self) -> list[dict]:
+        return read(self.csv_path) if self.csv_path.exists() else []
+
+    def plot(self, title: str = "") -> Path | None:
+        """Redraw train.png from train.csv (atomically); None while it has no rows."""
+        rows = self.rows()
+        if not rows:
+            return None
+        plot_train(rows, self.png_path, title)
+        return self.png_path
+
+
+def read(csv_path: str | Path) -> list[dict]:
+    """The rows of a train CSV: numbers as floats (NaN for an empty cell), `phase` as text."""
+    out = []
+    with Path(csv_path).open(newline="") as f:
+        for r in csv.DictReader(f):
+            out.append({k: v if k == "phase" else (float(v) if v != "" else math.nan)
+                        for k, v in r.items()})
+    return out
+
+
+def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
+    """One panel per entry of PANELS against env steps; pre-training rows shaded grey."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6))
+    steps = [r["env_steps"] for r in rows]
+    pre = [r["env_steps"] for r in rows if r["phase"] == "pretrain"]
+    for ax, (label, keys) in zip(axes.flat, PANELS, strict=True):
+        for key in keys:
+            ax.plot(steps, [r[key] for r in rows], lw=1, label=key.split("/")[-1])
+        if pre:
+            ax.axvspan(min(pre), max(pre), color="0.9", zorder=0)
+        ax.set(title=label, xlabel="env steps")
+        if len(keys) > 1:
+            ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(f"{title} (grey: model pre-training)")
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=70)
+    plt.close(fig)
+    tmp.replace(path)
