@@ -302,14 +302,18 @@ set = {json.dumps(TINY)}
 """)
     run_dir = tmp_path / "out" / "runs" / "reach-vtt-full-s0"
     for attempt, sig in enumerate((signal.SIGTERM, signal.SIGINT)):
+        log = run_dir / "local.log"
+        offset = len(log.read_text()) if log.exists() else 0
         exp = _Experiment(spec, tmp_path / f"experiment{attempt}.log", "--stop-timeout", "30")
         try:
             child = exp.wait_for_child(run_dir)
             assert _ppid(child) == exp.proc.pid  # a real child, running the run
             assert child in _procs_with(str(run_dir))
             assert not (run_dir / "interrupted.json").exists()  # cleared at each start
-            deadline = time.monotonic() + 120  # stopped once it trains: its stop checkpoints
-            while not re.search(r"\] (pretrain|slac) ", (run_dir / "local.log").read_text()):
+            # stopped once it trains (its stop checkpoints); a resumed run appends to the log
+            deadline = time.monotonic() + 120
+            while not re.search(r"\] (pretrain|slac) ", (run_dir / "local.log").read_text()[
+                    offset:]):
                 assert time.monotonic() < deadline, (run_dir / "local.log").read_text()[-2000:]
                 time.sleep(0.2)
             exp.proc.send_signal(sig)
