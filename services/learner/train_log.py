@@ -23,13 +23,14 @@ COUNTERS = ("env_steps", "learner_step", "iterations", "phase", "wall_s")
 COLUMNS = ("model/total", "model/kld", "model/image", "model/reward", "model/contact",
            "model/align", "sac/critic", "sac/q", "sac/actor", "sac/alpha", "sac/entropy",
            "alignment/align")
-# the figure's panels: a title and the columns drawn in it
-PANELS = (("model loss (total)", ("model/total",)),
-          ("model terms", ("model/kld", "model/image", "model/reward")),
-          ("critic loss", ("sac/critic",)),
-          ("Q (mean over the batch)", ("sac/q",)),
-          ("actor loss", ("sac/actor",)),
-          ("temperature and entropy", ("sac/alpha", "sac/entropy")))
+# the figure's panels: a title, the columns drawn in it, and whether its y axis is symlog
+# (the model's terms fall by orders of magnitude in pre-training and go negative)
+PANELS = (("model loss (total)", ("model/total",), True),
+          ("model terms", ("model/kld", "model/image", "model/reward"), True),
+          ("critic loss", ("sac/critic",), True),
+          ("Q (mean over the batch)", ("sac/q",), False),
+          ("actor loss", ("sac/actor",), False),
+          ("temperature and entropy", ("sac/alpha", "sac/entropy"), False))
 
 
 class TrainLog:
@@ -110,9 +111,11 @@ def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
     fig, axes = plt.subplots(2, 3, figsize=(12, 6))
     steps = [r["env_steps"] for r in rows]
     pre = [r["env_steps"] for r in rows if r["phase"] == "pretrain"]
-    for ax, (label, keys) in zip(axes.flat, PANELS, strict=True):
+    for ax, (label, keys, symlog) in zip(axes.flat, PANELS, strict=True):
         for key in keys:
             ax.plot(steps, [r[key] for r in rows], lw=1, label=key.split("/")[-1])
+        if symlog:
+            ax.set_yscale("symlog", linthresh=1.0)
         if pre:
             ax.axvspan(min(pre), max(pre), color="0.9", zorder=0)
         ax.set(title=label, xlabel="env steps")
