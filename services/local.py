@@ -150,8 +150,8 @@ def check_resumable(cfg: LocalConfig, agent_cfg, folder: Path) -> None:
     walk(saved["agent"], now["agent"], "")
     if diffs:
         raise RunFolderError(f"--resume: {folder} was started with " + ", ".join(diffs)
-                         + "; repeat the run's own flags (only the budget, --threads, "
-                           "--device, --metrics-port and the workers may change)")
+                         + "; repeat the run's own flags (only the budget, --checkpoint-every, "
+                           "--threads, --device, --metrics-port and the workers may change)")
 
 
 def _holds_run(folder: Path) -> bool:
@@ -291,7 +291,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     learner_stop = _either(stop, failed)
     try:
         replay.start()
-        reloaded_steps = replay.store.num_steps if replay.store is not None else 0
+        reloaded_steps = replay.store.num_steps
         if cfg.resume:
             print(f"vtt local: resumed at learner step {learner.counters['learner_step']}, "
                   f"env step {learner.env_steps}, {learner.wall_before:.0f}s of the run "

@@ -50,6 +50,18 @@ class CurveLog:
         return self.png_path
 
 
+def save_figure(fig, path: str | Path, dpi: int) -> None:
+    """Write `fig` as a PNG atomically (a reader never sees half a file) and close it."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def plot_runs(runs: list[dict], labels: list, path: str | Path, title: str = "") -> None:
     """Success rate and mean return against env steps, one line per run ({"rows": eval rows,
     "baseline": dict or None}), each run's random baseline dashed in its colour; the PNG is
@@ -77,11 +89,7 @@ def plot_runs(runs: list[dict], labels: list, path: str | Path, title: str = "")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path, dpi=80)
 
 
 def plot_bands(panels: list[dict], path: str | Path, title: str = "") -> None:
@@ -119,9 +127,4 @@ def plot_bands(panels: list[dict], path: str | Path, title: str = "") -> None:
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path, dpi=90)

@@ -108,6 +108,8 @@ def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from services.learner.curves import save_figure
+
     fig, axes = plt.subplots(2, 3, figsize=(12, 6))
     steps = [r["env_steps"] for r in rows]
     pre = [r["env_steps"] for r in rows if r["phase"] == "pretrain"]
@@ -124,8 +126,4 @@ def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
     if title:
         fig.suptitle(f"{title} (grey: model pre-training)")
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=70)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path, dpi=70)
