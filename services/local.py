@@ -45,6 +45,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from services.progress import Rate, learner_parts
+
 log = logging.getLogger(__name__)
 
 FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
@@ -159,30 +161,15 @@ def _holds_run(folder: Path) -> bool:
         (folder / "replay").glob("seg-*.log"))
 
 
-def _progress_line(t0: float, learner, actor, replay, last: dict | None = None) -> str:
-    """One status line; `last` ({"t", "steps"}) makes the rate cover the last interval."""
-    now = time.monotonic()
-    wall = now - t0
-    last = last if last is not None else {"t": t0, "steps": 0}
-    rate = (actor.steps - last["steps"]) / max(now - last["t"], 1e-9)
-    last.update(t=now, steps=actor.steps)
-    s = learner.summary()
-    losses = s["losses"]
-    parts = [
-        f"[{wall:6.0f}s] {learner.phase:8s}",
-        f"env_steps {learner.env_steps:>7d}",
-        f"actor {actor.steps:>7d} ({rate:5.1f}/s)",
-        f"updates {s['updates']:>6d}",
-        f"v{s['weights_version']}",
-        f"replay {replay.status_fields()['steps']}",
-    ]
-    if s["eval_success"] is not None:
-        parts.append(f"eval success {s['eval_success']:.2f} return {s['eval_return']:.1f}")
-    for key in ("model/total", "sac/critic", "sac/actor", "alignment/align"):
-        if key in losses:
-            parts.append(f"{key.split('/')[-1] if key != 'model/total' else 'model'} "
-                         f"{losses[key]:.3g}")
-    return " | ".join(parts)
+def _progress_line(t0: float, learner, actor, replay, rate: Rate | None = None) -> str:
+    """One status line of all three roles; `rate` makes the actor's rate cover the interval
+    since its last call (without it, the whole run)."""
+    rate = rate or Rate(start=t0)
+    phase, *learner_rest = learner_parts(learner)
+    return " | ".join([f"[{time.monotonic() - t0:6.0f}s] {phase}", learner_rest[0],
+                       f"actor {actor.steps:>7d} ({rate(actor.steps):5.1f}/s)",
+                       *learner_rest[1:3], f"replay {replay.status_fields()['steps']}",
+                       *learner_rest[3:]])
 
 
 def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
@@ -257,7 +244,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         learner.deadline = t0 + 60.0 * cfg.minutes - learner.wall_before
     actor = Actor(session, ActorConfig(
         run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
-        chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
+        seed_stream=learner.env_steps if cfg.resume else 0, chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
         env_overrides=dict(cfg.env_overrides), env_workers=cfg.env_workers), agent_cfg,
         metrics=registries["actor"])
     print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
@@ -281,9 +268,9 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
             actor_done.set()
 
     def progress_main() -> None:
-        last = {"t": time.monotonic(), "steps": 0}
+        rate = Rate()
         while not halt.wait(cfg.progress_every_s):
-            print(_progress_line(t0, learner, actor, replay, last), file=out, flush=True)
+            print(_progress_line(t0, learner, actor, replay, rate), file=out, flush=True)
 
     threads = [threading.Thread(target=actor_main, name="local-actor", daemon=True),
                threading.Thread(target=progress_main, name="local-progress", daemon=True)]
@@ -295,7 +282,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         if cfg.resume:
             print(f"vtt local: resumed at learner step {learner.counters['learner_step']}, "
                   f"env step {learner.env_steps}, {learner.wall_before:.0f}s of the run "
-                  f"trained; replay reloaded {reloaded_steps} steps", file=out, flush=True)
+                  f"trained; replay reloaded {reloaded_steps} steps; envs reseeded from "
+                  f"stream {actor.cfg.seed_stream}", file=out, flush=True)
         learner.start()
         actor.start()
         for t in threads:

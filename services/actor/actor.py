@@ -42,6 +42,7 @@ from proto.messages import ACK_STATUSES, Ack, StepChunk, Weights, WeightsAnnounc
 from services.actor.chunker import EpisodeChunker
 from services.actor.outbox import Outbox
 from services.metrics import Bound, ServiceMetrics
+from services.progress import Silence
 from vtt.envs.worker import step_all
 
 log = logging.getLogger(__name__)
@@ -54,9 +55,13 @@ class ActorConfig:
     task: str = "reach"
     num_envs: int = 1  # E envs stepped in this process, inference batched across them
     seed: int = 0  # env i is seeded with seed * 1000 + i; the exploration noise with seed
+    # 0 for a fresh run; a resumed run passes its env steps so far, so that its envs and its
+    # exploration noise draw new random streams instead of replaying the first segment's scenes
+    seed_stream: int = 0
     chunk_steps: int = 16  # K steps per StepChunk
     outbox_capacity: int = 64  # unacknowledged chunks held before stepping pauses
     resend_after_s: float = 3.0  # resend a chunk not acknowledged within this time
+    ack_silence_s: float = 30.0  # warn when chunks wait this long with no ack from a replay
     random_steps: int = 0  # uniform random actions for this many steps, even with weights
     explore: bool = True  # sample from the policy (training); False: its mean
     weights_timeout_s: float = 5.0  # one get on `weights`
@@ -75,6 +80,8 @@ class ActorConfig:
         keys.check_id(self.task, "task")
         if self.num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+        if self.seed_stream < 0:
+            raise ValueError(f"seed_stream must be >= 0, got {self.seed_stream}")
         if not 1 <= self.chunk_steps <= self.limits.max_chunk_steps:
             raise ValueError(
                 f"chunk_steps must be in 1..{self.limits.max_chunk_steps}, got {self.chunk_steps}"
@@ -83,6 +90,22 @@ class ActorConfig:
             raise ValueError(f"env must be 'sim' or 'robot', got {self.env!r}")
         if self.env == "robot" and not self.robot_config:
             raise ValueError("env='robot' needs robot_config (a JSON file)")
+
+
+def env_seeds(cfg: ActorConfig) -> list[int]:
+    """The E envs' reset seeds: seed * 1000 + i on a fresh run; on a resumed one
+    (`seed_stream` > 0) seeds drawn from (seed, seed_stream), new for each resume point."""
+    if cfg.seed_stream == 0:
+        return [cfg.seed * 1000 + i for i in range(cfg.num_envs)]
+    state = np.random.SeedSequence([cfg.seed, cfg.seed_stream]).generate_state(cfg.num_envs)
+    return [int(x) for x in state]
+
+
+def noise_seed(cfg: ActorConfig) -> int:
+    """The exploration noise's seed (policy sampling and random-phase actions)."""
+    if cfg.seed_stream == 0:
+        return cfg.seed
+    return int(np.random.SeedSequence([cfg.seed, cfg.seed_stream, 1]).generate_state(1)[0])
 
 
 def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
@@ -97,7 +120,7 @@ def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
     from vtt import envs
     from vtt.envs.worker import start_envs
 
-    seeds = [cfg.seed * 1000 + i for i in range(cfg.num_envs)]
+    seeds = env_seeds(cfg)
     if cfg.env_workers:
         return start_envs(cfg.task, seeds, **cfg.env_overrides)
     return [envs.make(cfg.task, seed=s, **cfg.env_overrides) for s in seeds]
@@ -162,9 +185,12 @@ class Actor:
         self.envs = envs if envs is not None else make_envs(cfg, session)
         if len(self.envs) != cfg.num_envs:
             raise ValueError(f"got {len(self.envs)} envs for num_envs={cfg.num_envs}")
-        self.policy = Policy(agent_cfg, num_envs=cfg.num_envs, seed=cfg.seed)
+        self.policy = Policy(agent_cfg, num_envs=cfg.num_envs, seed=noise_seed(cfg))
         self.outbox = Outbox(cfg.outbox_capacity, cfg.resend_after_s)
-        self.rng = np.random.default_rng(cfg.seed)
+        self.ack_silence = Silence(
+            "acks from the replay", cfg.ack_silence_s, log,
+            hint=f"is a replay serving run {cfg.run!r} and reachable from here (--connect)?")
+        self.rng = np.random.default_rng(noise_seed(cfg))
         self.action_dim = int(agent_cfg.action_dim)
         base = time.time_ns() // 1000
         self._next_seq = base
@@ -357,6 +383,7 @@ class Actor:
             self._count_reject(exc.reason)
             return
         self.m.acks.labels(status=ack.status).inc()
+        self.ack_silence.heard()
         if ack.status == "held":  # the replay holds it (rate limiter): no resend meanwhile
             self.outbox.hold(ack.chunk_seq, ack.retry_after or self.cfg.resend_after_s)
             return
@@ -367,7 +394,10 @@ class Actor:
         if ack.reason == "unknown_episode":
             episode = self.outbox.episode_of(ack.chunk_seq)
             if episode is not None and self.outbox.has_earlier(episode, ack.chunk_seq):
-                return  # resent once the earlier chunk of its episode is stored
+                # resent once the earlier chunks of its episode are stored; they go at the
+                # resend loop's next tick
+                self.outbox.expedite(episode, ack.chunk_seq)
+                return
             if episode is not None:
                 self.outbox.drop_episode(episode)
             return
@@ -380,6 +410,8 @@ class Actor:
     def _resend_loop(self) -> None:
         period = min(0.5, self.cfg.resend_after_s / 4)
         while not self._stop.wait(period):
+            waiting = len(self.outbox)
+            self.ack_silence.check(waiting > 0, f"{waiting} chunks unacknowledged")
             for _seq, payload in self.outbox.due():
                 try:
                     self._publisher.put(payload)

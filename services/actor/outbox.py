@@ -9,7 +9,9 @@ replay drops the duplicates this may cause by (actor_id, chunk_seq). A chunk the
 it holds (`hold(seq, retry_after)`, from a `held` ack: its insert waits on the replay's rate
 limiter) is not resent until `retry_after` seconds pass without further word from the
 replay (each `held` ack restarts that time), so a limiter that holds inserts causes no
-resends; if the replay dies meanwhile, the resends start once the hold runs out.
+resends; if the replay dies meanwhile, the resends start once the hold runs out. A replay
+that nacks a chunk because it lacks the episode's earlier ones (it restarted, or came up after
+they were sent) gets those resent at once (`expedite`), not after their backoff.
 """
 
 from __future__ import annotations
@@ -117,6 +119,16 @@ class Outbox:
         """Whether a chunk of `episode` older than `seq` is still unacknowledged."""
         with self._cond:
             return any(e.episode == episode and s < seq for s, e in self._entries.items())
+
+    def expedite(self, episode: int, seq: int) -> int:
+        """The replay is up but lacks the chunks of `episode` before `seq` (it nacked `seq`
+        as of an unknown episode): make those due now with their backoff reset, instead of
+        after up to `max_backoff` resend periods. Returns how many."""
+        with self._cond:
+            earlier = [e for s, e in self._entries.items() if e.episode == episode and s < seq]
+            for e in earlier:
+                e.sends, e.sent_at, e.hold_until = 1, float("-inf"), 0.0
+            return len(earlier)
 
     def drop_episode(self, episode: int) -> int:
         """Forget every chunk of `episode` (the replay cannot take them); returns how many."""

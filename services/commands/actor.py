@@ -21,6 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="step each sim env in a worker process (default; PyBullet holds the "
                         "GIL, so in-process envs stall the actor's other threads)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed-stream", type=int, default=0,
+                   help="0: envs seeded seed*1000+i; N > 0: seeds drawn from (seed, N), so "
+                        "that a restarted actor (same --seed) does not replay its scenes")
     p.add_argument("--env", default="sim", choices=("sim", "robot"))
     p.add_argument("--robot-config", default=None, help="robot JSON config (--env robot)")
     add_agent_arguments(p)
@@ -37,6 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--drain", type=float, default=10.0,
                    help="at exit, wait this long for outstanding acks")
+    p.add_argument("--ack-silence", type=float, default=30.0,
+                   help="warn when chunks wait this many seconds with no ack from a replay")
+    p.add_argument("--progress-every", type=float, default=10.0,
+                   help="seconds between progress lines on stderr (0: none)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
     from vtt.envs import add_env_set_argument
 
@@ -47,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import sys
     import threading
+    import time
 
     from services.actor import Actor, ActorConfig
     from services.builder import (
@@ -57,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
         zenoh_config,
     )
     from services.metrics import MetricsServer, ServiceMetrics
+    from services.progress import Rate, actor_line, start_progress
     from services.transport import open_session
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
@@ -72,8 +81,9 @@ def run(args: argparse.Namespace) -> int:
         env_overrides["max_episode_steps"] = args.max_episode_steps
     cfg = ActorConfig(
         run=args.run, actor_id=args.actor_id, task=args.task, num_envs=args.num_envs,
-        seed=args.seed, chunk_steps=args.chunk_steps, outbox_capacity=args.outbox,
-        resend_after_s=args.resend_after, random_steps=args.random_steps,
+        seed=args.seed, seed_stream=args.seed_stream, chunk_steps=args.chunk_steps,
+        outbox_capacity=args.outbox, resend_after_s=args.resend_after,
+        ack_silence_s=args.ack_silence, random_steps=args.random_steps,
         explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
         env_overrides=env_overrides, env_workers=args.env_workers,
     )
@@ -85,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     session = open_session(zenoh_config(args))
     metrics = ServiceMetrics("actor")
     http = None
+    done = threading.Event()  # ends the progress line
     actor = Actor(session, cfg, agent_cfg, metrics=metrics)
     try:
         actor.start()
@@ -92,8 +103,12 @@ def run(args: argparse.Namespace) -> int:
             http = MetricsServer(args.metrics_port, [metrics.registry], addr=args.metrics_addr)
         print(f"actor ready run={cfg.run} id={cfg.actor_id} task={cfg.task} envs={cfg.num_envs}"
               + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
+        t0, rate = time.monotonic(), Rate()
+        start_progress(lambda: actor_line(t0, actor, rate), args.progress_every, done,
+                       name="actor-progress")
         summary = actor.run(stop, max_steps=args.max_steps)
     finally:
+        done.set()
         actor.close(drain_s=args.drain)
         if http is not None:
             http.close()

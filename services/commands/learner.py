@@ -35,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prefetch", type=int, default=2, help="requests in flight per batch kind")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--replay-silence", type=float, default=30.0,
+                   help="warn when the replay has not answered for this many seconds")
+    p.add_argument("--progress-every", type=float, default=10.0,
+                   help="seconds between progress lines on stderr (0: none)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
     from vtt.envs import add_env_set_argument
 
@@ -44,6 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
     import sys
+    import threading
+    import time
     from dataclasses import asdict
 
     from services.builder import (
@@ -57,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from services.learner import Learner, LearnerConfig
     from services.metrics import MetricsServer, ServiceMetrics
+    from services.progress import learner_line, start_progress
     from services.transport import open_session
     from vtt.config import to_dict
 
@@ -83,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
         prefetch_depth=args.prefetch, resume=args.resume,
         eval_seed=10_000 + args.seed, env_overrides=env_overrides,
+        replay_silence_s=args.replay_silence,
     )
     stop = install_stop_signals()
     session = open_session(zenoh_config(args))
@@ -91,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     write_json(learner.run_dir / "config.json",
                {"learner": asdict(cfg), "agent": to_dict(agent_cfg)})
     http = None
+    done = threading.Event()  # ends the progress line
     try:
         learner.start()
         if args.metrics_port is not None:
@@ -98,8 +107,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"learner ready run={cfg.run} run_dir={folder} device={learner.agent.device} "
               f"resume={args.resume} counters={learner.counters}"
               + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        start_progress(lambda: learner_line(t0, learner), args.progress_every, done,
+                       name="learner-progress")
         summary = learner.run(stop)
     finally:
+        done.set()
         learner.close()  # checkpoint
         if http is not None:
             http.close()

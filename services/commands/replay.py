@@ -82,6 +82,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--metrics-addr", default="127.0.0.1")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--progress-every", type=float, default=10.0,
+                   help="seconds between progress lines on stderr (0: none)")
     p.add_argument(
         "--duration",
         type=float,
@@ -95,8 +97,10 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import sys
     import threading
+    import time
 
     from services.metrics import MetricsServer, ServiceMetrics
+    from services.progress import Rate, replay_line, start_progress
     from services.replay.server import MiB, ReplayConfig, ReplayServer
     from services.transport import ZenohConfig, open_session
 
@@ -139,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     metrics = ServiceMetrics("replay")
     server = ReplayServer(session, cfg, metrics)
     http = None
+    done = threading.Event()  # ends the progress line
     try:
         server.start()
         if args.metrics_port is not None:
@@ -149,8 +154,12 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
+        t0, rate = time.monotonic(), Rate()
+        start_progress(lambda: replay_line(t0, server, rate), args.progress_every, done,
+                       name="replay-progress")
         stop.wait(args.duration)
     finally:
+        done.set()
         server.close()
         if http is not None:
             http.close()

@@ -60,6 +60,7 @@ from services.learner.curves import CurveLog
 from services.learner.train_log import TrainLog
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
+from services.progress import PeerLog, Silence
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +88,7 @@ class LearnerConfig:
     sample_timeout_s: float = 2.0  # the replay may hold a request this long (rate limiter)
     transfer_slack_s: float = 5.0  # on top of that, for the batch's transfer
     status_every_s: float = 1.0  # how often the replay's step count is read
+    replay_silence_s: float = 30.0  # warn when the replay has not answered for this long
     resume: bool = False  # continue from run_dir/checkpoints/latest.pt
     env_overrides: dict = field(default_factory=dict)  # the eval env's options (--env-set)
 
@@ -172,6 +174,11 @@ class Learner:
         self.best: dict | None = None  # the best evaluation so far, the one in best.pt
         self.worst_model_loss: float | None = None  # max model/total after pre-training
         self.deadline: float | None = None  # time.monotonic() at which the budget ends
+        self.actors = PeerLog("actor", log)  # actors' liveliness: joins and leaves are logged
+        self.replay_silence = Silence(
+            f"answer from replay {cfg.replay_id!r}", cfg.replay_silence_s, log,
+            hint=f"is `vtt replay --run {cfg.run} --id {cfg.replay_id}` running and reachable "
+                 "from here (--connect)?")
         self.started = False
         self.closed = False
         if cfg.resume:
@@ -212,6 +219,10 @@ class Learner:
         self.publisher.floor(self.counters["weights_version"])
         self._entities.append(self.session.liveliness().declare_token(
             keys.alive(self.cfg.run, "learner", "learner")))
+        self._entities.append(self.session.liveliness().declare_subscriber(
+            keys.alive_all(self.cfg.run, "actor"),
+            lambda s: self.actors.update(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
+            history=True))
         sizes = {"model": self.agent_cfg.latent.batch_size,
                  "sac": self.agent_cfg.sac.batch_size,
                  "misaligned": self.agent_cfg.latent.batch_size}
@@ -380,12 +391,14 @@ class Learner:
         while not self._stop.is_set():
             try:
                 fields = self.client.status(self.cfg.replay_id, timeout=2.0)
+                self.replay_silence.heard()
                 self._count_steps(int(fields["steps_inserted"]))
                 # chunks acted on a version: ours must come after it (a lost run folder)
                 self.publisher.floor(int(fields.get("max_policy_version", 0)))
                 self._check_collect(fields)
             except Exception as exc:  # the replay away for a while: keep the last count
                 log.debug("replay status failed: %s", exc)
+                self.replay_silence.check(detail=f"last error: {exc}")
             self._stop.wait(self.cfg.status_every_s)
 
     def _check_collect(self, fields: dict) -> None:

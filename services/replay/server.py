@@ -56,6 +56,7 @@ from proto.messages import (
     StepChunk,
 )
 from services.metrics import ServiceMetrics
+from services.progress import PeerLog
 from services.replay.dedupe import SeenChunks
 from services.replay.ingest_queue import IngestQueue
 from services.replay.payload import BufferPool, PayloadMaker
@@ -220,8 +221,7 @@ class ReplayServer:
         self._threads: list[threading.Thread] = []
         self._entities: list[Any] = []
         self._ack_pubs: dict[str, zenoh.Publisher] = {}
-        self._actors_alive: set[str] = set()
-        self._alive_lock = threading.Lock()
+        self._actors_alive = PeerLog("actor", log)  # liveliness: joins and leaves are logged
         self.counts = {
             "stored": 0,
             "duplicate": 0,
@@ -388,12 +388,7 @@ class ReplayServer:
         query.reply(keys.status(self.run, "replay", self.cfg.replay_id), st.encode())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        with self._alive_lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._actors_alive.add(key)
-            else:
-                self._actors_alive.discard(key)
+        self._actors_alive.update(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
     def status_fields(self) -> dict[str, int | float | str | bool]:
         st = self.store

@@ -50,14 +50,16 @@ def parse_vtt(argv: list[str]):
 
 def vtt_argv(command: list[str], args: list[str]) -> list[str]:
     """A container's argv as `vtt` sees it: the image's entrypoint is `vtt`, and
-    deploy/docker/vtt-actor runs `vtt actor --actor-id <host> --seed <n> ARGS`."""
+    deploy/docker/vtt-actor runs `vtt actor --actor-id <host> --seed <n> --seed-stream <t>
+    ARGS`."""
     full = [*command, *args]
     assert full, "a container with neither command nor args"
     head, rest = full[0], full[1:]
     if head == "vtt":
         return rest
     if head == "vtt-actor":
-        return ["actor", "--actor-id", "vtt-actor-5d8f7c-x2k9p", "--seed", "12345", *rest]
+        return ["actor", "--actor-id", "vtt-actor-5d8f7c-x2k9p", "--seed", "12345",
+                "--seed-stream", "1797400000", *rest]
     pytest.fail(f"container runs {head!r}, not vtt or vtt-actor")
 
 
@@ -397,5 +399,6 @@ def test_dockerfile_copies_what_exists_and_the_actor_wrapper_runs():
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("usage: vtt actor")
-    assert re.search(r"exec vtt actor --actor-id vtt-actor-7d9f-abcde --seed \d+ --run r1",
+    assert re.search(r"exec vtt actor --actor-id vtt-actor-7d9f-abcde --seed \d+ "
+                     r"--seed-stream \d+ --run r1",
                      r.stderr), r.stderr

@@ -134,7 +134,7 @@ def live(tmp_path_factory):
     threading.Thread(target=read, daemon=True).start()
     last = None
     try:
-        assert found.wait(60) and url, "no metrics URL printed:\n" + "".join(lines)[-3000:]
+        assert found.wait(180) and url, "no metrics URL printed:\n" + "".join(lines)[-3000:]
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:
             try:

@@ -16,7 +16,7 @@ from bench.system import TINY
 def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path):
     cmd = [sys.executable, "-m", "services.cli", "local", "--steps", "300", "--min-steps", "60",
            "--pretrain", "2", "--eval-every", "150", "--eval-episodes", "1",
-           "--updates-per-step", "0.05", "--runs", str(tmp_path), "--metrics-port", "0",
+           "--updates-per-step", "0.5", "--runs", str(tmp_path), "--metrics-port", "0",
            "--progress-every", "2", "--json", *[a for s in TINY for a in ("--set", s)]]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -156,6 +156,8 @@ def test_vtt_local_killed_outright_resumes_from_its_checkpoint_and_saved_replay(
     assert again.returncode == 0, again.stderr[-3000:]
     summary = json.loads(again.stdout.strip().splitlines()[-1])
     assert summary["completed"] and summary["env_steps"] >= 500
+    # the resumed actor's envs draw new scenes, not the first segment's again
+    assert f"envs reseeded from stream {killed['env_steps']}" in again.stderr
     # the replay came back with at least every step the checkpoint had counted
     assert summary["replay_reloaded_steps"] >= killed["env_steps"]
     assert summary["updates"] > killed["counters"]["learner_step"]

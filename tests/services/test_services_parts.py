@@ -50,6 +50,22 @@ def test_outbox_backpressure_ack_and_resend():
         Outbox(capacity=0)
 
 
+def test_outbox_expedites_an_episodes_earlier_chunks_after_an_unknown_episode_nack():
+    box = Outbox(capacity=8, resend_after_s=1.0, max_backoff=8)
+    for seq in (1, 2, 3):
+        box.put(seq, b"x", episode=7)
+    box.put(4, b"y", episode=9)
+    t = time.monotonic()
+    for k in range(1, 4):  # three resends: each chunk's next wait is 8 s
+        assert len(box.due(now=t + 2 ** k)) == 4
+    now = t + 8.5
+    assert box.due(now=now) == []
+    assert box.expedite(7, 3) == 2  # seq 3 was nacked: 1 and 2 go now, 3 and 4 wait
+    assert [s for s, _ in box.due(now=now)] == [1, 2]
+    assert box.due(now=now + 1.5) == []  # the backoff starts over: 2 s to the next, not 8
+    assert [s for s, _ in box.due(now=now + 2.0)] == [1, 2]
+
+
 def _obs(i):
     return {"rgb": np.full((3, 84, 84), i % 255, np.uint8), "wrench": np.full(6, i, np.float32)}
 

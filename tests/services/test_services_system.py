@@ -8,8 +8,6 @@ import json
 import signal
 import time
 
-import pytest
-
 from bench.system import TINY, Cluster
 from proto import keys
 from services.replay.client import ReplayClient
@@ -31,15 +29,6 @@ def _updates(cluster: Cluster) -> float:
 
 def _received(cluster: Cluster, actor: str) -> float:
     return cluster.total(cluster.scrape(actor), "vtt_actor_weights_received_total")
-
-
-@pytest.fixture
-def cluster(tmp_path):
-    c = Cluster(tmp_path, run="sys", task="reach", agent_args=AGENT)
-    c.start_router()
-    time.sleep(0.5)
-    yield c
-    c.stop()
 
 
 def test_training_weights_metrics_rogue_actor_kill_and_learner_resume(cluster, tmp_path):

@@ -1,0 +1,164 @@
+"""What the service processes say while they run: one progress line per role every few
+seconds (the same fields `vtt local` prints), and warnings when a peer goes silent.
+
+`Silence` tracks the last time a peer was heard from (an actor's acks from the replay, a
+learner's status answers from the replay) and logs once when the silence passes its limit,
+again every limit while it lasts, and once when the peer is heard again. `PeerLog` logs
+liveliness tokens appearing and disappearing (actors joining and leaving a run).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+LOSS_LABELS = (("model/total", "model"), ("sac/critic", "critic"), ("sac/actor", "actor"),
+               ("alignment/align", "align"))
+
+
+class Silence:
+    """Warns through `log` when `heard()` was not called for `after_s` seconds while
+    `check(pending=True)` is being called; `what` completes "no ... for N s"."""
+
+    def __init__(self, what: str, after_s: float, log: logging.Logger, hint: str = "",
+                 clock: Callable[[], float] = time.monotonic):
+        if after_s <= 0:
+            raise ValueError(f"the silence limit must be > 0 s, got {after_s}")
+        self.what, self.after_s, self.log, self.hint, self.clock = what, after_s, log, hint, clock
+        self.last = clock()
+        self.warned_at: float | None = None
+        self.warnings = 0
+
+    def heard(self) -> None:
+        now = self.clock()
+        if self.warned_at is not None:
+            self.log.warning("%s again after %.0f s of silence", self.what, now - self.last)
+        self.last, self.warned_at = now, None
+
+    def check(self, pending: bool = True, detail: str = "") -> bool:
+        """True (and a warning, once per `after_s`) while silent too long with something
+        pending; with nothing pending the silence is expected and the clock restarts."""
+        now = self.clock()
+        if not pending:
+            if self.warned_at is None:
+                self.last = now
+            return False
+        silent = now - self.last
+        if silent < self.after_s:
+            return False
+        if self.warned_at is None or now - self.warned_at >= self.after_s:
+            self.warned_at = now
+            self.warnings += 1
+            self.log.warning("no %s for %.0f s%s%s", self.what, silent,
+                             f" ({detail})" if detail else "", f": {self.hint}" if self.hint else "")
+        return True
+
+
+class PeerLog:
+    """Logs peers' liveliness tokens appearing and disappearing, keeps the set alive."""
+
+    def __init__(self, role: str, log: logging.Logger):
+        self.role, self.log = role, log
+        self.alive: set[str] = set()
+        self._lock = threading.Lock()
+
+    def update(self, key: str, present: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
+        with self._lock:
+            if present and name not in self.alive:
+                self.alive.add(name)
+                self.log.info("%s %s joined (%d alive)", self.role, name, len(self.alive))
+            elif not present and name in self.alive:
+                self.alive.discard(name)
+                self.log.info("%s %s left (%d alive)", self.role, name, len(self.alive))
+
+    def __len__(self) -> int:
+        return len(self.alive)
+
+
+class Rate:
+    """Steps per second over the interval since the last call (the first: since `start`,
+    a `clock()` time, default now)."""
+
+    def __init__(self, start: float | None = None, clock: Callable[[], float] = time.monotonic):
+        self.clock = clock
+        self.t, self.count = (clock() if start is None else start), 0
+
+    def __call__(self, count: int) -> float:
+        now = self.clock()
+        rate = (count - self.count) / max(now - self.t, 1e-9)
+        self.t, self.count = now, count
+        return rate
+
+
+def _stamp(t0: float) -> str:
+    return f"[{time.monotonic() - t0:6.0f}s]"
+
+
+def loss_parts(losses: dict) -> list[str]:
+    return [f"{label} {losses[key]:.3g}" for key, label in LOSS_LABELS if key in losses]
+
+
+def learner_parts(learner) -> list[str]:
+    s = learner.summary()
+    parts = [f"{learner.phase:8s}", f"env_steps {learner.env_steps:>7d}",
+             f"updates {s['updates']:>6d}", f"v{s['weights_version']}"]
+    if s["eval_success"] is not None:
+        parts.append(f"eval success {s['eval_success']:.2f} return {s['eval_return']:.1f}")
+    return parts + loss_parts(s["losses"])
+
+
+def actor_parts(actor, rate: Rate) -> list[str]:
+    s = actor.summary()
+    parts = [f"steps {s['env_steps']:>7d} ({rate(s['env_steps']):5.1f}/s)",
+             f"episodes {s['episodes']}", f"v{s['policy_version']} (lag {s['policy_lag']})",
+             f"outbox {s['outbox']}", f"acked {s['acked']}"]
+    if s["success_mean20"] is not None:
+        parts.append(f"success20 {s['success_mean20']:.2f} return20 {s['return_mean20']:.1f}")
+    return parts
+
+
+def replay_parts(server, rate: Rate) -> list[str]:
+    f = server.status_fields()
+    parts = [f"steps {f['steps']:>7d} (inserted {f['steps_inserted']}, "
+             f"{rate(int(f['steps_inserted'])):5.1f}/s)",
+             f"episodes {f['episodes']}", f"actors {f['actors_alive']}",
+             f"batches {f['batches_served']}",
+             f"limiter {f['limiter_samples']} samples / {f['limiter_inserts']} inserts"]
+    if f["inserts_blocked"]:
+        parts.append("inserts held")
+    return parts
+
+
+def learner_line(t0: float, learner) -> str:
+    return " | ".join([f"{_stamp(t0)} learner", *learner_parts(learner)])
+
+
+def actor_line(t0: float, actor, rate: Rate) -> str:
+    return " | ".join([f"{_stamp(t0)} actor {actor.cfg.actor_id}", *actor_parts(actor, rate)])
+
+
+def replay_line(t0: float, server, rate: Rate) -> str:
+    return " | ".join([f"{_stamp(t0)} replay {server.cfg.replay_id}",
+                       *replay_parts(server, rate)])
+
+
+def start_progress(line: Callable[[], str], every_s: float, stop: threading.Event,
+                   out=sys.stderr, name: str = "progress") -> threading.Thread | None:
+    """Print `line()` every `every_s` seconds until `stop` (none when every_s <= 0)."""
+    if every_s <= 0:
+        return None
+
+    def main() -> None:
+        while not stop.wait(every_s):
+            try:
+                print(line(), file=out, flush=True)
+            except Exception as exc:  # a progress line must never end the process
+                print(f"progress line failed: {exc!r}", file=out, flush=True)
+
+    t = threading.Thread(target=main, name=name, daemon=True)
+    t.start()
+    return t
