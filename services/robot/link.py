@@ -15,9 +15,11 @@ control key (a Zenoh query, used by the automatic reset).
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import threading
 import time
+import weakref
 
 import zenoh
 
@@ -44,6 +46,8 @@ class ZenohRobotLink:
         self._latest: dict[str, Received] = {}
         self._subs: dict[str, zenoh.Subscriber] = {}
         self._pubs: dict[str, zenoh.Publisher] = {}
+        if own_session:
+            _close_before_thread_join(self)
 
     def key(self, topic: str) -> str:
         return topic_key(topic, self.namespace)
@@ -97,4 +101,23 @@ class ZenohRobotLink:
         self._subs.clear()
         self._pubs.clear()
         if self._own:
+            self._own = False  # closed once, whether by the caller or at exit
             self.session.close()
+
+
+def _close_before_thread_join(link: ZenohRobotLink) -> None:
+    """Close `link` when the interpreter exits, if nobody did. Zenoh runs each subscriber's
+    Python callback on a non-daemon thread, and an interpreter ending with the session open
+    waits for those threads forever (a script that forgets `env.close()` never exits).
+    threading's pre-join hook (the one concurrent.futures uses) runs before they are joined;
+    atexit would run after, too late."""
+    ref = weakref.ref(link)
+
+    def close() -> None:
+        alive = ref()
+        if alive is not None:
+            alive.close()
+
+    register = getattr(threading, "_register_atexit", None)
+    with contextlib.suppress(RuntimeError):  # the interpreter is already shutting down
+        (register or atexit.register)(close)

@@ -112,6 +112,25 @@ def cell_factory(fake):
         c.close()
 
 
+def test_a_script_that_never_closes_its_robot_env_still_exits(fake, tmp_path):
+    """docs/ROBOT.md's one-liner: an env with a session of its own, no `close()`."""
+    config = json.loads(fake.config.read_text())
+    config["zenoh"] = {"mode": "client", "connect": [f"tcp/127.0.0.1:{fake.port}"],
+                       "scouting": False}
+    path = tmp_path / "robot.json"
+    path.write_text(json.dumps(config))
+    code = ("from services.robot import make_robot_env; "
+            f"env = make_robot_env({str(path)!r}); obs, info = env.reset(seed=1); "
+            "print(env.step(env.expert_action())[1:4])")
+    try:
+        r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                           text=True, timeout=90)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the script did not exit: the open Zenoh session held the interpreter")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith("(")
+
+
 def test_scripted_pushing_episode_succeeds_over_zenoh(cell_factory):
     cell = cell_factory()
     env = cell.env
