@@ -342,10 +342,6 @@ FINAL_KEYS = ("final_eval_success", "random_success", "final_eval_return", "rand
               "final_eval_episodes", "final_eval_seed", "best_checkpoint")
 
 
-class _Stopped(Exception):
-    pass
-
-
 def _either(a: threading.Event, b: threading.Event) -> threading.Event:
     """An event set as soon as `a` or `b` is (checked by a small watcher thread)."""
     both = threading.Event()
@@ -365,7 +361,7 @@ def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict,
     `cfg.final_eval_episodes` held-out episodes beside the random policy on the same ones;
     writes and returns final_eval.json (None when `stop` interrupts it)."""
     from services.builder import write_json
-    from services.learner.evaluation import evaluate_checkpoint
+    from services.learner.evaluation import EvaluationStopped, evaluate_checkpoint
 
     t0 = time.monotonic()
     n = cfg.final_eval_episodes
@@ -374,16 +370,15 @@ def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict,
     every = max(1, min(10, n // 10))
 
     def progress(label: str, done: int, episodes: int, successes: int) -> None:
-        if stop.is_set():
-            raise _Stopped
         if done % every == 0 or done == episodes:
             print(f"[{time.monotonic() - t0:6.0f}s] final eval {label:6s} {done:>4d}/{episodes} "
                   f"episodes | success {successes / done:.2f}", file=out, flush=True)
 
     try:
         result = evaluate_checkpoint(folder, task=cfg.task, episodes=n, seed=cfg.final_eval_seed,
-                                     random=True, progress=progress, workers=cfg.eval_workers)
-    except _Stopped:
+                                     random=True, progress=progress, workers=cfg.eval_workers,
+                                     stop=stop)
+    except EvaluationStopped:
         print("final eval interrupted: no final_eval.json", file=out, flush=True)
         return None
     final = {

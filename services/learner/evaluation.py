@@ -20,6 +20,10 @@ the last bits (a batch of W frames through the encoder instead of one).
 `last_episodes` holds the latest evaluation's per-episode returns, successes and lengths,
 in episode order.
 
+Every evaluation takes an optional `stop` event, checked at each step: once it is set the
+evaluation raises `EvaluationStopped` (a stopping learner or `vtt local` does not wait for
+the rest of its episodes).
+
 `evaluate_checkpoint(path, ...)` is the whole of `vtt eval` and of `vtt local`'s final
 evaluation: load a checkpoint (a file, or a run folder's best.pt / latest.pt), evaluate it,
 and optionally the random policy on the same episodes.
@@ -33,6 +37,10 @@ import numpy as np
 
 EVAL_OVERRIDES = {"door": {"curriculum": False}}
 DEFAULT_WORKERS = 2
+
+
+class EvaluationStopped(Exception):
+    """The `stop` event was set during an evaluation: it has no result."""
 
 
 class Evaluator:
@@ -66,16 +74,17 @@ class Evaluator:
         self.max_steps = max_steps or self.env.max_episode_steps
         self.last_episodes: dict | None = None
 
-    def evaluate(self, weights, progress=None) -> dict:
+    def evaluate(self, weights, progress=None, stop=None) -> dict:
         """Run the evaluation episodes with `weights` ({'encoder.*', 'actor.*': tensor})."""
         self.policy.load_weights(weights)
 
         def act_all(obs_list, _rngs):
             return list(self.policy.act(obs_list, explore=False))
 
-        return self._parallel_episodes(act_all, reset_policy=True, progress=progress)
+        return self._parallel_episodes(act_all, reset_policy=True, progress=progress,
+                                       stop=stop)
 
-    def evaluate_random(self, progress=None) -> dict:
+    def evaluate_random(self, progress=None, stop=None) -> dict:
         """The same episodes with uniform random actions: the baseline to beat."""
         shape = self.env.action_space.shape
 
@@ -83,9 +92,11 @@ class Evaluator:
             return [None if rng is None else rng.uniform(-1.0, 1.0, shape).astype(np.float32)
                     for rng in rngs]
 
-        return self._parallel_episodes(act_all, reset_policy=False, progress=progress)
+        return self._parallel_episodes(act_all, reset_policy=False, progress=progress,
+                                       stop=stop)
 
-    def _parallel_episodes(self, act_all, reset_policy: bool, progress=None) -> dict:
+    def _parallel_episodes(self, act_all, reset_policy: bool, progress=None,
+                           stop=None) -> dict:
         """Episodes 0..N-1 over the slots of `self.envs`, stepped together. `act_all(obs_list,
         rngs)` gives one action per slot; an idle slot's rng is None and its action unused."""
         from vtt.envs.worker import step_all
@@ -114,6 +125,8 @@ class Evaluator:
         for slot in range(n_slots):
             start(slot)
         while done < n:
+            if stop is not None and stop.is_set():
+                raise EvaluationStopped(f"stopped after {done} of {n} episodes")
             actions = act_all(obs, rngs)
             active = [i for i in range(n_slots) if episode[i] is not None]
             outs = step_all([self.envs[i] for i in active], [actions[i] for i in active])
@@ -154,7 +167,7 @@ class Evaluator:
 def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
                         episodes: int = 10, seed: int = 20_000, random: bool = False,
                         progress=None, env_sets: list[str] | None = None,
-                        workers: int = DEFAULT_WORKERS) -> dict:
+                        workers: int = DEFAULT_WORKERS, stop=None) -> dict:
     """Evaluate a checkpoint (a file, or a run folder: `which` = "best", "latest" or None,
     best when present) over `episodes` deterministic episodes from reset seed `seed` on, in a
     fresh env of its task; with `random`, the uniform random policy on the same episodes too.
@@ -163,7 +176,7 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     worker processes (1: one env in this process; see `Evaluator`).
 
     `progress(label, done, episodes, successes)` is called after every episode (label
-    "policy" or "random"). Returns {"success_rate", "mean_return", "mean_length", "episodes",
+    "policy" or "random"); `stop` (an event) ends it with `EvaluationStopped`. Returns {"success_rate", "mean_return", "mean_length", "episodes",
     "eval_s", "task", "checkpoint", "which", "seed", "workers", "learner_step", "weights_version",
     "env_steps", "best_eval"} and, with `random`, "random_success_rate", "random_return".
     """
@@ -191,9 +204,9 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     ev = Evaluator(task, agent_cfg, episodes=episodes, seed=seed, env_overrides=env_overrides,
                    workers=workers)
     try:
-        result = ev.evaluate(agent.actor_weights(), progress=report("policy"))
+        result = ev.evaluate(agent.actor_weights(), progress=report("policy"), stop=stop)
         if random:
-            base = ev.evaluate_random(progress=report("random"))
+            base = ev.evaluate_random(progress=report("random"), stop=stop)
             result |= {"random_success_rate": base["success_rate"],
                        "random_return": base["mean_return"]}
     finally:

@@ -301,15 +301,15 @@ class Learner:
                 self.publish()
             if it % cfg.checkpoint_every == 0:
                 self.checkpoint()
-            if cfg.eval_every_steps and self.env_steps >= self.counters["next_eval_steps"]:
-                self.evaluate()
+            if (cfg.eval_every_steps and self.env_steps >= self.counters["next_eval_steps"]
+                    and self.evaluate(stop) is not None):  # an interrupted one is owed still
                 while self.counters["next_eval_steps"] <= self.env_steps:
                     self.counters["next_eval_steps"] += cfg.eval_every_steps
         finished = self._budget_reached()
         if finished and not stop.is_set():
             self.publish()
             if self._eval_step != self.counters["learner_step"]:
-                self.evaluate()
+                self.evaluate(stop)
         self._set_phase("done" if finished else self.phase)
         return self.summary()
 
@@ -468,15 +468,25 @@ class Learner:
     def checkpoint(self) -> Path:
         return save_checkpoint(self.ckpt_dir, self._state())
 
-    def evaluate(self) -> dict:
-        from services.learner.evaluation import Evaluator
+    def evaluate(self, stop: threading.Event | None = None) -> dict | None:
+        """Evaluate the current policy (a row of eval.csv, best.pt when it is the best);
+        None, and no row, when `stop` (or this learner's close) interrupts it."""
+        from services.learner.evaluation import EvaluationStopped, Evaluator
 
+        stop = _AnyEvent(stop, self._stop)
+        if stop.is_set():
+            return None
         if self._evaluator is None:
             self._evaluator = Evaluator(self.cfg.task, self.agent_cfg, self.cfg.eval_episodes,
                                         self.cfg.eval_seed, env_overrides=self.cfg.env_overrides,
                                         workers=self.cfg.eval_workers)
-            self.baseline = self._random_baseline()
-        result = self._evaluator.evaluate(self.agent.actor_weights())
+        try:
+            if self.baseline is None:
+                self.baseline = self._random_baseline(stop)
+            result = self._evaluator.evaluate(self.agent.actor_weights(), stop=stop)
+        except EvaluationStopped:
+            log.info("evaluation interrupted by the stop: no row")
+            return None
         self.last_eval = result
         self._eval_step = self.counters["learner_step"]
         self.m.eval_success.set(result["success_rate"])
@@ -500,7 +510,7 @@ class Learner:
             save_best(self.ckpt_dir, self._state())
         return result
 
-    def _random_baseline(self) -> dict:
+    def _random_baseline(self, stop=None) -> dict:
         """Random-policy success and return on the evaluation episodes, computed once per run
         folder (`baseline.json`) and drawn on the learning curve."""
         path = self.curve.run_dir / "baseline.json"
@@ -510,7 +520,7 @@ class Learner:
             saved = json.loads(path.read_text())
             if all(saved.get(k) == v for k, v in key.items()):
                 return saved
-        result = self._evaluator.evaluate_random()
+        result = self._evaluator.evaluate_random(stop=stop)
         saved = {**key, "policy": "uniform random",
                  "success_rate": result["success_rate"], "mean_return": result["mean_return"]}
         tmp = path.with_name(f".{path.name}.tmp")
@@ -537,3 +547,13 @@ class Learner:
             "best_eval": None if self.best is None else dict(self.best),
             "worst_model_loss_after_pretrain": self.worst_model_loss,
         }
+
+
+class _AnyEvent:
+    """Is-set view of two events (either may be None): what the evaluation checks."""
+
+    def __init__(self, a: threading.Event | None, b: threading.Event | None):
+        self.events = [e for e in (a, b) if e is not None]
+
+    def is_set(self) -> bool:
+        return any(e.is_set() for e in self.events)

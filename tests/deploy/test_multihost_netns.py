@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from bench.system import TINY
+from tests.conftest import terminate
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -133,13 +134,7 @@ class Hosts:
             if name not in self.procs:
                 continue
             _host, proc = self.procs.pop(name)
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            terminate(proc, 30)
         for log in self.logs.values():
             log.close()
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import platform
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -31,6 +30,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from bench.system import TINY
 from proto.errors import REASONS
 from proto.messages import ACK_STATUSES
+from tests.conftest import terminate
 
 ROOT = Path(__file__).resolve().parents[2]
 DASHBOARD = ROOT / "deploy" / "grafana" / "vtt-slac.json"
@@ -148,13 +148,7 @@ def live(tmp_path_factory):
         assert last is not None and ready(last[1]), (
             "never reached SAC with weights at the actor:\n" + "".join(lines)[-3000:])
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+        terminate(proc, 60)
     assert proc.returncode == 0, "".join(lines)[-3000:]
     return last
 

@@ -21,6 +21,30 @@ def test_random_baseline_is_deterministic_and_differs_from_the_policy():
         ev.close()
 
 
+def test_a_set_stop_ends_an_evaluation_within_a_step():
+    import threading
+
+    import pytest
+
+    from services.learner.evaluation import EvaluationStopped
+
+    cfg = preset("cpu", device="cpu", action_dim=4)
+    ev = Evaluator("picking", cfg, episodes=3, seed=3, max_steps=30, workers=1)
+    stop, seen = threading.Event(), []
+
+    def after_episode(done, n, successes):  # the stop arrives as the first episode ends
+        seen.append(done)
+        stop.set()
+
+    try:
+        with pytest.raises(EvaluationStopped, match="after 1 of 3"):
+            ev.evaluate_random(progress=after_episode, stop=stop)
+        assert seen == [1]  # the second episode never took a step
+        assert ev.evaluate_random()["episodes"] == 3  # the evaluator is still usable
+    finally:
+        ev.close()
+
+
 def test_better_eval_rule_success_then_return_then_later():
     from services.learner.checkpoint import better_eval
 

@@ -185,8 +185,8 @@ def test_report_writes_the_table_and_the_figure(tmp_path):
     assert figure_baseline(results, "pushing") is None
 
 
-@pytest.mark.slow
-def test_vtt_experiment_runs_a_tiny_grid_and_skips_it_when_restarted(tmp_path):
+def _tiny_spec(tmp_path, minutes: float):
+    """A one-run spec (reach, VTT, seed 0) of the tiny preset, writing under tmp_path/out."""
     spec = tmp_path / "tiny.toml"
     spec.write_text(f"""
 name = "tiny"
@@ -195,12 +195,18 @@ tasks = ["reach"]
 fusions = ["vtt"]
 seeds = [0]
 [budget]
-minutes = 0.1
+minutes = {minutes}
 final_eval_episodes = 2
 args = ["--min-steps", "40", "--pretrain", "1", "--eval-every", "40", "--eval-episodes", "1",
         "--threads", "1"]
 set = {json.dumps(TINY)}
 """)
+    return spec
+
+
+@pytest.mark.slow
+def test_vtt_experiment_runs_a_tiny_grid_and_skips_it_when_restarted(tmp_path):
+    spec = _tiny_spec(tmp_path, minutes=0.1)
     run_dir = tmp_path / "out" / "runs" / "reach-vtt-full-s0"
     run_dir.mkdir(parents=True)
     (run_dir / "eval.csv").write_text("left by an interrupted run\n")  # unfinished: replaced
@@ -286,20 +292,7 @@ def test_a_signal_stops_the_children_and_a_restart_runs_them_again(tmp_path):
     import signal
     import time
 
-    spec = tmp_path / "tiny.toml"
-    spec.write_text(f"""
-name = "tiny"
-out = "{tmp_path / 'out'}"
-tasks = ["reach"]
-fusions = ["vtt"]
-seeds = [0]
-[budget]
-minutes = 30
-final_eval_episodes = 2
-args = ["--min-steps", "40", "--pretrain", "1", "--eval-every", "40", "--eval-episodes", "1",
-        "--threads", "1"]
-set = {json.dumps(TINY)}
-""")
+    spec = _tiny_spec(tmp_path, minutes=30)
     run_dir = tmp_path / "out" / "runs" / "reach-vtt-full-s0"
     for attempt, sig in enumerate((signal.SIGTERM, signal.SIGINT)):
         log = run_dir / "local.log"
