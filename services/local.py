@@ -165,11 +165,10 @@ def _progress_line(t0: float, learner, actor, replay, rate: Rate | None = None) 
     """One status line of all three roles; `rate` makes the actor's rate cover the interval
     since its last call (without it, the whole run)."""
     rate = rate or Rate(start=t0)
-    phase, *learner_rest = learner_parts(learner)
-    return " | ".join([f"[{time.monotonic() - t0:6.0f}s] {phase}", learner_rest[0],
-                       f"actor {actor.steps:>7d} ({rate(actor.steps):5.1f}/s)",
-                       *learner_rest[1:3], f"replay {replay.status_fields()['steps']}",
-                       *learner_rest[3:]])
+    parts = learner_parts(
+        learner, after_steps=(f"actor {actor.steps:>7d} ({rate(actor.steps):5.1f}/s)",),
+        after_version=(f"replay {replay.status_fields()['steps']}",))
+    return " | ".join([f"[{time.monotonic() - t0:6.0f}s] {learner.phase:8s}", *parts])
 
 
 def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
@@ -244,7 +243,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         learner.deadline = t0 + 60.0 * cfg.minutes - learner.wall_before
     actor = Actor(session, ActorConfig(
         run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
-        seed_stream=learner.env_steps if cfg.resume else 0, chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
+        seed_stream=learner.env_steps if cfg.resume else 0, chunk_steps=cfg.chunk_steps,
+        outbox_capacity=cfg.outbox_capacity,
         env_overrides=dict(cfg.env_overrides), env_workers=cfg.env_workers), agent_cfg,
         metrics=registries["actor"])
     print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "

@@ -53,7 +53,8 @@ class Silence:
             self.warned_at = now
             self.warnings += 1
             self.log.warning("no %s for %.0f s%s%s", self.what, silent,
-                             f" ({detail})" if detail else "", f": {self.hint}" if self.hint else "")
+                             f" ({detail})" if detail else "",
+                             f": {self.hint}" if self.hint else "")
         return True
 
 
@@ -102,10 +103,13 @@ def loss_parts(losses: dict) -> list[str]:
     return [f"{label} {losses[key]:.3g}" for key, label in LOSS_LABELS if key in losses]
 
 
-def learner_parts(learner) -> list[str]:
+def learner_parts(learner, after_steps: tuple[str, ...] = (),
+                  after_version: tuple[str, ...] = ()) -> list[str]:
+    """The learner's fields after its phase (`learner.phase`); `vtt local` slots its actor's
+    and replay's fields in with `after_steps` and `after_version`."""
     s = learner.summary()
-    parts = [f"{learner.phase:8s}", f"env_steps {learner.env_steps:>7d}",
-             f"updates {s['updates']:>6d}", f"v{s['weights_version']}"]
+    parts = [f"env_steps {learner.env_steps:>7d}", *after_steps,
+             f"updates {s['updates']:>6d}", f"v{s['weights_version']}", *after_version]
     if s["eval_success"] is not None:
         parts.append(f"eval success {s['eval_success']:.2f} return {s['eval_return']:.1f}")
     return parts + loss_parts(s["losses"])
@@ -134,7 +138,8 @@ def replay_parts(server, rate: Rate) -> list[str]:
 
 
 def learner_line(t0: float, learner) -> str:
-    return " | ".join([f"{_stamp(t0)} learner", *learner_parts(learner)])
+    return " | ".join([f"{_stamp(t0)} learner", f"{learner.phase:8s}",
+                       *learner_parts(learner)])
 
 
 def actor_line(t0: float, actor, rate: Rate) -> str:

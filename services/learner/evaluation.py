@@ -176,9 +176,10 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     worker processes (1: one env in this process; see `Evaluator`).
 
     `progress(label, done, episodes, successes)` is called after every episode (label
-    "policy" or "random"); `stop` (an event) ends it with `EvaluationStopped`. Returns {"success_rate", "mean_return", "mean_length", "episodes",
-    "eval_s", "task", "checkpoint", "which", "seed", "workers", "learner_step", "weights_version",
-    "env_steps", "best_eval"} and, with `random`, "random_success_rate", "random_return".
+    "policy" or "random"); `stop` (an event) ends it with `EvaluationStopped`. Returns
+    {"success_rate", "mean_return", "mean_length", "episodes", "eval_s", "task", "checkpoint",
+    "which", "seed", "workers", "learner_step", "weights_version", "env_steps", "best_eval"}
+    and, with `random`, "random_success_rate", "random_return".
     """
     from services.learner.checkpoint import BEST, LATEST, load_checkpoint, resolve
     from vtt.agent import SlacAgent
