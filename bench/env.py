@@ -12,6 +12,8 @@ import argparse
 import json
 import time
 
+from services.errors import UserError
+
 COMMAND = ("bench", "env")
 HELP = "env steps/s with random actions (render and physics timed separately)"
 
@@ -71,7 +73,7 @@ def bench(task: str, steps: int, seed: int = 0, **overrides) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     if args.steps < 1:
-        raise SystemExit("--steps must be >= 1")
+        raise UserError("--steps must be >= 1")
     overrides = {"renderer": args.renderer}
     if args.max_substeps is not None:
         overrides["max_substeps"] = args.max_substeps

@@ -26,6 +26,8 @@ import argparse
 import json
 import sys
 
+from services.errors import UserError
+
 COMMAND = ("bench", "gpu")
 HELP = "the GPU check: matmul peak, learner it/s fp32 + bf16, policy step, a short training"
 
@@ -257,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
     stages = [s.strip() for s in args.stages.split(",") if s.strip()]
     unknown = [s for s in stages if s not in STAGES]
     if unknown:
-        raise SystemExit(f"unknown stages {unknown}; stages: {STAGES}")
+        raise UserError(f"unknown stages {unknown}; stages: {STAGES}")
     out = Path(args.out or os.environ.get("OUT") or time.strftime("gpu-check-%Y%m%d-%H%M%S"))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()

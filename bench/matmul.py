@@ -18,6 +18,8 @@ import argparse
 import json
 import sys
 
+from services.errors import UserError
+
 COMMAND = ("bench", "matmul")
 HELP = "measure the matmul peak (GFLOP/s) in fp32 and bf16 at a thread count: the roofline ceiling"
 
@@ -172,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     from vtt.agent import resolve_device
 
     if args.threads < 1 or not args.min_time > 0:
-        raise SystemExit("--threads must be >= 1 and --min-time > 0")
+        raise UserError("--threads must be >= 1 and --min-time > 0")
     torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
     dtypes = tuple(d.strip() for d in args.dtypes.split(",") if d.strip())

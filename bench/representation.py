@@ -28,6 +28,8 @@ import argparse
 import json
 import time
 
+from services.errors import UserError
+
 COMMAND = ("bench", "representation")
 HELP = "train the latent model alone on random task data: posterior spread, recon vs mean image"
 
@@ -101,7 +103,7 @@ def _dataset(args: argparse.Namespace):
             held = tuple(f[f"held_{k}"] for k in names)
         if train[0].shape[:2] != (args.episodes, args.episode_steps + 1) or len(held[0]) != \
                 args.eval_windows:
-            raise SystemExit(
+            raise UserError(
                 f"--data {args.data} holds {train[0].shape[0]} + {held[0].shape[0]} episodes of "
                 f"{train[0].shape[1] - 1} steps; asked for {args.episodes} + "
                 f"{args.eval_windows} of {args.episode_steps}")
@@ -171,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
 
     for name in ("episodes", "episode_steps", "eval_windows", "steps", "every", "threads"):
         if getattr(args, name) < 1:
-            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1")
+            raise UserError(f"--{name.replace('_', '-')} must be >= 1")
     overrides: dict = {}
     if args.lr is not None:
         overrides["latent"] = {"lr": args.lr}
@@ -182,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
             overrides[section] = value
     cfg = agent_config(args.preset, args.fusion, args.task, seed=args.seed, overrides=overrides)
     if args.episode_steps < cfg.seq_len + 1:
-        raise SystemExit(f"--episode-steps must be > seq_len ({cfg.seq_len})")
+        raise UserError(f"--episode-steps must be > seq_len ({cfg.seq_len})")
     torch.set_num_threads(args.threads)
 
     t0 = time.perf_counter()

@@ -12,6 +12,8 @@ import argparse
 import json
 import time
 
+from services.errors import UserError
+
 COMMAND = ("bench", "sampler")
 HELP = "time replay window sampling (ms per batch), beside the reference's 86 ms"
 
@@ -79,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from vtt.replay import SequenceStore, WindowSampler
 
     if args.batch < 1 or args.iters < 1 or args.steps < args.seq_len:
-        raise SystemExit("--batch and --iters must be >= 1 and --steps >= --seq-len")
+        raise UserError("--batch and --iters must be >= 1 and --steps >= --seq-len")
     rng = np.random.default_rng(args.seed)
     store = SequenceStore(args.steps, args.action_dim, seq_len=args.seq_len)
     fill_s = _fill(store, args, rng)

@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from services.errors import UserError
+
 COMMAND = ("bench", "system")
 HELP = "replay + learner + K actor processes on loopback: env steps/s, updates/s, policy lag"
 
@@ -201,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     if args.actors < 1 or args.seconds <= 0:
-        raise SystemExit("--actors >= 1 and --seconds > 0 required")
+        raise UserError("--actors >= 1 and --seconds > 0 required")
     workdir = args.workdir or tempfile.mkdtemp(prefix="vtt-bench-system-")
     cluster = Cluster(workdir, run="bench", task=args.task,
                       agent_args=[a for s in (TINY if args.tiny else []) for a in ("--set", s)])

@@ -62,7 +62,7 @@ services:
     <<: *vtt
     restart: on-failure    # a learner that reached --steps exits 0 and stays down
     command: ["learner", "--run", "${VTT_RUN:-r1}", "--connect", "tcp/router:7447",
-              "--task", "${VTT_TASK:-reach}", "--run-dir", "/runs/${VTT_RUN:-r1}", "--resume",
+              "--task", "${VTT_TASK:-reach}", "--run-dir", "/runs/${VTT_RUN:-r1}", "--resume-if-any",
               "--device", "${VTT_LEARNER_DEVICE:-cpu}", "--threads", "2",
               "--min-steps", "1000", "--pretrain", "100", "--steps", "1000000",
               "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]

@@ -22,6 +22,8 @@ import json
 import time
 from pathlib import Path
 
+from services.errors import UserError
+
 
 def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "reach",
                  device: str = "cpu", seed: int = 0, overrides: dict | None = None,
@@ -32,22 +34,31 @@ def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "rea
     from vtt.envs import ACTION_DIMS
 
     if task not in ACTION_DIMS:
-        raise ValueError(f"unknown task {task!r}; known: {sorted(ACTION_DIMS)}")
+        raise UserError(f"unknown task {task!r}; known: {sorted(ACTION_DIMS)}")
     over = {k: (dict(v) if isinstance(v, dict) else v) for k, v in (overrides or {}).items()}
-    over["fusion"] = {**over.get("fusion", {}), "name": fusion}
-    return preset(preset_name, **{"action_dim": ACTION_DIMS[task], "device": device,
-                                  "seed": seed, "bf16": bf16, **over})
+    fusion_over = over.get("fusion", {})
+    if not isinstance(fusion_over, dict):
+        raise UserError("--set: config field fusion is a section: set one of its fields, e.g. "
+                        "fusion.depth=2")
+    over["fusion"] = {**fusion_over, "name": fusion}
+    try:
+        return preset(preset_name, **{"action_dim": ACTION_DIMS[task], "device": device,
+                                      "seed": seed, "bf16": bf16, **over})
+    except ValueError as exc:
+        raise UserError(f"--set: {exc}") from exc
 
 
 def parse_overrides(items: list[str] | None) -> dict:
     """["sac.batch_size=16", "fusion.depth=1"] -> {"sac": {"batch_size": 16}, ...}.
 
-    Values are read as JSON (numbers, true/false, quoted strings), else kept as strings."""
+    Values are read as JSON (numbers, true/false, quoted strings), else kept as strings;
+    `agent_config` checks each against its field's type."""
     out: dict = {}
     for item in items or []:
         key, sep, raw = item.partition("=")
         if not sep or not key:
-            raise ValueError(f"override {item!r} must look like section.field=value")
+            raise UserError(f"--set {item!r} must look like section.field=value, e.g. "
+                            "sac.batch_size=16")
         try:
             value = json.loads(raw)
         except json.JSONDecodeError:
@@ -58,6 +69,45 @@ def parse_overrides(items: list[str] | None) -> dict:
             node = node.setdefault(part, {})
         node[last] = value
     return out
+
+
+def identifier(value: str) -> str:
+    """argparse type of a run, replay or actor id: what the wire's key expressions allow."""
+    from proto.keys import valid_id
+    from proto.limits import DEFAULT_LIMITS
+
+    if not valid_id(value):
+        raise argparse.ArgumentTypeError(
+            f"must be 1..{DEFAULT_LIMITS.max_id_len} chars of [A-Za-z0-9_-], got {value!r}")
+    return value
+
+
+def bounded(kind: type, low: float, strict: bool):
+    def parse(value: str):
+        try:
+            number = kind(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"takes {kind.__name__}, got {value!r}") from None
+        if number < low or (strict and number == low):
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low:g}, "
+                                             f"got {value}")
+        return number
+    parse.__name__ = f"{kind.__name__} {'>' if strict else '>='} {low:g}"
+    return parse
+
+
+def metrics_port(value: str) -> int:
+    """argparse type of --metrics-port: -1 (none), 0 (any free) or a TCP port."""
+    port = bounded(int, -1, strict=False)(value)
+    if port > 65535:
+        raise argparse.ArgumentTypeError(f"must be a TCP port (<= 65535), 0 or -1, got {value}")
+    return port
+
+
+positive_int = bounded(int, 0, strict=True)  # argparse types: "must be > 0, got -3"
+non_negative_int = bounded(int, 0, strict=False)
+positive_float = bounded(float, 0, strict=True)
+non_negative_float = bounded(float, 0, strict=False)
 
 
 def add_agent_arguments(p: argparse.ArgumentParser) -> None:
@@ -119,7 +169,8 @@ def set_torch_threads(n: int) -> None:
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--run", default="default", help="run id ([A-Za-z0-9_-], <= 64 chars)")
+    p.add_argument("--run", default="default", type=identifier,
+                   help="run id ([A-Za-z0-9_-], <= 64 chars)")
     p.add_argument("--mode", default=None, choices=("peer", "client"),
                    help="Zenoh mode (default: client when --connect is given, else peer)")
     p.add_argument("--connect", action="append", default=[],
@@ -128,16 +179,23 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
                    help="Zenoh endpoint to listen on (repeatable)")
     p.add_argument("--zenoh-config", default=None,
                    help="a zenoh JSON5 config file (the flags above override it)")
-    p.add_argument("--metrics-port", type=int, default=None,
-                   help="serve Prometheus /metrics on this port (0: any free port)")
+    p.add_argument("--metrics-port", type=metrics_port, default=None,
+                   help="Prometheus /metrics port (default: the role's, 9102 for the learner "
+                        "and 9110 for an actor, or the next free one above it; 0: any free; "
+                        "-1: none)")
     p.add_argument("--metrics-addr", default="127.0.0.1")
+
+
+def zenoh_mode(mode: str | None, connect: list[str], listen: list[str]) -> str:
+    """The Zenoh mode every role defaults to: client when it only connects, else peer."""
+    return mode or ("client" if connect and not listen else "peer")
 
 
 def zenoh_config(args: argparse.Namespace):
     from services.transport import ZenohConfig
 
-    mode = args.mode or ("client" if args.connect and not args.listen else "peer")
-    return ZenohConfig(mode=mode, listen=list(args.listen), connect=list(args.connect),
+    return ZenohConfig(mode=zenoh_mode(args.mode, args.connect, args.listen),
+                       listen=list(args.listen), connect=list(args.connect),
                        config_file=args.zenoh_config)
 
 

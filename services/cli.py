@@ -11,6 +11,10 @@ that defines
 becomes `vtt group name` (or `vtt name`). Command modules keep their module-level imports
 light (no torch, pybullet or zenoh at import time) so that `vtt --help` stays fast; heavy
 imports go inside `run`.
+
+A command reports what the user can fix by raising `services.errors.UserError`: one line
+`vtt <command>: error: <message>`, exit status 2. `--debug` (before or after the command)
+shows its traceback instead.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ import importlib
 import pkgutil
 import sys
 from types import ModuleType
+
+from services.errors import EXIT_USER_ERROR, UserError
 
 COMMAND_PACKAGES = ("services.commands", "bench")
 
@@ -38,9 +44,28 @@ def discover() -> list[ModuleType]:
     return modules
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with its errors on one line (`vtt local: error: argument --steps: ...`),
+    pointing at --help instead of printing the whole usage."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _debug_flag() -> argparse.ArgumentParser:
+    """`--debug`, accepted before and after the command (SUPPRESS: a subcommand's default
+    does not overwrite a `vtt --debug` given before it)."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show the traceback of an error instead of one line")
+    return parent
+
+
 def build_parser(modules: list[ModuleType]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="vtt", description="Visuo-tactile transformers trained with SLAC, as a service."
+    debug = _debug_flag()
+    parser = OneLineParser(
+        prog="vtt", description="Visuo-tactile transformers trained with SLAC, as a service.",
+        parents=[debug],
     )
     top = parser.add_subparsers(dest="command", metavar="COMMAND")
     top.required = True
@@ -48,16 +73,18 @@ def build_parser(modules: list[ModuleType]) -> argparse.ArgumentParser:
     for module in sorted(modules, key=lambda m: m.COMMAND):
         path = tuple(module.COMMAND)
         if len(path) == 1:
-            sub = top.add_parser(path[0], help=module.HELP, description=module.HELP)
+            sub = top.add_parser(path[0], help=module.HELP, description=module.HELP,
+                                 parents=[debug])
         else:
             group, name = path
             if group not in groups:
                 group_parser = top.add_parser(group, help=f"{group} commands")
                 groups[group] = group_parser.add_subparsers(dest=f"{group}_command", metavar="NAME")
                 groups[group].required = True
-            sub = groups[group].add_parser(name, help=module.HELP, description=module.HELP)
+            sub = groups[group].add_parser(name, help=module.HELP, description=module.HELP,
+                                           parents=[debug])
         module.add_arguments(sub)
-        sub.set_defaults(_run=module.run)
+        sub.set_defaults(_run=module.run, _prog=sub.prog)
     return parser
 
 
@@ -69,6 +96,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except UserError as exc:
+        if getattr(args, "debug", False):
+            raise
+        print(f"{args._prog}: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_USER_ERROR
     return int(code or 0)
 
 

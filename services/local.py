@@ -45,6 +45,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from services.errors import UserError
 from services.progress import Rate, learner_parts
 
 log = logging.getLogger(__name__)
@@ -73,7 +74,7 @@ class LocalConfig:
     run_root: str = "runs"
     run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
     resume: bool = False  # continue the checkpoint in run_dir (or the newest matching run)
-    metrics_port: int | None = 9100  # None: no endpoint; 0: any free port
+    metrics_port: int | None = None  # None: 9100 or the next free port; -1: none; 0: any
     threads: int = 2  # torch intra-op threads (one setting per process)
     device: str = "cpu"
     seed: int = 0
@@ -107,7 +108,7 @@ class LocalConfig:
         return 10_000 + self.seed
 
 
-class RunFolderError(ValueError):
+class RunFolderError(UserError):
     """The run folder does not fit the command: nothing to resume, another run's, or taken."""
 
 
@@ -135,7 +136,16 @@ def check_resumable(cfg: LocalConfig, agent_cfg, folder: Path) -> None:
     saved_path = folder / "config.json"
     if not saved_path.exists():
         raise RunFolderError(f"--resume: {folder} holds no run (no config.json)")
-    saved = json.loads(saved_path.read_text())
+    try:
+        saved = json.loads(saved_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise RunFolderError(f"--resume: cannot read {saved_path}: {exc}") from exc
+    if not isinstance(saved, dict) or "local" not in saved or "agent" not in saved:
+        role = next((r for r in ("learner", "replay", "actor") if isinstance(saved, dict)
+                     and r in saved), None)
+        raise RunFolderError(f"--resume: {folder} holds "
+                             + (f"a vtt {role} run" if role else "another config.json")
+                             + ", not a vtt local one")
     now = _plain({"local": asdict(cfg), "agent": to_dict(agent_cfg)})
     diffs = [f"{k}={saved['local'][k]!r} (now {v!r})" for k, v in now["local"].items()
              if k not in RESUME_FREE and k in saved["local"] and saved["local"][k] != v]
@@ -184,8 +194,9 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         write_json,
     )
     from services.builder import run_dir as new_run_dir
+    from services.errors import writable_dir
     from services.learner import Learner, LearnerConfig
-    from services.metrics import MetricsServer, ServiceMetrics
+    from services.metrics import ServiceMetrics, serve_metrics
     from services.replay.server import ReplayConfig, ReplayServer
     from services.transport import open_session
     from vtt.config import to_dict
@@ -209,17 +220,12 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     elif _holds_run(folder):
         raise RunFolderError(f"{folder} already holds a run: pass --resume to continue it, or "
                          "choose another --run-dir")
-    folder.mkdir(parents=True, exist_ok=True)
+    writable_dir(folder, "--run-dir" if cfg.run_dir else "run folder")
     run = "local"
     write_json(folder / "config.json", {"local": asdict(cfg), "agent": to_dict(agent_cfg)})
 
     registries = {name: ServiceMetrics(name) for name in ("replay", "learner", "actor")}
-    http = None
-    if cfg.metrics_port is not None:
-        try:
-            http = MetricsServer(cfg.metrics_port, [m.registry for m in registries.values()])
-        except OSError:
-            http = MetricsServer(0, [m.registry for m in registries.values()])
+    http = serve_metrics(cfg.metrics_port, [m.registry for m in registries.values()], "local")
     session = open_session()  # in-process only: no sockets
     capacity = cfg.replay_capacity or min(max(cfg.env_steps, 1000), 100_000)
     spi = samples_per_insert(agent_cfg, cfg.updates_per_step)

@@ -17,11 +17,13 @@ than "No data" on a healthy run.
 Each /metrics endpoint (a MetricsServer) adds the process, platform and GC collectors and
 `vtt_build_info{version,python,torch}` once, however many service registries it serves:
 local mode serves the replay's, the learner's and the actor's registries from one endpoint
-(pass them all) without duplicate series.
+(pass them all) without duplicate series. `serve_metrics` is how a process opens its
+endpoint: each role has a default port (`DEFAULT_PORTS`), so metrics are on unless -1.
 """
 
 from __future__ import annotations
 
+import errno
 import itertools
 import platform
 import re
@@ -38,6 +40,8 @@ from prometheus_client import (
     start_http_server,
 )
 from prometheus_client.core import GaugeMetricFamily
+
+from services.errors import UserError
 
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
 UNITS = (
@@ -191,7 +195,7 @@ class MetricsServer:
 
     def __init__(self, port: int, registries: Iterable[CollectorRegistry], addr: str = "127.0.0.1"):
         if not 0 <= int(port) <= 65535:
-            raise ValueError(f"metrics port must be in 0..65535, got {port}")
+            raise UserError(f"--metrics-port must be in 0..65535 (or -1: none), got {port}")
         registry = CollectorRegistry(auto_describe=False)
         registry.register(_Union(registries))
         # once per endpoint, not per service: local mode serves three registries here
@@ -210,3 +214,32 @@ class MetricsServer:
     def close(self) -> None:
         self._server.shutdown()
         self._server.server_close()
+
+
+# Each role's default /metrics port (deploy/prometheus/*.yml scrapes these): a default that
+# is taken moves to the next free port above it (a second actor on a host gets 9111), so a
+# process never fails for a port nobody asked for; a port given explicitly must be free.
+DEFAULT_PORTS = {"local": 9100, "replay": 9101, "learner": 9102, "actor": 9110}
+PORTS_TRIED = 32  # a default and the ports above it, before any free port is taken
+
+
+def serve_metrics(port: int | None, registries: Iterable[CollectorRegistry], role: str,
+                  addr: str = "127.0.0.1") -> MetricsServer | None:
+    """The /metrics endpoint of a process: `port` None takes the role's default (or the next
+    free port above it), -1 none, 0 any free port, N exactly N (UserError if it is taken)."""
+    registries = list(registries)
+    if port is not None and port < 0:
+        return None
+    if port is not None:
+        try:
+            return MetricsServer(port, registries, addr=addr)
+        except OSError as exc:
+            raise UserError(f"--metrics-port {port} on {addr}: {exc.strerror or exc}") from exc
+    first = DEFAULT_PORTS[role]
+    for candidate in [*range(first, first + PORTS_TRIED), 0]:
+        try:
+            return MetricsServer(candidate, registries, addr=addr)
+        except OSError as exc:
+            if exc.errno != errno.EADDRINUSE:
+                raise UserError(f"metrics endpoint on {addr}: {exc.strerror or exc}") from exc
+    raise AssertionError("unreachable: port 0 always binds")

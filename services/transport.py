@@ -2,7 +2,9 @@
 
 Every service opens its session through `open_session`, so that tests (loopback endpoints,
 scouting off), local mode (one in-process session with no sockets at all) and deployments
-(a zenohd router, TLS) differ only in a `ZenohConfig`.
+(a zenohd router, TLS) differ only in a `ZenohConfig`. A session that cannot open (a bad
+endpoint, nothing listening where a client connects, a port in use, a config file that does
+not load) is the user's to fix: `UserError` naming the endpoints, not a Zenoh traceback.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import json
 from dataclasses import dataclass, field
 
 import zenoh
+
+from services.errors import UserError, zenoh_message
 
 
 @dataclass
@@ -31,10 +35,17 @@ class ZenohConfig:
 
 
 def to_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
-    zc = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
-    zc.insert_json5("mode", json.dumps(cfg.mode))
-    zc.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
-    zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    try:
+        zc = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    except zenoh.ZError as exc:
+        raise UserError(f"zenoh config {cfg.config_file}: {zenoh_message(exc)}") from exc
+    for key, value, flag in (("mode", cfg.mode, "--mode"),
+                             ("listen/endpoints", list(cfg.listen), "--listen"),
+                             ("connect/endpoints", list(cfg.connect), "--connect")):
+        try:
+            zc.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as exc:
+            raise UserError(f"{flag} {value}: {zenoh_message(exc)}") from exc
     zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(cfg.scouting)))
     zc.insert_json5("scouting/gossip/enabled", json.dumps(bool(cfg.scouting)))
     return zc
@@ -42,4 +53,14 @@ def to_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
 
 def open_session(cfg: ZenohConfig | None = None) -> zenoh.Session:
     """Open a Zenoh session; with the default config it opens no sockets (in-process only)."""
-    return zenoh.open(to_zenoh_config(cfg or ZenohConfig()))
+    cfg = cfg or ZenohConfig()
+    zc = to_zenoh_config(cfg)
+    try:
+        return zenoh.open(zc)
+    except zenoh.ZError as exc:
+        where = " ".join([f"listen={cfg.listen}"] * bool(cfg.listen)
+                         + [f"connect={cfg.connect}"] * bool(cfg.connect))
+        hint = (" (is a router or the peer up and listening there?)"
+                if cfg.connect and "connect" in str(exc).lower() else "")
+        raise UserError(f"cannot open a Zenoh session (mode={cfg.mode} {where}): "
+                        f"{zenoh_message(exc)}{hint}") from exc

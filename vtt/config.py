@@ -128,16 +128,33 @@ def _cpu() -> AgentConfig:
 PRESETS = {"paper": _paper, "real": _real, "cpu": _cpu}
 
 
+def _typed(value: Any, type_name: str, name: str) -> Any:
+    """`value` as the field's declared type (an int is a float too); ValueError otherwise."""
+    ok = {
+        "bool": isinstance(value, bool),
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+        "str": isinstance(value, str),
+    }.get(type_name, True)  # other annotations (the nested configs) are checked where used
+    if not ok:
+        raise ValueError(f"config field {name} takes {type_name}, got {value!r}")
+    return float(value) if type_name == "float" else value
+
+
 def _apply(obj: Any, overrides: dict[str, Any], where: str) -> Any:
     names = {f.name: f for f in dataclasses.fields(obj)}
     for key, value in overrides.items():
         if key not in names:
-            raise ValueError(f"unknown config field {where}{key!r}; known: {sorted(names)}")
+            raise ValueError(f"unknown config field {where}{key}; known: "
+                             f"{', '.join(sorted(names))}")
         current = getattr(obj, key)
-        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ValueError(f"config field {where}{key} is a section: set one of its "
+                                 f"fields, e.g. {where}{key}.{dataclasses.fields(current)[0].name}")
             _apply(current, value, f"{where}{key}.")
         else:
-            setattr(obj, key, value)
+            setattr(obj, key, _typed(value, str(names[key].type), f"{where}{key}"))
     return obj
 
 

@@ -5,6 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
+from services.builder import (
+    identifier,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
+from services.errors import UserError
+
 COMMAND = ("actor",)
 HELP = "run an actor: E envs (sim, or the real robot), batched policy, chunks to the replay"
 
@@ -13,36 +22,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from services.builder import add_agent_arguments, add_zenoh_arguments
 
     add_zenoh_arguments(p)
-    p.add_argument("--actor-id", default="actor-0", help="unique per actor ([A-Za-z0-9_-])")
+    p.add_argument("--actor-id", type=identifier, default="actor-0", help="unique per actor ([A-Za-z0-9_-])")
     p.add_argument("--task", default="reach",
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
-    p.add_argument("--num-envs", type=int, default=1, help="envs stepped by this actor")
+    p.add_argument("--num-envs", type=positive_int, default=1, help="envs stepped by this actor")
     p.add_argument("--env-workers", action=argparse.BooleanOptionalAction, default=True,
                    help="step each sim env in a worker process (default; PyBullet holds the "
                         "GIL, so in-process envs stall the actor's other threads)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seed-stream", type=int, default=0,
+    p.add_argument("--seed-stream", type=non_negative_int, default=0,
                    help="0: envs seeded seed*1000+i; N > 0: seeds drawn from (seed, N), so "
                         "that a restarted actor (same --seed) does not replay its scenes")
     p.add_argument("--env", default="sim", choices=("sim", "robot"))
     p.add_argument("--robot-config", default=None, help="robot JSON config (--env robot)")
     add_agent_arguments(p)
-    p.add_argument("--max-episode-steps", type=int, default=None,
+    p.add_argument("--max-episode-steps", type=positive_int, default=None,
                    help="sim episode length (default: the task's, 200)")
-    p.add_argument("--chunk-steps", type=int, default=16, help="K steps per StepChunk")
-    p.add_argument("--outbox", type=int, default=64, help="unacked chunks before stepping pauses")
-    p.add_argument("--resend-after", type=float, default=3.0, help="seconds before a resend")
-    p.add_argument("--random-steps", type=int, default=0,
+    p.add_argument("--chunk-steps", type=positive_int, default=16, help="K steps per StepChunk")
+    p.add_argument("--outbox", type=positive_int, default=64, help="unacked chunks before stepping pauses")
+    p.add_argument("--resend-after", type=positive_float, default=3.0, help="seconds before a resend")
+    p.add_argument("--random-steps", type=non_negative_int, default=0,
                    help="random actions for this many steps (also until weights arrive)")
     p.add_argument("--deterministic", action="store_true", help="act with the policy mean")
-    p.add_argument("--threads", type=int, default=1, help="torch threads for inference")
-    p.add_argument("--max-steps", type=int, default=None, help="stop after this many env steps")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--drain", type=float, default=10.0,
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads for inference")
+    p.add_argument("--max-steps", type=non_negative_int, default=None, help="stop after this many env steps")
+    p.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
+    p.add_argument("--drain", type=non_negative_float, default=10.0,
                    help="at exit, wait this long for outstanding acks")
-    p.add_argument("--ack-silence", type=float, default=30.0,
+    p.add_argument("--ack-silence", type=positive_float, default=30.0,
                    help="warn when chunks wait this many seconds with no ack from a replay")
-    p.add_argument("--progress-every", type=float, default=10.0,
+    p.add_argument("--progress-every", type=non_negative_float, default=10.0,
                    help="seconds between progress lines on stderr (0: none)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
     from vtt.envs import add_env_set_argument
@@ -64,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         set_torch_threads,
         zenoh_config,
     )
-    from services.metrics import MetricsServer, ServiceMetrics
+    from services.metrics import ServiceMetrics, serve_metrics
     from services.progress import Rate, actor_line, start_progress
     from services.transport import open_session
 
@@ -76,9 +85,19 @@ def run(args: argparse.Namespace) -> int:
     try:
         env_overrides = parse_env_sets(args.task, args.env_sets)
     except ValueError as exc:
-        raise SystemExit(f"vtt actor: {exc}") from exc
+        raise UserError(str(exc)) from exc
     if args.max_episode_steps is not None:
         env_overrides["max_episode_steps"] = args.max_episode_steps
+    if args.env == "robot":
+        from services.robot import load_robot_config
+
+        if not args.robot_config:
+            raise UserError("--env robot needs --robot-config FILE.json (topics, namespace, "
+                            "limits; e.g. deploy/robot/franka_pushing.json)")
+        try:
+            load_robot_config(args.robot_config)
+        except ValueError as exc:
+            raise UserError(str(exc)) from exc
     cfg = ActorConfig(
         run=args.run, actor_id=args.actor_id, task=args.task, num_envs=args.num_envs,
         seed=args.seed, seed_stream=args.seed_stream, chunk_steps=args.chunk_steps,
@@ -99,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
     actor = Actor(session, cfg, agent_cfg, metrics=metrics)
     try:
         actor.start()
-        if args.metrics_port is not None:
-            http = MetricsServer(args.metrics_port, [metrics.registry], addr=args.metrics_addr)
+        http = serve_metrics(args.metrics_port, [metrics.registry], "actor",
+                             addr=args.metrics_addr)
         print(f"actor ready run={cfg.run} id={cfg.actor_id} task={cfg.task} envs={cfg.num_envs}"
               + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
         t0, rate = time.monotonic(), Rate()

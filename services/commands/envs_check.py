@@ -10,6 +10,8 @@ import json
 import sys
 import time
 
+from services.errors import UserError
+
 COMMAND = ("envs", "check")
 HELP = "run the scripted controllers (or random actions); per task success, return, contact rate"
 
@@ -67,15 +69,15 @@ def run(args: argparse.Namespace) -> int:
     from vtt import envs
 
     if args.episodes < 1:
-        raise SystemExit("--episodes must be >= 1")
+        raise UserError("--episodes must be >= 1")
     tasks = args.tasks or list(envs.TASKS)
     unknown = [t for t in tasks if t not in envs.TASKS]
     if unknown:
-        raise SystemExit(f"unknown task(s) {unknown}; known: {sorted(envs.TASKS)}")
+        raise UserError(f"unknown task(s) {unknown}; known: {sorted(envs.TASKS)}")
     try:
         overrides = {task: envs.parse_env_sets(task, args.env_sets) for task in tasks}
     except ValueError as exc:
-        raise SystemExit(f"vtt envs check: {exc}") from exc
+        raise UserError(str(exc)) from exc
     results = {}
     for task in tasks:
         t0 = time.perf_counter()
@@ -83,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
             results[task] = check_task(task, args.episodes, args.seed, args.policy,
                                        overrides[task])
         except ValueError as exc:  # a value the env rejects (e.g. a low > high box)
-            raise SystemExit(f"vtt envs check: {task}: {exc}") from exc
+            raise UserError(f"{task}: {exc}") from exc
         results[task]["seconds"] = round(time.perf_counter() - t0, 2)
         if not args.json:
             print(task, results[task])

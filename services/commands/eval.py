@@ -13,6 +13,9 @@ import argparse
 import json
 import os
 
+from services.builder import positive_int
+from services.errors import UserError
+
 COMMAND = ("eval",)
 HELP = "evaluate a learner checkpoint: deterministic episodes, success rate and return"
 
@@ -24,9 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="for a run folder: the best-eval or the latest checkpoint "
                         "(default: best when present)")
     p.add_argument("--task", default=None, help="default: the checkpoint's learner task")
-    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--episodes", type=positive_int, default=10)
     p.add_argument("--seed", type=int, default=20_000, help="reset seed of the first episode")
-    p.add_argument("--eval-workers", type=int, default=2, metavar="W",
+    p.add_argument("--eval-workers", type=positive_int, default=2, metavar="W",
                    help="envs run in parallel, each in a worker process; 1: one env in this "
                         "process (default: 2)")
     p.add_argument("--random", action="store_true",
@@ -52,10 +55,6 @@ def run(args: argparse.Namespace) -> int:
 
     from services.learner.evaluation import evaluate_checkpoint
 
-    if args.episodes < 1:
-        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
-    if args.eval_workers < 1:
-        raise SystemExit(f"--eval-workers must be >= 1, got {args.eval_workers}")
     # OpenMP threads sleep at a barrier instead of spinning (read when torch loads, which is
     # after this): a spinning team of 2 starves the in-process env (W=1) and the env workers
     # on 2 cores; measured on reach, 20 episodes under load: 145 s -> 28 s with W=1
@@ -67,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
             workers=args.eval_workers,
             progress=progress_printer(sys.stderr) if args.progress else None)
     except (FileNotFoundError, ValueError) as exc:
-        raise SystemExit(f"vtt eval: {exc}") from exc
+        raise UserError(str(exc)) from exc
     line = (f"eval {result['task']} ({result['which']} checkpoint {result['checkpoint']}): "
             f"success {result['success_rate']:.2f} over {args.episodes} episodes, "
             f"mean return {result['mean_return']:.2f}")

@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from services.errors import UserError
+
 COMMAND = ("experiment",)
 HELP = "run a TOML grid of vtt local runs (tasks x fusions x ablations x seeds); table + figure"
 
@@ -49,15 +51,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         spec = load_spec(args.spec)
     except SpecError as exc:
-        raise SystemExit(f"vtt experiment: {exc}") from exc
+        raise UserError(str(exc)) from exc
     if args.out:
         spec.out = Path(args.out)
     cores = os.cpu_count() or 1
     jobs = cores if args.jobs == 0 else args.jobs
     if jobs < 1:
-        raise SystemExit(f"--jobs must be >= 0, got {args.jobs}")
+        raise UserError(f"--jobs must be >= 0, got {args.jobs}")
     if not args.stop_timeout >= 0:
-        raise SystemExit(f"--stop-timeout must be >= 0, got {args.stop_timeout}")
+        raise UserError(f"--stop-timeout must be >= 0, got {args.stop_timeout}")
     if jobs > cores:
         print(f"note: --jobs {jobs} on {cores} cores: the runs will share them", file=sys.stderr)
     runs = plan(spec, jobs)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from services.errors import UserError
+
 COMMAND = ("fake-robot",)
 HELP = "run the pushing sim as a fake ROS 2 robot over Zenoh (rehearse and test the robot path)"
 
@@ -14,7 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7450 (repeatable)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="Zenoh endpoint to connect to (repeatable)")
-    parser.add_argument("--mode", default="peer", choices=["peer", "client"])
+    parser.add_argument("--mode", default=None, choices=["peer", "client"],
+                        help="Zenoh mode (default: client when --connect is given, else peer)")
     parser.add_argument("--config", default=None,
                         help="robot config JSON (topics, namespace, reset_key, goal); default: built-in")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first sim episode")
@@ -33,23 +36,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import signal
 
+    from services.builder import zenoh_mode
     from services.robot import load_robot_config
     from services.robot.fake import DEFAULT_WRENCH_OFFSET, FakeRobot, FakeRobotOptions
     from services.transport import ZenohConfig, open_session
 
-    cfg, zenoh_section = (load_robot_config(args.config) if args.config
-                          else load_robot_config({}))
+    try:
+        cfg, zenoh_section = (load_robot_config(args.config) if args.config
+                              else load_robot_config({}))
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
     offset = DEFAULT_WRENCH_OFFSET
     if args.wrench_offset:
-        offset = tuple(float(v) for v in args.wrench_offset.split(","))
+        try:
+            offset = tuple(float(v) for v in args.wrench_offset.split(","))
+        except ValueError:
+            offset = ()
         if len(offset) != 6:
-            raise SystemExit("--wrench-offset needs 6 comma-separated numbers")
+            raise UserError("--wrench-offset needs 6 comma-separated numbers, got "
+                            f"{args.wrench_offset!r}")
     opts = FakeRobotOptions(seed=args.seed, image_size=args.image_size, encoding=args.encoding,
                             rate_hz=args.rate, wrench_offset=offset, drop=args.drop,
                             stall=args.stall, stall_after=args.stall_after)
-    zcfg = ZenohConfig(**{**zenoh_section, "mode": args.mode})
+    try:
+        zcfg = ZenohConfig(**zenoh_section)
+    except TypeError as exc:
+        raise UserError(f"bad 'zenoh' section in robot config {args.config}: {exc}") from exc
     if args.listen or args.connect:
         zcfg.listen, zcfg.connect = list(args.listen), list(args.connect)
+    zcfg.mode = args.mode or zenoh_mode(zenoh_section.get("mode"), zcfg.connect, zcfg.listen)
     session = open_session(zcfg)
     robot = FakeRobot(session, cfg, opts)
     signal.signal(signal.SIGTERM, lambda *_: robot.stop())

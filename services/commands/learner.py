@@ -4,6 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
+
+from services.builder import (
+    identifier,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
+from services.errors import UserError
 
 COMMAND = ("learner",)
 HELP = "run the learner: SLAC updates from replay batches, weights to actors, checkpoints, eval"
@@ -20,29 +30,49 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast of the encoder")
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
-    p.add_argument("--resume", action="store_true", help="continue from --run-dir's checkpoint")
-    p.add_argument("--replay-id", default="replay")
-    p.add_argument("--min-steps", type=int, default=1000, help="initial collection (env steps)")
-    p.add_argument("--pretrain", type=int, default=100, help="model pre-training updates")
-    p.add_argument("--steps", type=int, default=20_000, help="env-step budget")
-    p.add_argument("--max-updates", type=int, default=None, help="stop after this many iterations")
-    p.add_argument("--publish-every", type=int, default=10, help="iterations between weights")
-    p.add_argument("--checkpoint-every", type=int, default=200, help="iterations")
-    p.add_argument("--eval-every", type=int, default=2000, help="env steps between evaluations")
-    p.add_argument("--eval-episodes", type=int, default=5)
-    p.add_argument("--eval-workers", type=int, default=2,
+    p.add_argument("--resume", action="store_true",
+                   help="continue from --run-dir's checkpoint (an error if it holds none)")
+    p.add_argument("--resume-if-any", action="store_true",
+                   help="continue from --run-dir's checkpoint when it holds one, else start "
+                        "fresh there (a container that restarts on its volume)")
+    p.add_argument("--replay-id", type=identifier, default="replay")
+    p.add_argument("--min-steps", type=non_negative_int, default=1000, help="initial collection (env steps)")
+    p.add_argument("--pretrain", type=non_negative_int, default=100, help="model pre-training updates")
+    p.add_argument("--steps", type=positive_int, default=20_000, help="env-step budget")
+    p.add_argument("--max-updates", type=non_negative_int, default=None, help="stop after this many iterations")
+    p.add_argument("--publish-every", type=positive_int, default=10, help="iterations between weights")
+    p.add_argument("--checkpoint-every", type=positive_int, default=200, help="iterations")
+    p.add_argument("--eval-every", type=positive_int, default=2000, help="env steps between evaluations")
+    p.add_argument("--eval-episodes", type=non_negative_int, default=5)
+    p.add_argument("--eval-workers", type=positive_int, default=2,
                    help="evaluation envs in worker processes, stepped in parallel (1: in-process)")
-    p.add_argument("--prefetch", type=int, default=2, help="requests in flight per batch kind")
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--prefetch", type=positive_int, default=2, help="requests in flight per batch kind")
+    p.add_argument("--threads", type=positive_int, default=2, help="torch threads")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--replay-silence", type=float, default=30.0,
+    p.add_argument("--replay-silence", type=positive_float, default=30.0,
                    help="warn when the replay has not answered for this many seconds")
-    p.add_argument("--progress-every", type=float, default=10.0,
+    p.add_argument("--progress-every", type=non_negative_float, default=10.0,
                    help="seconds between progress lines on stderr (0: none)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
     from vtt.envs import add_env_set_argument
 
     add_env_set_argument(p)  # the evaluation env's options: give the actors' the same
+
+
+def resumable(folder: str, resume: bool, resume_if_any: bool) -> bool:
+    """Whether the learner continues `folder`'s checkpoint. `--resume` wants one there;
+    `--resume-if-any` continues one if present; without either, a folder that holds one is
+    refused rather than overwritten."""
+    from services.learner.checkpoint import find_latest
+
+    held = find_latest(Path(folder) / "checkpoints") is not None
+    if resume and not held:
+        raise UserError(f"--resume: {folder} holds no learner checkpoint "
+                        "(checkpoints/latest.pt); leave out --resume to start a run there")
+    if held and not (resume or resume_if_any):
+        raise UserError(f"{folder} already holds a learner run (checkpoints/latest.pt): pass "
+                        "--resume to continue it, or choose another --run-dir")
+    return held
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,24 +91,27 @@ def run(args: argparse.Namespace) -> int:
         write_json,
         zenoh_config,
     )
+    from services.errors import writable_dir
     from services.learner import Learner, LearnerConfig
-    from services.metrics import MetricsServer, ServiceMetrics
+    from services.metrics import ServiceMetrics, serve_metrics
     from services.progress import learner_line, start_progress
     from services.transport import open_session
     from vtt.config import to_dict
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if args.resume and not args.run_dir:
-        raise SystemExit("--resume needs --run-dir (the folder holding checkpoints/)")
+    if (args.resume or args.resume_if_any) and not args.run_dir:
+        raise UserError("--resume needs --run-dir (the folder holding checkpoints/)")
+    folder = args.run_dir or str(run_dir(args.task, args.fusion))
+    resume = resumable(folder, args.resume, args.resume_if_any)
+    writable_dir(folder, "--run-dir")
     set_torch_threads(args.threads)
     from vtt.envs import parse_env_sets
 
     try:
         env_overrides = parse_env_sets(args.task, args.env_sets)
     except ValueError as exc:
-        raise SystemExit(f"vtt learner: {exc}") from exc
-    folder = args.run_dir or str(run_dir(args.task, args.fusion))
+        raise UserError(str(exc)) from exc
     agent_cfg = agent_config(args.preset, args.fusion, args.task, device=args.device,
                              seed=args.seed, bf16=args.bf16,
                              overrides=parse_overrides(args.overrides))
@@ -88,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
         max_updates=args.max_updates, publish_every=args.publish_every,
         checkpoint_every=args.checkpoint_every, eval_every_steps=args.eval_every,
         eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
-        prefetch_depth=args.prefetch, resume=args.resume,
+        prefetch_depth=args.prefetch, resume=resume,
         eval_seed=10_000 + args.seed, env_overrides=env_overrides,
         replay_silence_s=args.replay_silence,
     )
@@ -102,10 +135,10 @@ def run(args: argparse.Namespace) -> int:
     done = threading.Event()  # ends the progress line
     try:
         learner.start()
-        if args.metrics_port is not None:
-            http = MetricsServer(args.metrics_port, [metrics.registry], addr=args.metrics_addr)
+        http = serve_metrics(args.metrics_port, [metrics.registry], "learner",
+                             addr=args.metrics_addr)
         print(f"learner ready run={cfg.run} run_dir={folder} device={learner.agent.device} "
-              f"resume={args.resume} counters={learner.counters}"
+              f"resume={resume} counters={learner.counters}"
               + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
         t0 = time.monotonic()
         start_progress(lambda: learner_line(t0, learner), args.progress_every, done,

@@ -15,6 +15,16 @@ import argparse
 import json
 import os
 
+from services.builder import (
+    bounded,
+    metrics_port,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
+from services.errors import UserError
+
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 # With --minutes, flags left unset take the learning recipe of docs/RESULTS.md ("Learning
@@ -35,38 +45,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
     p.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
     p.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
-    p.add_argument("--steps", type=int, default=None,
+    p.add_argument("--steps", type=bounded(int, 100, strict=False), default=None,
                    help="env-step budget (default 4000; with --minutes: none)")
-    p.add_argument("--minutes", type=float, default=None,
+    p.add_argument("--minutes", type=positive_float, default=None,
                    help="wall-clock budget in minutes from the start; then the final evaluation "
                         "and one JSON line on stdout")
-    p.add_argument("--final-eval-episodes", type=int, default=None,
+    p.add_argument("--final-eval-episodes", type=non_negative_int, default=None,
                    help="held-out episodes for the best checkpoint and the random policy at the "
                         "end (default: 100 with --minutes, else none)")
     p.add_argument("--final-eval-seed", type=int, default=None,
                    help="reset seed of the final evaluation's first episode (default 1000000; "
                         "must not overlap the periodic evaluation's 10000+seed...)")
-    p.add_argument("--num-envs", type=int, default=2, help="envs in the actor")
+    p.add_argument("--num-envs", type=positive_int, default=2, help="envs in the actor")
     p.add_argument("--env-workers", action=argparse.BooleanOptionalAction, default=True,
                    help="step each actor env in a worker process (default; PyBullet holds the "
                         "GIL, so envs stepped in this process stall the learner's thread)")
-    p.add_argument("--min-steps", type=int, default=None,
+    p.add_argument("--min-steps", type=non_negative_int, default=None,
                    help="random initial collection before updates (default: min(500, steps/4))")
-    p.add_argument("--pretrain", type=int, default=None,
+    p.add_argument("--pretrain", type=non_negative_int, default=None,
                    help="model pre-training updates (default: min(50, steps/40))")
-    p.add_argument("--updates-per-step", type=float, default=None,
+    p.add_argument("--updates-per-step", type=non_negative_float, default=None,
                    help="SLAC iterations per env step, held by the replay's rate limiter "
                         "(default 0.05; with --minutes 0.5)")
-    p.add_argument("--eval-every", type=int, default=None,
+    p.add_argument("--eval-every", type=positive_int, default=None,
                    help="env steps between evaluations (default: steps/4; with --minutes "
                         "and no --steps: 1000)")
-    p.add_argument("--eval-episodes", type=int, default=None,
+    p.add_argument("--eval-episodes", type=non_negative_int, default=None,
                    help="episodes per periodic evaluation (default 5; with --minutes 20)")
-    p.add_argument("--eval-workers", type=int, default=2,
+    p.add_argument("--eval-workers", type=positive_int, default=2,
                    help="envs (worker processes) the periodic and final evaluations step in "
                         "parallel (1: one in-process env)")
-    p.add_argument("--max-updates", type=int, default=None, help="stop after this many iterations")
-    p.add_argument("--checkpoint-every", type=int, default=100,
+    p.add_argument("--max-updates", type=non_negative_int, default=None, help="stop after this many iterations")
+    p.add_argument("--checkpoint-every", type=positive_int, default=100,
                    help="SLAC iterations between checkpoints (and at the end); a killed run "
                         "resumes from the last one")
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
@@ -75,14 +85,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="continue --run-dir (or the newest runs/<task>-<fusion>-*): the learner from "
                         "its latest checkpoint, the replay from its saved chunks; give the run's "
                         "own flags (only the budget and the process's resources may change)")
-    p.add_argument("--metrics-port", type=int, default=9100,
-                   help="Prometheus /metrics port (0: any free; -1: none)")
-    p.add_argument("--threads", type=int, default=2,
+    p.add_argument("--metrics-port", type=metrics_port, default=None,
+                   help="Prometheus /metrics port (default 9100, or the next free one above it; "
+                        "0: any free; -1: none)")
+    p.add_argument("--threads", type=positive_int, default=2,
                    help="torch intra-op threads of the process (1 where other work shares "
                         "the cores: docs/RESULTS.md \"Local run\")")
     p.add_argument("--device", default="cpu", help="learner device: cpu, cuda, auto")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--progress-every", type=float, default=5.0, help="seconds between progress lines")
+    p.add_argument("--progress-every", type=non_negative_float, default=5.0, help="seconds between progress lines")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="agent config override, e.g. sac.batch_size=16 (repeatable)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line on stdout")
@@ -96,21 +107,11 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from services.builder import install_stop_signals, parse_overrides
-    from services.local import LocalConfig, RunFolderError, run_local
+    from services.local import LocalConfig, run_local
     from vtt.envs import parse_env_sets
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if args.steps is not None and args.steps < 100:
-        raise SystemExit("--steps must be >= 100")
-    if args.minutes is not None and not args.minutes > 0:
-        raise SystemExit(f"--minutes must be > 0, got {args.minutes}")
-    if args.checkpoint_every < 1:
-        raise SystemExit(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
-    if args.eval_workers < 1:
-        raise SystemExit(f"--eval-workers must be >= 1, got {args.eval_workers}")
-    if args.final_eval_episodes is not None and args.final_eval_episodes < 0:
-        raise SystemExit(f"--final-eval-episodes must be >= 0, got {args.final_eval_episodes}")
     # OpenMP threads sleep at a barrier instead of spinning: the learner's team shares the
     # cores with the actor and the env workers (read when torch loads, which is after this)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -140,19 +141,16 @@ def run(args: argparse.Namespace) -> int:
             eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
             max_updates=args.max_updates, checkpoint_every=args.checkpoint_every,
             run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
-            metrics_port=None if args.metrics_port < 0 else args.metrics_port,
+            metrics_port=args.metrics_port,
             threads=args.threads, device=args.device, seed=args.seed,
             progress_every_s=args.progress_every, agent_overrides=parse_overrides(args.overrides),
             minutes=args.minutes, final_eval_episodes=final_episodes,
             env_overrides=parse_env_sets(args.task, args.env_sets), **extra,
         )
     except ValueError as exc:
-        raise SystemExit(f"vtt local: {exc}") from exc
+        raise UserError(str(exc)) from exc
     stop = install_stop_signals()
-    try:
-        summary = run_local(cfg, stop)
-    except RunFolderError as exc:
-        raise SystemExit(f"vtt local: error: {exc}") from exc
+    summary = run_local(cfg, stop)  # a RunFolderError is a UserError: one line
     final = "final_eval" in summary
     print(f"done in {summary['wall_s']:.0f}s: env_steps={summary['env_steps']} "
           f"updates={summary['updates']} "

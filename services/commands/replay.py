@@ -4,14 +4,25 @@ from __future__ import annotations
 
 import argparse
 
+from services.builder import (
+    identifier,
+    metrics_port,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
+from services.errors import UserError, writable_dir
+
 COMMAND = ("replay",)
 HELP = "run the replay service: ingest and ack chunks, persist them, serve batches"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--run", default="default", help="run id ([A-Za-z0-9_-], <= 64 chars)")
-    p.add_argument("--id", default="replay", help="this replay's id (liveliness, status key)")
-    p.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode")
+    p.add_argument("--run", type=identifier, default="default", help="run id ([A-Za-z0-9_-], <= 64 chars)")
+    p.add_argument("--id", type=identifier, default="replay", help="this replay's id (liveliness, status key)")
+    p.add_argument("--mode", default=None, choices=("peer", "client"),
+                   help="Zenoh mode (default: client when --connect is given, else peer)")
     p.add_argument(
         "--listen",
         action="append",
@@ -31,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--capacity-steps",
-        type=int,
+        type=positive_int,
         default=100_000,
         help="steps kept in memory (FIFO eviction of whole episodes)",
     )
@@ -43,50 +54,51 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--action-dim",
-        type=int,
+        type=positive_int,
         default=None,
         help="action size of the chunks stored (any task); this or --task is required",
     )
-    p.add_argument("--seq-len", type=int, default=8, help="S: windows hold S+1 frames")
+    p.add_argument("--seq-len", type=positive_int, default=8, help="S: windows hold S+1 frames")
     p.add_argument(
         "--data-dir",
         default=None,
         help="persist chunks in append-only segment files here; reload on start",
     )
-    p.add_argument("--segment-mb", type=float, default=64.0, help="segment file size (MiB)")
+    p.add_argument("--segment-mb", type=positive_float, default=64.0, help="segment file size (MiB)")
     p.add_argument(
         "--max-disk-mb",
-        type=float,
+        type=positive_float,
         default=None,
         help="disk bound of the segment log (MiB); default 2x capacity",
     )
     p.add_argument("--no-fsync", action="store_true", help="ack after the write, without fsync")
     p.add_argument(
-        "--min-size", type=int, default=1, help="steps inserted before any sample is served"
+        "--min-size", type=non_negative_int, default=1, help="steps inserted before any sample is served"
     )
     p.add_argument(
         "--samples-per-insert",
-        type=float,
+        type=non_negative_float,
         default=0.0,
         help="windows sampled per step inserted (0: no ratio limit)",
     )
     p.add_argument(
-        "--error-buffer", type=float, default=None, help="rate limiter tolerance, in windows"
+        "--error-buffer", type=positive_float, default=None, help="rate limiter tolerance, in windows"
     )
-    p.add_argument("--sample-threads", type=int, default=2)
+    p.add_argument("--sample-threads", type=positive_int, default=2)
     p.add_argument(
         "--metrics-port",
-        type=int,
+        type=metrics_port,
         default=None,
-        help="serve Prometheus /metrics on this port (0: any free port)",
+        help="Prometheus /metrics port (default 9101, or the next free one above it; 0: any "
+             "free; -1: none)",
     )
     p.add_argument("--metrics-addr", default="127.0.0.1")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--progress-every", type=float, default=10.0,
+    p.add_argument("--progress-every", type=non_negative_float, default=10.0,
                    help="seconds between progress lines on stderr (0: none)")
     p.add_argument(
         "--duration",
-        type=float,
+        type=positive_float,
         default=None,
         help="stop after this many seconds (default: run until signalled)",
     )
@@ -99,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from services.metrics import MetricsServer, ServiceMetrics
+    from services.builder import zenoh_mode
+    from services.metrics import ServiceMetrics, serve_metrics
     from services.progress import Rate, replay_line, start_progress
     from services.replay.server import MiB, ReplayConfig, ReplayServer
     from services.transport import ZenohConfig, open_session
@@ -110,8 +123,9 @@ def run(args: argparse.Namespace) -> int:
         stream=sys.stderr,
     )
     if args.task is None and args.action_dim is None:
-        print("vtt replay: give --task or --action-dim (what the replay stores)", file=sys.stderr)
-        return 2
+        raise UserError("give --task or --action-dim (what the replay stores)")
+    if args.data_dir:
+        writable_dir(args.data_dir, "--data-dir")
     cfg = ReplayConfig(
         run=args.run,
         replay_id=args.id,
@@ -130,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     zcfg = ZenohConfig(
-        mode=args.mode,
+        mode=zenoh_mode(args.mode, args.connect, args.listen),
         listen=args.listen,
         connect=args.connect,
         scouting=args.scouting,
@@ -146,8 +160,8 @@ def run(args: argparse.Namespace) -> int:
     done = threading.Event()  # ends the progress line
     try:
         server.start()
-        if args.metrics_port is not None:
-            http = MetricsServer(args.metrics_port, [metrics.registry], addr=args.metrics_addr)
+        http = serve_metrics(args.metrics_port, [metrics.registry], "replay",
+                             addr=args.metrics_addr)
         print(
             f"replay ready run={cfg.run} id={cfg.replay_id} steps={server.status_fields()['steps']}"
             + (f" metrics={http.url}" if http else ""),

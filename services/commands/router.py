@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 
+from services.errors import UserError, zenoh_message
+
 COMMAND = ("router",)
 HELP = "run a Zenoh router (zenohd's JSON5 config: TLS, mutual TLS, access control)"
 
@@ -95,13 +97,6 @@ def describe(zc) -> str:
             f"mtls={on[bool(tls.get('enable_mtls'))]} acl={on[bool(acl.get('enabled'))]}")
 
 
-def one_line(exc: BaseException) -> str:
-    """A zenoh error without its Rust source locations (`... at /path/file.rs:12.`)."""
-    import re
-
-    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()
-
-
 def serve(zc, stop, announce: bool = True) -> None:
     """Open a router session with `zc` and keep it until `stop` (a threading.Event) is set."""
     import sys
@@ -119,7 +114,6 @@ def serve(zc, stop, announce: bool = True) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
 
     import zenoh
 
@@ -129,8 +123,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         zc = router_config(args.config, args.listen, args.connect, args.settings)
     except (ValueError, OSError, zenoh.ZError) as exc:
-        print(f"vtt router: error: bad config: {one_line(exc)}", file=sys.stderr)
-        return 2
+        raise UserError(f"bad config: {zenoh_message(exc)}") from exc
     stop = install_stop_signals()
     if args.duration is not None:
         import threading
@@ -141,6 +134,5 @@ def run(args: argparse.Namespace) -> int:
     try:
         serve(zc, stop)
     except zenoh.ZError as exc:  # a port in use, a certificate that does not load, ...
-        print(f"vtt router: error: {one_line(exc)}", file=sys.stderr)
-        return 1
+        raise UserError(zenoh_message(exc)) from exc
     return 0

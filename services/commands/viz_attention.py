@@ -19,6 +19,7 @@ import json
 import os
 
 from services.commands.viz_reconstruction import WHICH, load_viz_checkpoint
+from services.errors import UserError
 
 COMMAND = ("viz", "attention")
 HELP = "write PNG heatmaps of the VTT attention (contact/tactile tokens onto image patches)"
@@ -89,7 +90,7 @@ def load_encoder(fusion: str, preset_name: str, weights: str | None, seed: int):
             state = {k[len("encoder."):]: v for k, v in state.items()}
         missing, unexpected = encoder.load_state_dict(state, strict=False)
         if missing or unexpected:
-            raise SystemExit(
+            raise UserError(
                 f"{weights} does not hold a {fusion!r} encoder of preset {preset_name!r}: "
                 f"missing {missing[:5]}..., unexpected {unexpected[:5]}..."
             )
@@ -102,7 +103,7 @@ def load_checkpoint_encoder(path: str, which: str | None = None):
     from vtt.config import from_dict
     from vtt.models import make_encoder
 
-    file, which, state = load_viz_checkpoint(path, which, "vtt viz attention")
+    file, which, state = load_viz_checkpoint(path, which)
     cfg = from_dict(state["config"])
     encoder = make_encoder(cfg.fusion)
     encoder.load_state_dict(state["agent"]["encoder"])
@@ -118,14 +119,14 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     if args.steps < 0:
-        raise SystemExit("--steps must be >= 0")
+        raise UserError("--steps must be >= 0")
     file = which = None
     if args.which is not None and not args.checkpoint:
-        raise SystemExit("vtt viz attention: --which needs --checkpoint (a run folder)")
+        raise UserError("--which needs --checkpoint (a run folder)")
     if args.checkpoint:
         encoder, args.fusion, file, which = load_checkpoint_encoder(args.checkpoint, args.which)
         if args.fusion not in ("vtt", "mult"):
-            raise SystemExit(f"{args.checkpoint} holds a {args.fusion!r} encoder: no attention")
+            raise UserError(f"{args.checkpoint} holds a {args.fusion!r} encoder: no attention")
         args.preset = "trained"
     else:
         encoder = load_encoder(args.fusion, args.preset, args.weights, args.seed)
@@ -137,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
             layer=args.layer,
         )[0].numpy()
     except ValueError as exc:
-        raise SystemExit(str(exc)) from exc
+        raise UserError(str(exc)) from exc
     names, grid = encoder.token_names, encoder.grid
     image_slice = slice(2, 2 + grid * grid)
     os.makedirs(args.out, exist_ok=True)

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from services.errors import UserError
+
 COMMAND = ("viz", "curves")
 HELP = "plot the eval curves of several run folders on one figure"
 
@@ -50,11 +52,11 @@ def run(args: argparse.Namespace) -> int:
 
     labels = args.labels or [Path(r).name for r in args.runs]
     if len(labels) != len(args.runs):
-        raise SystemExit(f"--labels gives {len(labels)} labels for {len(args.runs)} runs")
+        raise UserError(f"--labels gives {len(labels)} labels for {len(args.runs)} runs")
     try:
         runs = load(args.runs)
     except ValueError as exc:
-        raise SystemExit(str(exc)) from exc
+        raise UserError(str(exc)) from exc
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     plot_runs(runs, labels, args.out, args.title)
     for label, r in zip(labels, runs, strict=True):

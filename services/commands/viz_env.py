@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from services.errors import UserError
+
 COMMAND = ("viz", "env")
 HELP = "run a scripted episode and write a PNG strip of frames with the wrench plotted"
 
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     if args.steps < 1 or args.frames < 1:
-        raise SystemExit("--steps and --frames must be >= 1")
+        raise UserError("--steps and --frames must be >= 1")
     frames, wrenches, contacts, success = record(args.task, args.seed, args.steps,
                                                  scripted=not args.random)
     n = len(frames)

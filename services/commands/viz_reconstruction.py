@@ -25,6 +25,8 @@ import json
 import os
 from pathlib import Path
 
+from services.errors import UserError
+
 COMMAND = ("viz", "reconstruction")
 WHICH = ("best", "latest")  # services.learner.checkpoint.WHICH (not imported: --help stays fast)
 HELP = "write frames vs the latent model's reconstructions of a learner checkpoint (PNG + MSE)"
@@ -46,22 +48,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON summary last")
 
 
-def load_viz_checkpoint(checkpoint: str, which: str | None, command: str):
+def load_viz_checkpoint(checkpoint: str, which: str | None):
     """(file, "best" | "latest" | "file", state) of `checkpoint` (a file, or a run folder or
     its checkpoints/ folder: best.pt when present, else latest.pt; `which` picks one), as
     `vtt eval` resolves it (`services.learner.checkpoint.resolve`); a missing or unreadable
-    one exits with a one-line error starting with `command`."""
+    one is a UserError."""
     from services.learner.checkpoint import BEST, LATEST, load_checkpoint, resolve
 
     try:
         file = resolve(checkpoint, which)
-    except (FileNotFoundError, ValueError) as exc:
-        raise SystemExit(f"{command}: {exc}") from exc
-    try:
         state = load_checkpoint(file)
-    except Exception as exc:  # noqa: BLE001 - torch.load's errors on a bad file vary
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise SystemExit(f"{command}: cannot read the checkpoint {file}: {first}") from exc
+    except (FileNotFoundError, ValueError) as exc:
+        raise UserError(str(exc)) from exc
     return file, {BEST: "best", LATEST: "latest"}.get(file.name, "file"), state
 
 
@@ -126,14 +124,14 @@ def run(args: argparse.Namespace) -> int:
     from vtt.envs import ACTION_DIMS
 
     if args.windows < 1:
-        raise SystemExit("--windows must be >= 1")
-    file, which, state = load_viz_checkpoint(args.checkpoint, args.which, "vtt viz reconstruction")
+        raise UserError("--windows must be >= 1")
+    file, which, state = load_viz_checkpoint(args.checkpoint, args.which)
     cfg = from_dict(state["config"])
     cfg.device = "cpu"
     task = (args.task or _run_task(args.checkpoint)
             or state.get("learner", {}).get("task") or "reach")
     if ACTION_DIMS.get(task) != cfg.action_dim:
-        raise SystemExit(f"the checkpoint acts in {cfg.action_dim} dimensions; task {task!r} "
+        raise UserError(f"the checkpoint acts in {cfg.action_dim} dimensions; task {task!r} "
                          f"takes {ACTION_DIMS.get(task)}")
     agent = SlacAgent(cfg)
     agent.load_state_dict(state["agent"])

@@ -68,7 +68,8 @@ def save_best(folder: str | Path, state: dict[str, Any]) -> Path:
 
 
 def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict[str, Any]:
-    """Load a checkpoint file, or `latest.pt` in a folder (no arbitrary unpickling)."""
+    """Load a checkpoint file, or `latest.pt` in a folder (no arbitrary unpickling); a file
+    that is not a vtt checkpoint raises ValueError with a one-line reason."""
     import torch
 
     path = Path(path)
@@ -76,7 +77,14 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict[str, An
         path = path / LATEST
     if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    state = torch.load(path, map_location=map_location, weights_only=True)
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch.load's errors on a bad file vary
+        first = (str(exc).strip().splitlines() or [""])[0]
+        raise ValueError(f"cannot read the checkpoint {path}: "
+                         f"{type(exc).__name__} {first}".rstrip()) from exc
+    if not isinstance(state, dict):
+        raise ValueError(f"{path} is not a vtt checkpoint (a {type(state).__name__})")
     for key in ("agent", "counters", "config"):
         if key not in state:
             raise ValueError(f"checkpoint {path} lacks {key!r}; has {sorted(state)}")

@@ -136,8 +136,8 @@ def test_router_routes_and_exits_0_on_sigterm(start_router):
     (["--set", "nonsense"], 2, "must look like KEY=JSON5"),
     (["--set", "transport/link/tls/listen_certificate=\"/nonexistent/cert.pem\"",
       "--set", "transport/link/tls/listen_private_key=\"/nonexistent/key.pem\"",
-      "--listen", "tls/127.0.0.1:{port}"], 1, "TLS"),
-    (["--listen", "tcp/127.0.0.1:{busy}"], 1, "127.0.0.1"),
+      "--listen", "tls/127.0.0.1:{port}"], 2, "TLS"),
+    (["--listen", "tcp/127.0.0.1:{busy}"], 2, "127.0.0.1"),
 ])
 def test_router_errors_are_one_line(args, code, words):
     with socket.socket() as busy:

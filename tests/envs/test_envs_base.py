@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.conftest import user_error
 from vtt import envs
 from vtt.envs.base import TABLE_TOP_Z
 
@@ -181,5 +182,4 @@ def test_cli_commands_envs_check_bench_and_viz(capsys, tmp_path):
     assert main(["viz", "env", "--task", "reach", "--out", str(tmp_path), "--steps", "5"]) == 0
     path = capsys.readouterr().out.strip().splitlines()[-1]
     assert path.endswith(".png") and (tmp_path / "reach_seed0.png").stat().st_size > 1000
-    with pytest.raises(SystemExit):
-        main(["envs", "check", "--tasks", "juggling", "--json"])
+    assert "juggling" in user_error(capsys, ["envs", "check", "--tasks", "juggling", "--json"])

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from tests.conftest import user_error
 from vtt import envs
 
 
@@ -191,9 +192,8 @@ def test_env_set_on_the_commands(capsys):
     for argv in (["envs", "check", "--tasks", "pushing", "--env-set", "bogus=1"],
                  ["local", "--task", "door", "--env-set", "bogus=1"],
                  ["actor", "--task", "picking", "--env-set", "bogus=1"]):
-        with pytest.raises(SystemExit) as err:
-            main(argv)
-        assert "unknown" in str(err.value) and "known: " in str(err.value), argv
+        message = user_error(capsys, argv)
+        assert "unknown" in message and "known: " in message, argv
     assert main(["envs", "check", "--tasks", "peg_insertion", "--episodes", "1", "--json",
                  "--env-set", "move_tolerance=0.0005"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["peg_insertion"]

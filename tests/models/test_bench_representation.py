@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 from services.cli import main
+from tests.conftest import user_error
 
 
 def test_reports_a_row_per_interval_against_the_mean_image(capsys):
@@ -47,9 +46,10 @@ def test_moving_mse_counts_only_the_masked_pixels():
     assert _moving_mse(images, target, mask) == np.float32(0.25) / 2
 
 
-def test_refuses_windows_longer_than_the_episodes():
-    with pytest.raises(SystemExit, match="episode-steps"):
-        main(["bench", "representation", "--episode-steps", "5", "--steps", "1"])
+def test_refuses_windows_longer_than_the_episodes(capsys):
+    message = user_error(capsys, ["bench", "representation", "--episode-steps", "5",
+                                  "--steps", "1"])
+    assert "episode-steps" in message
 
 
 def test_the_lr_and_config_overrides_reach_the_agent(capsys):

@@ -7,6 +7,7 @@ import dataclasses
 import pytest
 import torch
 
+from tests.conftest import user_error
 from vtt.config import FUSIONS, FusionConfig, preset
 from vtt.models import (
     VTT,
@@ -328,8 +329,8 @@ def test_viz_attention_command_with_weights(tmp_path, capsys):
 
     wrong = tmp_path / "concat.safetensors"
     save_file(make_encoder(cpu_cfg("concat")).state_dict(), wrong)
-    with pytest.raises(SystemExit, match="does not hold"):
-        main(["viz", "attention", "--weights", str(wrong), "--out", str(out)])
+    assert "does not hold" in user_error(
+        capsys, ["viz", "attention", "--weights", str(wrong), "--out", str(out)])
 
 
 @pytest.mark.parametrize("name", ["concat", "poe"])

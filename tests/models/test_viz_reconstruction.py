@@ -10,6 +10,7 @@ from services.cli import main
 from services.commands.viz_reconstruction import rollout_windows
 from services.learner.checkpoint import save_checkpoint
 from tests.agent.conftest import tiny_config
+from tests.conftest import user_error
 from vtt.agent import SlacAgent
 from vtt.config import to_dict
 
@@ -49,13 +50,13 @@ def test_summary_matches_the_reconstructions_and_the_png_is_written(run_folder, 
     )
 
 
-def test_bad_arguments_say_what_is_wrong(run_folder, tmp_path):
+def test_bad_arguments_say_what_is_wrong(run_folder, tmp_path, capsys):
     run, _, _ = run_folder
-    with pytest.raises(SystemExit, match="--windows"):
-        main(["viz", "reconstruction", "--checkpoint", str(run), "--windows", "0"])
-    with pytest.raises(SystemExit, match="no checkpoint file or run folder"):
-        main(["viz", "reconstruction", "--checkpoint", str(tmp_path / "nothing")])
-    with pytest.raises(SystemExit, match="dimensions"):
-        main(["viz", "reconstruction", "--checkpoint", str(run), "--task", "picking",
-              "--out", str(tmp_path / "v")])
+    assert "--windows" in user_error(
+        capsys, ["viz", "reconstruction", "--checkpoint", str(run), "--windows", "0"])
+    assert "no checkpoint file or run folder" in user_error(
+        capsys, ["viz", "reconstruction", "--checkpoint", str(tmp_path / "nothing")])
+    assert "dimensions" in user_error(
+        capsys, ["viz", "reconstruction", "--checkpoint", str(run), "--task", "picking",
+                 "--out", str(tmp_path / "v")])
 

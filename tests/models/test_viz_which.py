@@ -12,6 +12,7 @@ from services.cli import main
 from services.commands.viz_attention import QUERY_TOKENS, contact_frame
 from services.learner.checkpoint import save_best, save_checkpoint
 from tests.agent.conftest import tiny_config
+from tests.conftest import user_error
 from vtt.agent import SlacAgent
 from vtt.config import to_dict
 
@@ -48,14 +49,6 @@ def _summary(capsys, argv) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
-def _one_line_exit(argv) -> str:
-    with pytest.raises(SystemExit) as info:
-        main(argv)
-    message = str(info.value.code)
-    assert "\n" not in message and "Traceback" not in message
-    return message
-
-
 def test_viz_reconstruction_takes_best_then_latest(run_folder, tmp_path, capsys):
     run, _, _ = run_folder
     base = ["viz", "reconstruction", "--checkpoint", str(run), "--windows", "1",
@@ -80,24 +73,24 @@ def test_viz_reconstruction_without_best_uses_latest_and_errors_are_one_line(
     out = ["--windows", "1", "--out", str(tmp_path / "viz"), "--json"]
     summary = _summary(capsys, ["viz", "reconstruction", "--checkpoint", str(run), *out])
     assert summary["which"] == "latest" and summary["learner_step"] == LATEST_STEP
-    message = _one_line_exit(["viz", "reconstruction", "--checkpoint", str(run),
+    message = user_error(capsys, ["viz", "reconstruction", "--checkpoint", str(run),
                               "--which", "best", *out])
-    assert message.startswith("vtt viz reconstruction: no best.pt in ")
-    message = _one_line_exit(["viz", "reconstruction", "--checkpoint", str(tmp_path / "gone"),
+    assert message.startswith("vtt viz reconstruction: error: no best.pt in ")
+    message = user_error(capsys, ["viz", "reconstruction", "--checkpoint", str(tmp_path / "gone"),
                               *out])
-    assert message == (f"vtt viz reconstruction: no checkpoint file or run folder at "
+    assert message == (f"vtt viz reconstruction: error: no checkpoint file or run folder at "
                        f"{tmp_path / 'gone'}")
     empty = tmp_path / "empty"
     (empty / "checkpoints").mkdir(parents=True)
-    message = _one_line_exit(["viz", "reconstruction", "--checkpoint", str(empty), *out])
-    assert message.startswith("vtt viz reconstruction: no latest.pt in ")
-    message = _one_line_exit(["viz", "reconstruction", "--checkpoint",
+    message = user_error(capsys, ["viz", "reconstruction", "--checkpoint", str(empty), *out])
+    assert message.startswith("vtt viz reconstruction: error: no latest.pt in ")
+    message = user_error(capsys, ["viz", "reconstruction", "--checkpoint",
                               str(run / "checkpoints" / "latest.pt"), "--which", "latest", *out])
     assert "--which applies to a run folder" in message
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    message = _one_line_exit(["viz", "reconstruction", "--checkpoint", str(bad), *out])
-    assert message.startswith(f"vtt viz reconstruction: cannot read the checkpoint {bad}: ")
+    message = user_error(capsys, ["viz", "reconstruction", "--checkpoint", str(bad), *out])
+    assert message.startswith(f"vtt viz reconstruction: error: cannot read the checkpoint {bad}: ")
 
 
 def _contact_to_image(agent: SlacAgent, rgb, wrench) -> float:
@@ -126,9 +119,9 @@ def test_viz_attention_takes_best_then_latest(run_folder, tmp_path, capsys):
     fallback = _summary(capsys, base)
     assert fallback["which"] == "latest"
     assert fallback["contact_to_image"] == pytest.approx(expect_latest, abs=1e-5)
-    message = _one_line_exit([*base, "--which", "best"])
-    assert message.startswith("vtt viz attention: no best.pt in ")
-    message = _one_line_exit(["viz", "attention", "--checkpoint", str(tmp_path / "gone")])
-    assert message == f"vtt viz attention: no checkpoint file or run folder at {tmp_path / 'gone'}"
-    message = _one_line_exit(["viz", "attention", "--which", "latest"])
+    message = user_error(capsys, [*base, "--which", "best"])
+    assert message.startswith("vtt viz attention: error: no best.pt in ")
+    message = user_error(capsys, ["viz", "attention", "--checkpoint", str(tmp_path / "gone")])
+    assert message == f"vtt viz attention: error: no checkpoint file or run folder at {tmp_path / 'gone'}"
+    message = user_error(capsys, ["viz", "attention", "--which", "latest"])
     assert "--which needs --checkpoint" in message

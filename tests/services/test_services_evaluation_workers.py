@@ -7,6 +7,7 @@ import os
 import pytest
 
 from services.learner.evaluation import Evaluator
+from tests.conftest import user_error
 from vtt.agent import SlacAgent
 from vtt.config import preset
 
@@ -105,8 +106,6 @@ def test_workers_must_be_positive():
         Evaluator("reach", _cfg(), episodes=1, workers=0)
 
 
-def test_vtt_eval_takes_eval_workers(tmp_path):
-    from services.cli import main
-
-    with pytest.raises(SystemExit, match="--eval-workers must be >= 1"):
-        main(["eval", str(tmp_path), "--eval-workers", "0"])
+def test_vtt_eval_takes_eval_workers(tmp_path, capsys):
+    message = user_error(capsys, ["eval", str(tmp_path), "--eval-workers", "0"])
+    assert "argument --eval-workers: must be > 0" in message

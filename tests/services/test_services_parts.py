@@ -13,10 +13,12 @@ import torch
 from proto.messages import StepChunk
 from services.actor import Actor, ActorConfig, EpisodeChunker, Outbox
 from services.builder import agent_config, parse_overrides, samples_per_insert
+from services.errors import UserError
 from services.learner.checkpoint import load_checkpoint, save_checkpoint
 from services.learner.curves import CurveLog
 from services.replay.server import ReplayConfig, ReplayServer
 from services.transport import open_session
+from tests.conftest import user_error
 
 TINY = parse_overrides(["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2",
                         "fusion.feature_dim=32", "latent.z2_dim=32", "latent.hidden=64",
@@ -114,10 +116,14 @@ def test_agent_config_and_overrides():
     assert cfg.action_dim == 5 and cfg.fusion.name == "concat" and cfg.sac.batch_size == 16
     assert parse_overrides(["a.b=1", "a.c=x", "d=true"]) == {"a": {"b": 1, "c": "x"}, "d": True}
     assert samples_per_insert(cfg, 0.5) == 0.5 * (32 + 16 + 32)
-    with pytest.raises(ValueError):
+    with pytest.raises(UserError, match="unknown task 'juggling'"):
         agent_config("cpu", "vtt", "juggling")
-    with pytest.raises(ValueError):
+    with pytest.raises(UserError, match="must look like section.field=value"):
         parse_overrides(["novalue"])
+    with pytest.raises(UserError, match="sac.batch_size takes int, got 'x'"):
+        agent_config("cpu", "vtt", "reach", overrides=parse_overrides(["sac.batch_size=x"]))
+    lr_as_int = agent_config("cpu", "vtt", "reach", overrides=parse_overrides(["sac.lr=1"]))
+    assert lr_as_int.sac.lr == 1.0 and isinstance(lr_as_int.sac.lr, float)
 
 
 def test_actor_chunks_are_stored_by_a_real_replay_and_backpressure_holds():
@@ -256,8 +262,8 @@ def test_viz_curves_overlays_runs_and_refuses_a_run_without_evaluations(tmp_path
     assert "seed 1: 2 evaluations" in text and "success 0.30" in text
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (tmp_path / "empty").mkdir()
-    with pytest.raises(SystemExit, match="empty: no evaluations"):
-        main(["viz", "curves", str(tmp_path / "a"), str(tmp_path / "empty"), "--out", str(out)])
-    with pytest.raises(SystemExit, match="1 labels for 2 runs"):
-        main(["viz", "curves", str(tmp_path / "a"), str(tmp_path / "b"), "--labels", "x",
-              "--out", str(out)])
+    assert "empty: no evaluations" in user_error(
+        capsys, ["viz", "curves", str(tmp_path / "a"), str(tmp_path / "empty"), "--out", str(out)])
+    assert "1 labels for 2 runs" in user_error(
+        capsys, ["viz", "curves", str(tmp_path / "a"), str(tmp_path / "b"), "--labels", "x",
+                 "--out", str(out)])

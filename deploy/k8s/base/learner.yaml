@@ -1,6 +1,6 @@
 # The learner: one pod (Recreate: never two learners of a run), checkpoints on a
-# PersistentVolumeClaim; --resume continues from them after a restart (a fresh volume starts
-# fresh). overlays/gpu puts it on a GPU.
+# PersistentVolumeClaim; --resume-if-any continues from them after a restart (a fresh volume
+# starts fresh). overlays/gpu puts it on a GPU.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -26,7 +26,7 @@ spec:
           image: vtt-slac:cpu
           command: ["vtt"]
           args: ["learner", "--run", "$(VTT_RUN)", "--connect", "$(VTT_ROUTER)",
-                 "--task", "$(VTT_TASK)", "--run-dir", "/runs/$(VTT_RUN)", "--resume",
+                 "--task", "$(VTT_TASK)", "--run-dir", "/runs/$(VTT_RUN)", "--resume-if-any",
                  "--threads", "2", "--min-steps", "1000", "--pretrain", "100",
                  "--steps", "1000000",
                  "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
