@@ -5,11 +5,13 @@ seconds (the same fields `vtt local` prints), and warnings when a peer goes sile
 learner's status answers from the replay) and logs once when the silence passes its limit,
 again every limit while it lasts, and once when the peer is heard again. `PeerLog` logs
 liveliness tokens appearing and disappearing (actors joining and leaving a run).
+`parse_line` reads a progress line back (what `vtt up` aggregates from its processes).
 """
 
 from __future__ import annotations
 
 import logging
+import re
 import sys
 import threading
 import time
@@ -167,3 +169,32 @@ def start_progress(line: Callable[[], str], every_s: float, stop: threading.Even
     t = threading.Thread(target=main, name=name, daemon=True)
     t.start()
     return t
+
+
+_HEAD = re.compile(r"^\[\s*(\d+)s\] (learner|actor|replay)(?: (\S+))?$")
+_FIELD = re.compile(r"^([a-z_]+(?: [a-z_]+)?) +(-?[0-9][0-9.e+-]*)")
+_VERSION = re.compile(r"^(v\d+)")
+
+
+def parse_line(line: str) -> dict | None:
+    """A progress line of `learner_line`, `actor_line` or `replay_line` as {"t", "role",
+    "id", "phase" (the learner's), "fields": {name: first number as text, "version": "vN"}};
+    None for any other line."""
+    parts = [p.strip() for p in line.split(" | ")]
+    head = _HEAD.match(parts[0])
+    if head is None:
+        return None
+    out: dict = {"t": int(head.group(1)), "role": head.group(2), "id": head.group(3),
+                 "fields": {}}
+    rest = parts[1:]
+    if out["role"] == "learner" and rest:
+        out["phase"] = rest.pop(0)
+    for part in rest:
+        version = _VERSION.match(part)
+        if version:
+            out["fields"]["version"] = version.group(1)
+            continue
+        field = _FIELD.match(part)
+        if field:
+            out["fields"][field.group(1)] = field.group(2)
+    return out

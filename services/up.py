@@ -1,0 +1,414 @@
+"""`vtt up`: a router, a replay, a learner and K actors as processes on this host, watched.
+
+The supervisor starts each role as its own `vtt` process, in order and each once the one
+before it says it is ready (router, replay, learner, then the actors), with a free router
+port and one run folder for all of them:
+
+    runs/up-<task>-<fusion>-<stamp>/
+        router.log replay.log learner.log actor-a0.log ...   every line each process printed
+        replay/                                           the replay's segment log
+        checkpoints/ eval.csv config.json ...             the learner's run folder
+        up.json                                           the launch: config, ports, argv
+
+While they run it prints one line every `progress_every_s` seconds built from the roles'
+own progress lines (`services.progress.parse_line`). An actor that exits is started again
+after a backoff (1 s, doubling to 30 s; back to 1 s once it has run a minute), with a new
+seed stream so that it does not replay its scenes; the router, the replay or the learner
+exiting ends the run (their restarts are the orchestrator's job: compose, Kubernetes).
+The run stops after `minutes`, or on SIGINT/SIGTERM: the actors and the learner first (the
+learner checkpoints), then the replay, then the router; a process that does not exit in
+`stop_timeout_s` is killed. The summary (per-actor env steps and restarts, the learner's
+own summary) is returned and written to up.json.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from services.builder import (
+    agent_config,
+    error_buffer,
+    parse_overrides,
+    samples_per_insert,
+    write_json,
+)
+from services.errors import UserError, writable_dir
+from services.progress import parse_line
+
+log = logging.getLogger("vtt.up")
+
+BACKOFF_FIRST_S, BACKOFF_MAX_S, BACKOFF_RESET_S = 1.0, 30.0, 60.0
+READY = {"router": "vtt router: up", "replay": "replay ready", "learner": "learner ready",
+         "actor": "actor ready"}
+
+
+@dataclass
+class UpConfig:
+    task: str = "reach"
+    fusion: str = "vtt"
+    preset: str = "cpu"
+    overrides: list[str] = field(default_factory=list)  # --set KEY=VALUE, every role
+    actors: int = 2
+    num_envs: int = 1  # envs per actor
+    minutes: float | None = None  # None: until SIGINT/SIGTERM
+    run: str = "up"  # the Zenoh run id
+    run_root: str = "runs"
+    run_dir: str | None = None
+    seed: int = 0
+    min_steps: int = 1000  # random steps before updates, split over the actors
+    pretrain: int = 100
+    updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's limiter)
+    eval_every: int = 2000
+    eval_episodes: int = 5
+    threads: int = 1  # torch threads per process
+    progress_every_s: float = 10.0
+    stop_timeout_s: float = 60.0
+    ready_timeout_s: float = 180.0  # a loaded 2-core machine imports torch slowly
+    router_port: int | None = None  # None: 7447 if free, else any free port
+
+
+def free_port(preferred: int | None = None) -> int:
+    """`preferred` when it can be bound on 127.0.0.1, else a port the kernel picks."""
+    for candidate in ([preferred] if preferred else []) + [0]:
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", candidate))
+            except OSError:
+                continue
+            return s.getsockname()[1]
+    raise UserError("no free TCP port on 127.0.0.1")
+
+
+class Child:
+    """One `vtt <role>` process: its log file, its last progress line, its summary line."""
+
+    def __init__(self, name: str, role: str, argv: list[str], log_path: Path):
+        self.name, self.role, self.argv, self.log_path = name, role, argv, log_path
+        self.proc: subprocess.Popen | None = None
+        self.ready = threading.Event()
+        self.progress: dict | None = None  # the last progress line, parsed
+        self.summaries: list[dict] = []  # the --json line of each run of the process
+        self.last_line = ""
+        self.started_at = 0.0
+        self.runs = 0
+        self.banked_steps = 0  # env steps of earlier runs that ended without a summary line
+        self._summaries_before = 0  # summaries seen before the current run began
+        self._readers: list[threading.Thread] = []
+        self._lock = threading.Lock()
+
+    def start(self, argv: list[str] | None = None) -> None:
+        self.argv = argv or self.argv
+        self.ready.clear()
+        if self.runs and len(self.summaries) == self._summaries_before and self.progress:
+            self.banked_steps += int(self.progress["fields"].get("steps", 0))  # killed run
+        self._summaries_before = len(self.summaries)
+        self.progress = None
+        self.runs += 1
+        self.started_at = time.monotonic()
+        # its own session: a Ctrl-C on the terminal reaches the supervisor only, which stops
+        # the roles in order
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, bufsize=1, start_new_session=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        with self.log_path.open("a") as f:
+            f.write(f"# {time.strftime('%H:%M:%S')} start {self.runs}: {' '.join(self.argv)}\n")
+        self._readers = [threading.Thread(target=self._read, args=(stream, is_out), daemon=True,
+                                          name=f"{self.name}-{'out' if is_out else 'err'}")
+                         for stream, is_out in ((self.proc.stdout, True),
+                                                (self.proc.stderr, False))]
+        for t in self._readers:
+            t.start()
+
+    def _read(self, stream, is_stdout: bool) -> None:
+        with self.log_path.open("a") as f:
+            for line in stream:
+                f.write(line)
+                f.flush()
+                line = line.rstrip("\n")
+                if is_stdout and line.startswith("{"):
+                    with contextlib.suppress(ValueError):  # a line that only looks like JSON
+                        self.summaries.append(json.loads(line))
+                    continue
+                if line.strip():
+                    self.last_line = line
+                if line.startswith(READY[self.role]):
+                    self.ready.set()
+                parsed = parse_line(line)
+                if parsed is not None:
+                    with self._lock:
+                        self.progress = parsed
+
+    def poll(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+    def signal(self, sig: int) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+
+    def wait(self, timeout: float) -> int | None:
+        """The exit status, SIGKILL after `timeout` s; then the readers drain the pipes."""
+        if self.proc is None:
+            return None
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop in %.0f s: killed", self.name, timeout)
+            self.proc.kill()
+            code = self.proc.wait()
+        for t in self._readers:
+            t.join(timeout=10)
+        return code
+
+
+def describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"status {code}"
+
+
+class Up:
+    """The supervisor; `run(stop)` until the budget or `stop`, then the summary."""
+
+    def __init__(self, cfg: UpConfig, out=sys.stderr):
+        if cfg.actors < 1:
+            raise UserError(f"--actors must be >= 1, got {cfg.actors}")
+        self.cfg, self.out = cfg, out
+        self.agent_cfg = agent_config(cfg.preset, cfg.fusion, cfg.task, seed=cfg.seed,
+                                      overrides=parse_overrides(cfg.overrides))
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.folder = writable_dir(cfg.run_dir or Path(cfg.run_root)
+                                   / f"up-{cfg.task}-{cfg.fusion}-{stamp}", "--run-dir")
+        if (self.folder / "checkpoints").exists() or (self.folder / "up.json").exists():
+            raise UserError(f"{self.folder} already holds a run: choose another --run-dir")
+        self.router_port = free_port(cfg.router_port or 7447)
+        if cfg.router_port and self.router_port != cfg.router_port:
+            raise UserError(f"--router-port {cfg.router_port}: in use")
+        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.children = self._children()
+        self.restarts: dict[str, int] = {c.name: 0 for c in self.actors}
+        self._next_start: dict[str, float] = {}
+        self._backoff: dict[str, float] = {c.name: BACKOFF_FIRST_S for c in self.actors}
+        self.t0 = time.monotonic()
+
+    # -- the processes ----------------------------------------------------------------------
+
+    def _vtt(self, *args: str) -> list[str]:
+        return [sys.executable, "-m", "services.cli", *args]
+
+    def _common(self) -> list[str]:
+        sets = [a for s in self.cfg.overrides for a in ("--set", s)]
+        return ["--run", self.cfg.run, "--connect", self.endpoint, "--task", self.cfg.task,
+                *sets]
+
+    def _children(self) -> list[Child]:
+        c, f = self.cfg, self.folder
+        spi = samples_per_insert(self.agent_cfg, c.updates_per_step)
+        insert_steps = 16 * c.num_envs * c.actors  # a chunk from every env at once
+        replay_argv = self._vtt(
+            "replay", "--run", c.run, "--connect", self.endpoint, "--task", c.task,
+            "--data-dir", str(f / "replay"), "--min-size", str(c.min_steps),
+            "--samples-per-insert", str(spi), "--progress-every", str(c.progress_every_s),
+            "--seed", str(c.seed),
+            *(["--error-buffer", str(error_buffer(self.agent_cfg, spi, insert_steps))]
+              if spi else []))
+        model = ["--fusion", c.fusion, "--preset", c.preset]
+        learner_argv = self._vtt(
+            "learner", *self._common(), *model, "--run-dir", str(f), "--min-steps",
+            str(c.min_steps), "--pretrain", str(c.pretrain), "--steps", str(10**9),
+            "--eval-every", str(c.eval_every), "--eval-episodes", str(c.eval_episodes),
+            "--threads", str(c.threads), "--seed", str(c.seed), "--progress-every",
+            str(c.progress_every_s), "--json")
+        children = [
+            Child("router", "router", self._vtt("router", "--listen", self.endpoint,
+                                                "--log", "error"), f / "router.log"),
+            Child("replay", "replay", replay_argv, f / "replay.log"),
+            Child("learner", "learner", learner_argv, f / "learner.log"),
+        ]
+        for i in range(c.actors):
+            name = f"a{i}"
+            children.append(Child(name, "actor", self._actor_argv(name, i, 0),
+                                  f / f"actor-{name}.log"))
+        return children
+
+    def _actor_argv(self, name: str, index: int, seed_stream: int) -> list[str]:
+        c = self.cfg
+        return self._vtt(
+            "actor", *self._common(), "--fusion", c.fusion, "--preset", c.preset,
+            "--actor-id", name, "--num-envs", str(c.num_envs), "--seed",
+            str(c.seed * 100 + index), "--seed-stream", str(seed_stream),
+            "--random-steps", str(math.ceil(c.min_steps / c.actors)), "--threads",
+            str(c.threads), "--progress-every", str(c.progress_every_s), "--json")
+
+    @property
+    def actors(self) -> list[Child]:
+        return [c for c in self.children if c.role == "actor"]
+
+    def child(self, name: str) -> Child:
+        return next(c for c in self.children if c.name == name)
+
+    # -- running ----------------------------------------------------------------------------
+
+    def say(self, text: str) -> None:
+        print(f"[{time.monotonic() - self.t0:6.0f}s] {text}", file=self.out, flush=True)
+
+    def _start_in_order(self, stop: threading.Event) -> None:
+        for ch in self.children:
+            ch.start()
+            self.say(f"{ch.name} started (pid {ch.pid}), log {ch.log_path}")
+            if ch.role == "actor":
+                continue
+            deadline = time.monotonic() + self.cfg.ready_timeout_s
+            while not ch.ready.wait(0.2):
+                code = ch.poll()
+                if code is not None:
+                    ch.wait(5)
+                    raise UserError(f"{ch.name} exited with {describe_exit(code)} before it "
+                                    f"was ready: {ch.last_line} (log {ch.log_path})")
+                if stop.is_set():
+                    return
+                if time.monotonic() > deadline:
+                    raise UserError(f"{ch.name} not ready after {self.cfg.ready_timeout_s:.0f}"
+                                    f" s (log {ch.log_path})")
+
+    def _watch_actors(self) -> None:
+        now = time.monotonic()
+        for ch in self.actors:
+            due = self._next_start.get(ch.name)
+            if due is not None:
+                if now >= due:
+                    del self._next_start[ch.name]
+                    index = int(ch.name[1:])
+                    ch.start(self._actor_argv(ch.name, index, int(time.time())))
+                    self.say(f"{ch.name} restarted (pid {ch.pid}; restart "
+                             f"{self.restarts[ch.name]})")
+                continue
+            code = ch.poll()
+            if code is None:
+                continue
+            ch.wait(5)
+            ran = now - ch.started_at
+            backoff = BACKOFF_FIRST_S if ran >= BACKOFF_RESET_S else self._backoff[ch.name]
+            self._backoff[ch.name] = min(backoff * 2, BACKOFF_MAX_S)
+            self.restarts[ch.name] += 1
+            self._next_start[ch.name] = now + backoff
+            self.say(f"{ch.name} exited with {describe_exit(code)} after {ran:.0f} s "
+                     f"({ch.last_line[:120]}); restart in {backoff:.0f} s")
+
+    def _core_exit(self) -> Child | None:
+        return next((c for c in self.children if c.role != "actor" and c.poll() is not None),
+                    None)
+
+    def line(self) -> str:
+        """The aggregated progress line."""
+        parts = []
+        lp = self.child("learner").progress
+        if lp:
+            f = lp["fields"]
+            learner = [lp.get("phase", "?"), f"updates {f.get('updates', '?')}",
+                       f.get("version", "v?")]
+            if "eval success" in f:
+                learner.append(f"eval {f['eval success']}")
+            parts.append("learner " + " ".join(learner))
+        else:
+            parts.append("learner starting")
+        rp = self.child("replay").progress
+        parts.append(f"replay {rp['fields'].get('steps', '?')} steps" if rp else "replay -")
+        alive = [a for a in self.actors if a.poll() is None]
+        each = []
+        for a in self.actors:
+            steps = self.actor_steps(a)
+            version = (a.progress or {}).get("fields", {}).get("version", "")
+            each.append(f"{a.name} {steps}{' ' + version if version else ''}"
+                        + ("" if a.poll() is None else " (down)"))
+        total = sum(self.actor_steps(a) for a in self.actors)
+        parts.append(f"actors {len(alive)}/{len(self.actors)} steps {total} ("
+                     + ", ".join(each) + ")")
+        restarts = sum(self.restarts.values())
+        if restarts:
+            parts.append(f"restarts {restarts}")
+        return " | ".join(["up", *parts])
+
+    def actor_steps(self, a: Child) -> int:
+        """Env steps of every run of actor `a`: the summaries of the runs that printed one,
+        the last progress line of those killed before they could, and the running one's."""
+        steps = a.banked_steps + sum(int(s.get("env_steps", 0)) for s in a.summaries)
+        if len(a.summaries) == a._summaries_before and a.progress is not None:
+            steps += int(a.progress["fields"].get("steps", 0))
+        return steps
+
+    def run(self, stop: threading.Event) -> dict:
+        cfg = self.cfg
+        write_json(self.folder / "up.json", {"config": asdict(cfg), "endpoint": self.endpoint,
+                                             "argv": {c.name: c.argv for c in self.children}})
+        deadline = None if cfg.minutes is None else self.t0 + cfg.minutes * 60
+        failure = None
+        try:
+            self._start_in_order(stop)
+            self.say(f"up: router {self.endpoint}, {cfg.actors} actors, run folder "
+                     f"{self.folder}" + (f", {cfg.minutes:g} min" if cfg.minutes else ""))
+            next_line = time.monotonic() + cfg.progress_every_s
+            while not stop.wait(0.5):
+                if deadline is not None and time.monotonic() >= deadline:
+                    self.say("time is up: stopping")
+                    break
+                core = self._core_exit()
+                if core is not None:
+                    code = core.wait(5)
+                    failure = (f"{core.name} exited with {describe_exit(code)}: "
+                               f"{core.last_line} (log {core.log_path})")
+                    break
+                self._watch_actors()
+                if cfg.progress_every_s > 0 and time.monotonic() >= next_line:
+                    next_line += cfg.progress_every_s
+                    self.say(self.line())
+        finally:
+            codes = self.stop()
+        summary = self.summary(codes, failure)
+        write_json(self.folder / "up.json", {"config": asdict(cfg), "endpoint": self.endpoint,
+                                             "argv": {c.name: c.argv for c in self.children},
+                                             "summary": summary})
+        return summary
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGTERM the actors and the learner, then the replay, then the router."""
+        codes: dict[str, int | None] = {}
+        for group in (("actor", "learner"), ("replay",), ("router",)):
+            members = [c for c in self.children if c.role in group and c.proc is not None]
+            for c in members:
+                c.signal(signal.SIGTERM)
+            for c in members:
+                codes[c.name] = c.wait(self.cfg.stop_timeout_s)
+        self.say("stopped: " + ", ".join(f"{n} {describe_exit(c) if c is not None else '-'}"
+                                          for n, c in codes.items()))
+        return codes
+
+    def summary(self, codes: dict[str, int | None], failure: str | None) -> dict:
+        learner = self.child("learner").summaries
+        actors = {a.name: {"env_steps": self.actor_steps(a), "restarts": self.restarts[a.name],
+                           "episodes": sum(int(s.get("episodes", 0)) for s in a.summaries)}
+                  for a in self.actors}
+        return {
+            "run_dir": str(self.folder), "endpoint": self.endpoint,
+            "wall_s": round(time.monotonic() - self.t0, 1),
+            "env_steps": sum(a["env_steps"] for a in actors.values()), "actors": actors,
+            "learner": learner[-1] if learner else None, "exit": codes, "failure": failure,
+        }

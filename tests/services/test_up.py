@@ -1,0 +1,110 @@
+"""`vtt up`: real processes (router, replay, learner, two actors) on this host.
+
+The launcher trains (the learner's updates and weight versions rise, both actors step), an
+actor killed with SIGKILL is restarted and its steps still count, SIGTERM stops everything in
+order with exit status 0, and the last stdout line is the JSON summary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from services.progress import parse_line
+from tests.conftest import free_port, terminate
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _lines(stream, out: queue.Queue) -> None:
+    for line in stream:
+        out.put(line.rstrip("\n"))
+
+
+def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
+    argv = [sys.executable, "-m", "services.cli", "up", "--actors", "2", "--minutes", "6",
+            "--min-steps", "60", "--pretrain", "3", "--eval-every", "100000",
+            "--progress-every", "3", "--router-port", str(free_port()),
+            "--runs", str(tmp_path), "--stop-timeout", "60"]
+    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    err: queue.Queue = queue.Queue()
+    reader = threading.Thread(target=_lines, args=(proc.stderr, err), daemon=True)
+    reader.start()
+    seen: list[str] = []
+    pids: dict[str, int] = {}
+    killed = restarted = trained_after_restart = False
+    a1_before = 0
+    deadline = time.monotonic() + 300
+    try:
+        while time.monotonic() < deadline and not trained_after_restart:
+            try:
+                line = err.get(timeout=5)
+            except queue.Empty:
+                assert proc.poll() is None, "\n".join(seen[-20:])
+                continue
+            seen.append(line)
+            started = re.search(r"\] (a\d|router|replay|learner) (?:re)?started \(pid (\d+)", line)
+            if started:
+                pids[started.group(1)] = int(started.group(2))
+                restarted = restarted or (killed and "restarted" in line)
+            m = re.search(r"\] up \| learner \S+ updates (\d+) v(\d+)", line)
+            a1 = re.search(r"\ba1 (\d+)", line)
+            if m and int(m.group(1)) > 0 and not killed:
+                os.kill(pids["a1"], signal.SIGKILL)
+                killed, a1_before = True, int(a1.group(1))
+            # the restarted a1 has stepped: its new run's steps add to the killed run's
+            if m and restarted and a1 and int(a1.group(1)) > a1_before and "actors 2/2" in line:
+                trained_after_restart = True
+        assert trained_after_restart, "\n".join(seen[-30:])
+        proc.send_signal(signal.SIGTERM)
+        out = proc.stdout.read()  # until the launcher exits (it stops its processes first)
+        proc.wait(timeout=180)
+        reader.join(timeout=30)
+    finally:
+        terminate(proc)
+    while not err.empty():
+        seen.append(err.get())
+    text = "\n".join(seen)
+    assert proc.returncode == 0, text[-3000:]
+    assert re.search(r"a1 exited with signal SIGKILL after \d+ s .*; restart in 1 s", text), text
+    assert re.search(r"stopped: learner status 0, a0 status 0, a1 status 0, replay status 0, "
+                     r"router status 0", text), text
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["failure"] is None
+    assert summary["actors"]["a1"]["restarts"] == 1 and summary["actors"]["a0"]["restarts"] == 0
+    assert all(a["env_steps"] > 0 for a in summary["actors"].values()), summary
+    assert summary["env_steps"] == sum(a["env_steps"] for a in summary["actors"].values())
+    learner = summary["learner"]
+    assert learner["updates"] > 0 and learner["weights_version"] >= 1, learner
+    folder = Path(summary["run_dir"])
+    assert (folder / "checkpoints" / "latest.pt").exists()
+    assert {p.name for p in folder.glob("*.log")} == {
+        "router.log", "replay.log", "learner.log", "actor-a0.log", "actor-a1.log"}
+    assert "start 2:" in (folder / "actor-a1.log").read_text()  # the restart's command line
+    assert json.loads((folder / "up.json").read_text())["summary"] == summary
+
+
+def test_progress_lines_read_back():
+    """parse_line on the three roles' lines as printed by a real `vtt up` run (its logs)."""
+    learner = parse_line("[    29s] learner | slac     | env_steps     234 | updates      5 | v1 "
+                         "| eval success 0.20 return -3.1 | model -1.2e+04 | critic 1.0")
+    assert learner["role"] == "learner" and learner["phase"] == "slac"
+    assert learner["fields"]["updates"] == "5" and learner["fields"]["version"] == "v1"
+    assert learner["fields"]["eval success"] == "0.20"
+    actor = parse_line("[    12s] actor a0 | steps     326 ( 32.6/s) | episodes 6 | v0 (lag 0) "
+                       "| outbox 12 | acked 8")
+    assert actor["id"] == "a0" and actor["fields"]["steps"] == "326"
+    assert actor["fields"]["version"] == "v0"
+    replay = parse_line("[    12s] replay replay | steps     234 (inserted 250,  20.1/s) | "
+                        "episodes 4 | actors 2 | batches 3 | limiter 0 samples / 234 inserts")
+    assert replay["fields"]["steps"] == "234" and replay["fields"]["actors"] == "2"
+    assert parse_line("vtt router: up zid=abc") is None
