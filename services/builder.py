@@ -168,7 +168,7 @@ def set_torch_threads(n: int) -> None:
     torch.set_num_threads(max(1, int(n)))
 
 
-def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+def add_zenoh_arguments(p: argparse.ArgumentParser, metrics: bool = True) -> None:
     p.add_argument("--run", default="default", type=identifier,
                    help="run id ([A-Za-z0-9_-], <= 64 chars)")
     p.add_argument("--mode", default=None, choices=("peer", "client"),
@@ -179,6 +179,8 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
                    help="Zenoh endpoint to listen on (repeatable)")
     p.add_argument("--zenoh-config", default=None,
                    help="a zenoh JSON5 config file (the flags above override it)")
+    if not metrics:
+        return
     p.add_argument("--metrics-port", type=metrics_port, default=None,
                    help="Prometheus /metrics port (default: the role's, 9102 for the learner "
                         "and 9110 for an actor, or the next free one above it; 0: any free; "

@@ -5,12 +5,15 @@ seconds (the same fields `vtt local` prints), and warnings when a peer goes sile
 learner's status answers from the replay) and logs once when the silence passes its limit,
 again every limit while it lasts, and once when the peer is heard again. `PeerLog` logs
 liveliness tokens appearing and disappearing (actors joining and leaving a run).
-`parse_line` reads a progress line back (what `vtt up` aggregates from its processes).
+`parse_line` reads a progress line back (what `vtt up` aggregates from its processes);
+`status_fields` flattens a role's summary into the scalar fields of its Status answer (what
+`vtt status` asks for).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import re
 import sys
 import threading
@@ -197,4 +200,18 @@ def parse_line(line: str) -> dict | None:
         field = _FIELD.match(part)
         if field:
             out["fields"][field.group(1)] = field.group(2)
+    return out
+
+
+def status_fields(summary: dict, prefix: str = "") -> dict[str, int | float | str | bool]:
+    """A summary as Status fields: nested maps flattened with ".", "/" in names as ".",
+    None and non-scalar values left out (the wire allows scalars only)."""
+    out: dict[str, int | float | str | bool] = {}
+    for key, value in summary.items():
+        name = f"{prefix}{key}".replace("/", ".")
+        if isinstance(value, dict):
+            out |= status_fields(value, f"{name}.")
+        elif isinstance(value, bool | int | str) or (isinstance(value, float)
+                                                     and math.isfinite(value)):
+            out[name] = value
     return out

@@ -38,11 +38,11 @@ import zenoh
 from proto import keys
 from proto.errors import REASONS, ProtocolError
 from proto.limits import DEFAULT_LIMITS, Limits
-from proto.messages import ACK_STATUSES, Ack, StepChunk, Weights, WeightsAnnounce
+from proto.messages import ACK_STATUSES, Ack, Status, StepChunk, Weights, WeightsAnnounce
 from services.actor.chunker import EpisodeChunker
 from services.actor.outbox import Outbox
 from services.metrics import Bound, ServiceMetrics
-from services.progress import Silence
+from services.progress import Silence, status_fields
 from vtt.envs.worker import step_all
 
 log = logging.getLogger(__name__)
@@ -219,6 +219,8 @@ class Actor:
         self._entities.append(s.declare_subscriber(keys.acks(run, aid), self._on_ack))
         self._entities.append(s.declare_subscriber(keys.weights_announce(run), self._on_announce))
         self._entities.append(s.liveliness().declare_token(keys.alive(run, "actor", aid)))
+        self._entities.append(s.declare_queryable(keys.status(run, "actor", aid),
+                                                  self._on_status_query))
         self._publisher = s.declare_publisher(
             keys.chunks(run, aid),
             congestion_control=zenoh.CongestionControl.BLOCK,
@@ -494,6 +496,11 @@ class Actor:
         self.m.lag.set(max(0, self.announced - version))
 
     # ------------------------------------------------------------------ reporting
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        run, aid = self.cfg.run, self.cfg.actor_id
+        st = Status(run, "actor", aid, time.time(), status_fields(self.summary()))
+        query.reply(keys.status(run, "actor", aid), st.encode())
+
     def summary(self) -> dict:
         return {
             "actor_id": self.cfg.actor_id,

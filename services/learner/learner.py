@@ -49,6 +49,7 @@ from pathlib import Path
 import zenoh
 
 from proto import keys
+from proto.messages import Status
 from services.learner.checkpoint import (
     better_eval,
     find_latest,
@@ -60,7 +61,7 @@ from services.learner.curves import CurveLog
 from services.learner.train_log import TrainLog
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
-from services.progress import PeerLog, Silence
+from services.progress import PeerLog, Silence, status_fields
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +220,8 @@ class Learner:
         self.publisher.floor(self.counters["weights_version"])
         self._entities.append(self.session.liveliness().declare_token(
             keys.alive(self.cfg.run, "learner", "learner")))
+        self._entities.append(self.session.declare_queryable(
+            keys.status(self.cfg.run, "learner", "learner"), self._on_status_query))
         self._entities.append(self.session.liveliness().declare_subscriber(
             keys.alive_all(self.cfg.run, "actor"),
             lambda s: self.actors.update(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
@@ -532,6 +535,12 @@ class Learner:
     def wall_s(self) -> float:
         """The run's seconds so far: earlier segments (to their last checkpoint) plus this one."""
         return self.wall_before + time.monotonic() - self.t_start
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        fields = status_fields({**self.summary(), "last_eval": self.last_eval,
+                                "actors_alive": len(self.actors)})
+        st = Status(self.cfg.run, "learner", "learner", time.time(), fields)
+        query.reply(keys.status(self.cfg.run, "learner", "learner"), st.encode())
 
     def summary(self) -> dict:
         return {

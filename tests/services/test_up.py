@@ -30,9 +30,10 @@ def _lines(stream, out: queue.Queue) -> None:
 
 
 def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
+    router_port = free_port()
     argv = [sys.executable, "-m", "services.cli", "up", "--actors", "2", "--minutes", "6",
             "--min-steps", "60", "--pretrain", "3", "--eval-every", "100000",
-            "--progress-every", "3", "--router-port", str(free_port()),
+            "--progress-every", "3", "--router-port", str(router_port),
             "--runs", str(tmp_path), "--stop-timeout", "60"]
     proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
@@ -65,6 +66,7 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
             if m and restarted and a1 and int(a1.group(1)) > a1_before and "actors 2/2" in line:
                 trained_after_restart = True
         assert trained_after_restart, "\n".join(seen[-30:])
+        status = _status(router_port, tmp_path)
         proc.send_signal(signal.SIGTERM)
         out = proc.stdout.read()  # until the launcher exits (it stops its processes first)
         proc.wait(timeout=180)
@@ -91,6 +93,30 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
         "router.log", "replay.log", "learner.log", "actor-a0.log", "actor-a1.log"}
     assert "start 2:" in (folder / "actor-a1.log").read_text()  # the restart's command line
     assert json.loads((folder / "up.json").read_text())["summary"] == summary
+    # `vtt status` during the run: every role answered with its counters
+    roles = status["json"]["roles"]
+    assert set(roles) == {"replay/replay", "learner/learner", "actor/a0", "actor/a1"}, roles
+    assert status["json"]["actors_alive"] == ["a0", "a1"]
+    assert roles["learner/learner"]["phase"] in ("pretrain", "slac")
+    assert roles["learner/learner"]["updates"] > 0 and roles["replay/replay"]["steps"] > 0
+    assert roles["actor/a1"]["env_steps"] > 0 and "policy_version" in roles["actor/a0"]
+    text = status["text"]
+    assert "run up" in text and "learner: phase " in text and "actors: 2 alive (a0, a1)" in text
+    assert re.search(r"replay replay: [\d,]+ steps", text), text
+
+
+def _status(router_port: int, cwd: Path) -> dict:
+    """`vtt status` of the live run, as JSON and as text (real processes, real router)."""
+    argv = [sys.executable, "-m", "services.cli", "status", "--run", "up", "--connect",
+            f"tcp/127.0.0.1:{router_port}", "--timeout", "10"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    as_json = subprocess.run([*argv, "--json"], cwd=cwd, env=env, capture_output=True,
+                             text=True, timeout=120)
+    assert as_json.returncode == 0, as_json.stderr
+    as_text = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True,
+                             timeout=120)
+    assert as_text.returncode == 0, as_text.stderr
+    return {"json": json.loads(as_json.stdout.strip().splitlines()[-1]), "text": as_text.stdout}
 
 
 def test_progress_lines_read_back():
