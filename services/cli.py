@@ -25,6 +25,7 @@ import pkgutil
 import sys
 from types import ModuleType
 
+from services import command_file
 from services.errors import EXIT_USER_ERROR, UserError
 
 COMMAND_PACKAGES = ("services.commands", "bench")
@@ -84,13 +85,41 @@ def build_parser(modules: list[ModuleType]) -> argparse.ArgumentParser:
             sub = groups[group].add_parser(name, help=module.HELP, description=module.HELP,
                                            parents=[debug])
         module.add_arguments(sub)
-        sub.set_defaults(_run=module.run, _prog=sub.prog)
+        if getattr(module, "TAKES_CONFIG", False):
+            sub.add_argument("--config", default=None, metavar="FILE.toml",
+                             help="flags from a TOML file (keys: the flags without dashes; "
+                                  "the command line wins), e.g. a run folder's command.toml")
+        sub.set_defaults(_run=module.run, _prog=sub.prog, _parser=sub)
     return parser
+
+
+def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse `argv`; with `--config FILE` the file's flags become the command's defaults and
+    the command line is parsed again on top of them."""
+    args = parser.parse_args(argv)
+    if getattr(args, "config", None):
+        try:
+            defaults = command_file.read_defaults(args.config, args._parser)
+        except UserError as exc:  # a bad key or value: one line, like argparse's own errors
+            parser.exit(EXIT_USER_ERROR, f"{args._prog}: error: {exc}\n")
+        sub = args._parser
+        saved = ({a.dest: a.default for a in sub._actions if a.dest in defaults},
+                 dict(sub._defaults))
+        sub.set_defaults(**defaults)
+        try:
+            args = parser.parse_args(argv)
+        finally:  # the parser's own defaults again: a file changes only this parse
+            for action in sub._actions:
+                if action.dest in saved[0]:
+                    action.default = saved[0][action.dest]
+            sub._defaults.clear()
+            sub._defaults.update(saved[1])
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser(discover())
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     try:
         code = args._run(args)
     except KeyboardInterrupt:

@@ -42,6 +42,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -182,8 +183,10 @@ def _progress_line(t0: float, learner, actor, replay, rate: Rate | None = None) 
 
 
 def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
-              out=sys.stderr) -> dict:
-    """Train with all roles in this process; returns the summary (also in summary.json)."""
+              out=sys.stderr, on_folder: Callable[[Path], object] | None = None) -> dict:
+    """Train with all roles in this process; returns the summary (also in summary.json).
+    `on_folder(folder)` runs once the run folder is chosen and writable (`vtt local` saves
+    its command.toml there)."""
     from services.actor import Actor, ActorConfig
     from services.builder import (
         agent_config,
@@ -221,6 +224,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         raise RunFolderError(f"{folder} already holds a run: pass --resume to continue it, or "
                          "choose another --run-dir")
     writable_dir(folder, "--run-dir" if cfg.run_dir else "run folder")
+    if on_folder is not None:
+        on_folder(folder)
     run = "local"
     write_json(folder / "config.json", {"local": asdict(cfg), "agent": to_dict(agent_cfg)})
 

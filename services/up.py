@@ -7,7 +7,8 @@ port and one run folder for all of them:
     runs/up-<task>-<fusion>-<stamp>/
         router.log replay.log learner.log actor-a0.log ...   every line each process printed
         replay/                                           the replay's segment log
-        checkpoints/ eval.csv config.json ...             the learner's run folder
+        learner/                                          the learner's run folder
+        command.toml                                      `vtt up --config` runs it again
         up.json                                           the launch: config, ports, argv
 
 While they run it prints one line every `progress_every_s` seconds built from the roles'
@@ -197,7 +198,7 @@ class Up:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.folder = writable_dir(cfg.run_dir or Path(cfg.run_root)
                                    / f"up-{cfg.task}-{cfg.fusion}-{stamp}", "--run-dir")
-        if (self.folder / "checkpoints").exists() or (self.folder / "up.json").exists():
+        if (self.folder / "up.json").exists():
             raise UserError(f"{self.folder} already holds a run: choose another --run-dir")
         self.router_port = free_port(cfg.router_port or 7447)
         if cfg.router_port and self.router_port != cfg.router_port:
@@ -232,7 +233,7 @@ class Up:
               if spi else []))
         model = ["--fusion", c.fusion, "--preset", c.preset]
         learner_argv = self._vtt(
-            "learner", *self._common(), *model, "--run-dir", str(f), "--min-steps",
+            "learner", *self._common(), *model, "--run-dir", str(f / "learner"), "--min-steps",
             str(c.min_steps), "--pretrain", str(c.pretrain), "--steps", str(10**9),
             "--eval-every", str(c.eval_every), "--eval-episodes", str(c.eval_episodes),
             "--threads", str(c.threads), "--seed", str(c.seed), "--progress-every",

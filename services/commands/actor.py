@@ -14,6 +14,7 @@ from services.builder import (
 )
 from services.errors import UserError
 
+TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
 COMMAND = ("actor",)
 HELP = "run an actor: E envs (sim, or the real robot), batched policy, chunks to the replay"
 

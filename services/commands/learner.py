@@ -15,6 +15,7 @@ from services.builder import (
 )
 from services.errors import UserError
 
+TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
 COMMAND = ("learner",)
 HELP = "run the learner: SLAC updates from replay batches, weights to actors, checkpoints, eval"
 
@@ -82,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import asdict
 
+    from services import command_file
     from services.builder import (
         agent_config,
         install_stop_signals,
@@ -131,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
     learner = Learner(session, cfg, agent_cfg, metrics)
     write_json(learner.run_dir / "config.json",
                {"learner": asdict(cfg), "agent": to_dict(agent_cfg)})
+    command_file.save(args, learner.run_dir)
     http = None
     done = threading.Event()  # ends the progress line
     try:

@@ -25,6 +25,7 @@ from services.builder import (
 )
 from services.errors import UserError
 
+TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 # With --minutes, flags left unset take the learning recipe of docs/RESULTS.md ("Learning
@@ -106,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import sys
 
+    from services import command_file
     from services.builder import install_stop_signals, parse_overrides
     from services.local import LocalConfig, run_local
     from vtt.envs import parse_env_sets
@@ -150,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from exc
     stop = install_stop_signals()
-    summary = run_local(cfg, stop)  # a RunFolderError is a UserError: one line
+    # a RunFolderError is a UserError: one line
+    summary = run_local(cfg, stop, on_folder=lambda folder: command_file.save(args, folder))
     final = "final_eval" in summary
     print(f"done in {summary['wall_s']:.0f}s: env_steps={summary['env_steps']} "
           f"updates={summary['updates']} "

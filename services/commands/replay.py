@@ -14,6 +14,7 @@ from services.builder import (
 )
 from services.errors import UserError, writable_dir
 
+TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
 COMMAND = ("replay",)
 HELP = "run the replay service: ingest and ack chunks, persist them, serve batches"
 

@@ -13,6 +13,7 @@ from services.builder import (
     positive_int,
 )
 
+TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
 COMMAND = ("up",)
 HELP = ("start a router, a replay, a learner and K actors as processes on this host; one "
         "progress line, crashed actors restarted, a clean stop")
@@ -53,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     import json
     import sys
 
+    from services import command_file
     from services.builder import install_stop_signals
     from services.up import Up, UpConfig
 
@@ -67,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     )
     stop = install_stop_signals()
     up = Up(cfg)
+    command_file.save(args, up.folder)
     summary = up.run(stop)
     print(json.dumps(summary), flush=True)
     if summary["failure"]:

@@ -88,7 +88,8 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
     learner = summary["learner"]
     assert learner["updates"] > 0 and learner["weights_version"] >= 1, learner
     folder = Path(summary["run_dir"])
-    assert (folder / "checkpoints" / "latest.pt").exists()
+    assert (folder / "learner" / "checkpoints" / "latest.pt").exists()
+    assert (folder / "command.toml").exists() and (folder / "learner" / "command.toml").exists()
     assert {p.name for p in folder.glob("*.log")} == {
         "router.log", "replay.log", "learner.log", "actor-a0.log", "actor-a1.log"}
     assert "start 2:" in (folder / "actor-a1.log").read_text()  # the restart's command line
