@@ -47,6 +47,16 @@ def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path)
                for r in slac)  # not NaN: both steps ran in every window
     assert train[-1]["learner_step"] == summary["updates"]
     assert (run_dir / "train.png").read_bytes()[:4] == b"\x89PNG"
+    # command.toml reads back to the flags of this run (a new folder: no run-dir saved)
+    from services import cli
+
+    parser = cli.build_parser(cli.discover())
+    again = cli.parse(parser, ["local", "--config", str(run_dir / "command.toml")])
+    first = cli.parse(parser, cmd[3:])
+    def flags(args):
+        return {k: v for k, v in vars(args).items() if k not in ("config", "_parser")}
+
+    assert flags(again) == flags(first)
 
 
 def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seeds(
