@@ -278,7 +278,8 @@ class Learner:
         fresh = self.counters["learner_step"] == 0  # a resumed learner does not wait again
         while fresh and not self._done(stop) and self.env_steps < cfg.min_env_steps:
             stop.wait(0.2)
-        self._set_phase("pretrain")
+        if not self._done(stop):  # a stopped learner reports the phase it stopped in
+            self._set_phase("pretrain")
         while not self._done(stop) and self.counters["pretrain_done"] < cfg.pretrain_updates:
             batch = self._batch("model", stop)
             mis = self._batch("misaligned", stop) if "misaligned" in self._prefetch else None
@@ -292,7 +293,8 @@ class Learner:
             self._log_losses(losses)
         if self.counters["weights_version"] == 0 and not stop.is_set():
             self.publish()
-        self._set_phase("slac")
+        if not self._done(stop):
+            self._set_phase("slac")
         while not self._done(stop):
             batches = {k: self._batch(k, stop) for k in self._prefetch}
             if any(b is None for b in batches.values()):

@@ -132,3 +132,17 @@ def test_version_record_is_written_before_the_announce_and_read_strictly(session
     path.write_text("{not json")
     with pytest.raises(RuntimeError, match="cannot read the weights version record"):
         WeightsPublisher(sessions[0], RUN, state_path=path)
+
+
+def test_a_learner_stopped_while_collecting_reports_that_phase(sessions, tmp_path):
+    """No replay data ever arrives; the stop comes during the initial collection: the
+    summary (and status) say "collect", not a phase the learner never reached."""
+    server_s, _ = sessions
+    stop = threading.Event()
+    lr = learner(server_s, tmp_path).start()
+    try:
+        threading.Timer(1.0, stop.set).start()
+        summary = lr.run(stop)
+    finally:
+        lr.close()
+    assert summary["phase"] == "collect" and summary["updates"] == 0
