@@ -86,7 +86,8 @@ def build_parser(modules: list[ModuleType]) -> argparse.ArgumentParser:
                                            parents=[debug])
         module.add_arguments(sub)
         if getattr(module, "TAKES_CONFIG", False):
-            sub.add_argument("--config", default=None, metavar="FILE.toml",
+            sub.add_argument("--config", dest="command_config", default=None,
+                             metavar="FILE.toml",
                              help="flags from a TOML file (keys: the flags without dashes; "
                                   "the command line wins), e.g. a run folder's command.toml")
         sub.set_defaults(_run=module.run, _prog=sub.prog, _parser=sub)
@@ -97,9 +98,9 @@ def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.N
     """Parse `argv`; with `--config FILE` the file's flags become the command's defaults and
     the command line is parsed again on top of them."""
     args = parser.parse_args(argv)
-    if getattr(args, "config", None):
+    if getattr(args, "command_config", None):
         try:
-            defaults = command_file.read_defaults(args.config, args._parser)
+            defaults = command_file.read_defaults(args.command_config, args._parser)
         except UserError as exc:  # a bad key or value: one line, like argparse's own errors
             parser.exit(EXIT_USER_ERROR, f"{args._prog}: error: {exc}\n")
         sub = args._parser

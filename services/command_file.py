@@ -26,7 +26,7 @@ from pathlib import Path
 
 from services.errors import UserError
 
-NOT_SAVED = {"run_dir", "resume", "resume_if_any", "config", "debug", "help"}
+NOT_SAVED = {"run_dir", "resume", "resume_if_any", "command_config", "debug", "help"}
 FILE_NAME = "command.toml"
 
 

@@ -43,7 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-updates", type=non_negative_int, default=None, help="stop after this many iterations")
     p.add_argument("--publish-every", type=positive_int, default=10, help="iterations between weights")
     p.add_argument("--checkpoint-every", type=positive_int, default=200, help="iterations")
-    p.add_argument("--eval-every", type=positive_int, default=2000, help="env steps between evaluations")
+    p.add_argument("--eval-every", type=non_negative_int, default=2000,
+                   help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=non_negative_int, default=5)
     p.add_argument("--eval-workers", type=positive_int, default=2,
                    help="evaluation envs in worker processes, stepped in parallel (1: in-process)")

@@ -68,8 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--updates-per-step", type=non_negative_float, default=None,
                    help="SLAC iterations per env step, held by the replay's rate limiter "
                         "(default 0.05; with --minutes 0.5)")
-    p.add_argument("--eval-every", type=positive_int, default=None,
-                   help="env steps between evaluations (default: steps/4; with --minutes "
+    p.add_argument("--eval-every", type=non_negative_int, default=None,
+                   help="env steps between evaluations (0: none) (default: steps/4; with --minutes "
                         "and no --steps: 1000)")
     p.add_argument("--eval-episodes", type=non_negative_int, default=None,
                    help="episodes per periodic evaluation (default 5; with --minutes 20)")

@@ -99,7 +99,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds between progress lines on stderr (0: none)")
     p.add_argument(
         "--duration",
-        type=positive_float,
+        type=non_negative_float,
         default=None,
         help="stop after this many seconds (default: run until signalled)",
     )

@@ -38,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="model pre-training updates")
     p.add_argument("--updates-per-step", type=non_negative_float, default=0.05,
                    help="SLAC iterations per env step, held by the replay's rate limiter")
-    p.add_argument("--eval-every", type=positive_int, default=2000,
+    p.add_argument("--eval-every", type=non_negative_int, default=2000,
                    help="env steps between the learner's evaluations")
     p.add_argument("--eval-episodes", type=non_negative_int, default=5)
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")

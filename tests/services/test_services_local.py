@@ -54,7 +54,7 @@ def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path)
     again = cli.parse(parser, ["local", "--config", str(run_dir / "command.toml")])
     first = cli.parse(parser, cmd[3:])
     def flags(args):
-        return {k: v for k, v in vars(args).items() if k not in ("config", "_parser")}
+        return {k: v for k, v in vars(args).items() if k not in ("command_config", "_parser")}
 
     assert flags(again) == flags(first)
 
