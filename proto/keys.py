@@ -90,6 +90,10 @@ def status_all(run: str, role: str) -> str:
     return f"{_base(run)}/control/status/{check_role(role)}/*"
 
 
+def status_every_role(run: str) -> str:
+    return f"{_base(run)}/control/status/**"
+
+
 def heartbeat(run: str, role: str, id_: str) -> str:
     return f"{_base(run)}/control/heartbeat/{check_role(role)}/{check_id(id_)}"
 

@@ -36,11 +36,8 @@ def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "rea
     if task not in ACTION_DIMS:
         raise UserError(f"unknown task {task!r}; known: {sorted(ACTION_DIMS)}")
     over = {k: (dict(v) if isinstance(v, dict) else v) for k, v in (overrides or {}).items()}
-    fusion_over = over.get("fusion", {})
-    if not isinstance(fusion_over, dict):
-        raise UserError("--set: config field fusion is a section: set one of its fields, e.g. "
-                        "fusion.depth=2")
-    over["fusion"] = {**fusion_over, "name": fusion}
+    if isinstance(over.get("fusion", {}), dict):  # else `preset` refuses the section
+        over["fusion"] = {**over.get("fusion", {}), "name": fusion}
     try:
         return preset(preset_name, **{"action_dim": ACTION_DIMS[task], "device": device,
                                       "seed": seed, "bf16": bf16, **over})
@@ -83,6 +80,7 @@ def identifier(value: str) -> str:
 
 
 def bounded(kind: type, low: float, strict: bool):
+    """An argparse type: `kind(value)`, at least `low` (above it when `strict`)."""
     def parse(value: str):
         try:
             number = kind(value)

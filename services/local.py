@@ -46,7 +46,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from services.errors import UserError
+from services.errors import UserError, writable_dir
 from services.progress import Rate, learner_parts
 
 log = logging.getLogger(__name__)
@@ -197,7 +197,6 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         write_json,
     )
     from services.builder import run_dir as new_run_dir
-    from services.errors import writable_dir
     from services.learner import Learner, LearnerConfig
     from services.metrics import ServiceMetrics, serve_metrics
     from services.replay.server import ReplayConfig, ReplayServer

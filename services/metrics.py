@@ -236,10 +236,10 @@ def serve_metrics(port: int | None, registries: Iterable[CollectorRegistry], rol
         except OSError as exc:
             raise UserError(f"--metrics-port {port} on {addr}: {exc.strerror or exc}") from exc
     first = DEFAULT_PORTS[role]
-    for candidate in [*range(first, first + PORTS_TRIED), 0]:
+    for candidate in range(first, first + PORTS_TRIED):
         try:
             return MetricsServer(candidate, registries, addr=addr)
         except OSError as exc:
             if exc.errno != errno.EADDRINUSE:
                 raise UserError(f"metrics endpoint on {addr}: {exc.strerror or exc}") from exc
-    raise AssertionError("unreachable: port 0 always binds")
+    return MetricsServer(0, registries, addr=addr)

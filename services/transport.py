@@ -58,8 +58,8 @@ def open_session(cfg: ZenohConfig | None = None) -> zenoh.Session:
     try:
         return zenoh.open(zc)
     except zenoh.ZError as exc:
-        where = " ".join([f"listen={cfg.listen}"] * bool(cfg.listen)
-                         + [f"connect={cfg.connect}"] * bool(cfg.connect))
+        where = " ".join(f"{name}={value}" for name, value in
+                         (("listen", cfg.listen), ("connect", cfg.connect)) if value)
         hint = (" (is a router or the peer up and listening there?)"
                 if cfg.connect and "connect" in str(exc).lower() else "")
         raise UserError(f"cannot open a Zenoh session (mode={cfg.mode} {where}): "

@@ -151,6 +151,15 @@ class Child:
                     with self._lock:
                         self.progress = parsed
 
+    def env_steps(self) -> int:
+        """Env steps of every run of this (actor) process: the summaries of the runs that
+        printed one, the last progress line of those killed before they could, and the
+        running one's last progress line."""
+        steps = self.banked_steps + sum(int(s.get("env_steps", 0)) for s in self.summaries)
+        if len(self.summaries) == self._summaries_before and self.progress is not None:
+            steps += int(self.progress["fields"].get("steps", 0))
+        return steps
+
     def poll(self) -> int | None:
         return None if self.proc is None else self.proc.poll()
 
@@ -334,13 +343,13 @@ class Up:
         rp = self.child("replay").progress
         parts.append(f"replay {rp['fields'].get('steps', '?')} steps" if rp else "replay -")
         alive = [a for a in self.actors if a.poll() is None]
-        each = []
+        each, total = [], 0
         for a in self.actors:
-            steps = self.actor_steps(a)
+            steps = a.env_steps()
+            total += steps
             version = (a.progress or {}).get("fields", {}).get("version", "")
             each.append(f"{a.name} {steps}{' ' + version if version else ''}"
                         + ("" if a.poll() is None else " (down)"))
-        total = sum(self.actor_steps(a) for a in self.actors)
         parts.append(f"actors {len(alive)}/{len(self.actors)} steps {total} ("
                      + ", ".join(each) + ")")
         restarts = sum(self.restarts.values())
@@ -348,18 +357,9 @@ class Up:
             parts.append(f"restarts {restarts}")
         return " | ".join(["up", *parts])
 
-    def actor_steps(self, a: Child) -> int:
-        """Env steps of every run of actor `a`: the summaries of the runs that printed one,
-        the last progress line of those killed before they could, and the running one's."""
-        steps = a.banked_steps + sum(int(s.get("env_steps", 0)) for s in a.summaries)
-        if len(a.summaries) == a._summaries_before and a.progress is not None:
-            steps += int(a.progress["fields"].get("steps", 0))
-        return steps
-
     def run(self, stop: threading.Event) -> dict:
         cfg = self.cfg
-        write_json(self.folder / "up.json", {"config": asdict(cfg), "endpoint": self.endpoint,
-                                             "argv": {c.name: c.argv for c in self.children}})
+        self._write_launch()
         deadline = None if cfg.minutes is None else self.t0 + cfg.minutes * 60
         failure = None
         try:
@@ -384,10 +384,15 @@ class Up:
         finally:
             codes = self.stop()
         summary = self.summary(codes, failure)
-        write_json(self.folder / "up.json", {"config": asdict(cfg), "endpoint": self.endpoint,
-                                             "argv": {c.name: c.argv for c in self.children},
-                                             "summary": summary})
+        self._write_launch(summary)
         return summary
+
+    def _write_launch(self, summary: dict | None = None) -> None:
+        """up.json: the config, the endpoint, each process's command line (and the summary)."""
+        launch = {"config": asdict(self.cfg), "endpoint": self.endpoint,
+                  "argv": {c.name: c.argv for c in self.children}}
+        write_json(self.folder / "up.json", launch if summary is None
+                   else {**launch, "summary": summary})
 
     def stop(self) -> dict[str, int | None]:
         """SIGTERM the actors and the learner, then the replay, then the router."""
@@ -404,7 +409,7 @@ class Up:
 
     def summary(self, codes: dict[str, int | None], failure: str | None) -> dict:
         learner = self.child("learner").summaries
-        actors = {a.name: {"env_steps": self.actor_steps(a), "restarts": self.restarts[a.name],
+        actors = {a.name: {"env_steps": a.env_steps(), "restarts": self.restarts[a.name],
                            "episodes": sum(int(s.get("episodes", 0)) for s in a.summaries)}
                   for a in self.actors}
         return {

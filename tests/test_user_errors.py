@@ -37,7 +37,8 @@ CASES = [
     (["local", "--env-set", "foo=1"], "unknown reach option 'foo'"),
     (["local", "--resume", "--run-dir", "{tmp}/none"], "holds no run"),
     (["local", "--resume", "--run-dir", "{held}"], "holds a vtt learner run, not a vtt local one"),
-    (["local", "--run-dir", "/proc/vtt-no-such/run"], "--run-dir /proc/vtt-no-such/run: cannot create it"),
+    (["local", "--run-dir", "/proc/vtt-no-such/run"],
+     "--run-dir /proc/vtt-no-such/run: cannot create it"),
     (["local", "--minutes", "-1"], "argument --minutes: must be > 0, got -1"),
     (["local", "--steps", "abc"], "argument --steps: takes int, got 'abc'"),
     (["local", "--steps", "10"], "argument --steps: must be >= 100, got 10"),
@@ -52,15 +53,20 @@ CASES = [
     (["replay", "--task", "reach", "--run", "bad!id"], "argument --run: must be 1..64 chars"),
     (["replay", "--task", "reach", "--zenoh-config", "{tmp}/missing.json5"],
      "zenoh config {tmp}/missing.json5: No such file"),
-    (["replay", "--task", "reach", "--data-dir", "/proc/vtt-no-such"], "--data-dir /proc/vtt-no-such: cannot create it"),
-    (["replay", "--task", "reach", "--metrics-port", "{busy}"], "--metrics-port {busy} on 127.0.0.1: Address already in use"),
+    (["replay", "--task", "reach", "--data-dir", "/proc/vtt-no-such"],
+     "--data-dir /proc/vtt-no-such: cannot create it"),
+    (["replay", "--task", "reach", "--metrics-port", "{busy}"],
+     "--metrics-port {busy} on 127.0.0.1: Address already in use"),
     (["learner", "--connect", "tcp/127.0.0.1:{closed}", "--run-dir", "{tmp}/l"],
      "mode=client connect=['tcp/127.0.0.1:{closed}']): Unable to connect"),
     (["learner", "--resume", "--run-dir", "{tmp}/none"], "holds no learner checkpoint"),
     (["learner", "--resume"], "--resume needs --run-dir"),
-    (["learner", "--run-dir", "{held}"], "already holds a learner run (checkpoints/latest.pt): pass --resume"),
-    (["learner", "--run-dir", "/proc/vtt-no-such"], "--run-dir /proc/vtt-no-such: cannot create it"),
-    (["learner", "--set", "alignment_loss=1", "--run-dir", "{tmp}/l"], "config field alignment_loss takes bool, got 1"),
+    (["learner", "--run-dir", "{held}"],
+     "already holds a learner run (checkpoints/latest.pt): pass --resume"),
+    (["learner", "--run-dir", "/proc/vtt-no-such"],
+     "--run-dir /proc/vtt-no-such: cannot create it"),
+    (["learner", "--set", "alignment_loss=1", "--run-dir", "{tmp}/l"],
+     "config field alignment_loss takes bool, got 1"),
     (["learner", "--prefetch", "0"], "argument --prefetch: must be > 0"),
     (["actor", "--connect", "tcp/127.0.0.1:{closed}"], "Unable to connect"),
     (["actor", "--env", "robot"], "--env robot needs --robot-config"),
@@ -85,7 +91,8 @@ CASES = [
 def places(tmp_path):
     """The fill-ins of CASES: a busy port (kept listening), a closed one, files and folders."""
     held = tmp_path / "held"
-    save_checkpoint(held / "checkpoints", {"agent": {}, "counters": {"learner_step": 1}, "config": {}})
+    save_checkpoint(held / "checkpoints",
+                    {"agent": {}, "counters": {"learner_step": 1}, "config": {}})
     (held / "config.json").write_text('{"learner": {}, "agent": {}}')
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     (tmp_path / "bad.toml").write_text("tasks = [[[\n")

@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from services.builder import add_agent_arguments, add_zenoh_arguments
 
     add_zenoh_arguments(p)
-    p.add_argument("--actor-id", type=identifier, default="actor-0", help="unique per actor ([A-Za-z0-9_-])")
+    p.add_argument("--actor-id", type=identifier, default="actor-0",
+                   help="unique per actor ([A-Za-z0-9_-])")
     p.add_argument("--task", default="reach",
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
     p.add_argument("--num-envs", type=positive_int, default=1, help="envs stepped by this actor")
@@ -40,14 +41,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-episode-steps", type=positive_int, default=None,
                    help="sim episode length (default: the task's, 200)")
     p.add_argument("--chunk-steps", type=positive_int, default=16, help="K steps per StepChunk")
-    p.add_argument("--outbox", type=positive_int, default=64, help="unacked chunks before stepping pauses")
-    p.add_argument("--resend-after", type=positive_float, default=3.0, help="seconds before a resend")
+    p.add_argument("--outbox", type=positive_int, default=64,
+                   help="unacked chunks before stepping pauses")
+    p.add_argument("--resend-after", type=positive_float, default=3.0,
+                   help="seconds before a resend")
     p.add_argument("--random-steps", type=non_negative_int, default=0,
                    help="random actions for this many steps (also until weights arrive)")
     p.add_argument("--deterministic", action="store_true", help="act with the policy mean")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads for inference")
-    p.add_argument("--max-steps", type=non_negative_int, default=None, help="stop after this many env steps")
-    p.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
+    p.add_argument("--max-steps", type=non_negative_int, default=None,
+                   help="stop after this many env steps")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="stop after this many seconds")
     p.add_argument("--drain", type=non_negative_float, default=10.0,
                    help="at exit, wait this long for outstanding acks")
     p.add_argument("--ack-silence", type=positive_float, default=30.0,

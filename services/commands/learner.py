@@ -37,18 +37,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="continue from --run-dir's checkpoint when it holds one, else start "
                         "fresh there (a container that restarts on its volume)")
     p.add_argument("--replay-id", type=identifier, default="replay")
-    p.add_argument("--min-steps", type=non_negative_int, default=1000, help="initial collection (env steps)")
-    p.add_argument("--pretrain", type=non_negative_int, default=100, help="model pre-training updates")
+    p.add_argument("--min-steps", type=non_negative_int, default=1000,
+                   help="initial collection (env steps)")
+    p.add_argument("--pretrain", type=non_negative_int, default=100,
+                   help="model pre-training updates")
     p.add_argument("--steps", type=positive_int, default=20_000, help="env-step budget")
-    p.add_argument("--max-updates", type=non_negative_int, default=None, help="stop after this many iterations")
-    p.add_argument("--publish-every", type=positive_int, default=10, help="iterations between weights")
+    p.add_argument("--max-updates", type=non_negative_int, default=None,
+                   help="stop after this many iterations")
+    p.add_argument("--publish-every", type=positive_int, default=10,
+                   help="iterations between weights")
     p.add_argument("--checkpoint-every", type=positive_int, default=200, help="iterations")
     p.add_argument("--eval-every", type=non_negative_int, default=2000,
                    help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=non_negative_int, default=5)
     p.add_argument("--eval-workers", type=positive_int, default=2,
                    help="evaluation envs in worker processes, stepped in parallel (1: in-process)")
-    p.add_argument("--prefetch", type=positive_int, default=2, help="requests in flight per batch kind")
+    p.add_argument("--prefetch", type=positive_int, default=2,
+                   help="requests in flight per batch kind")
     p.add_argument("--threads", type=positive_int, default=2, help="torch threads")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--replay-silence", type=positive_float, default=30.0,

@@ -69,14 +69,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="SLAC iterations per env step, held by the replay's rate limiter "
                         "(default 0.05; with --minutes 0.5)")
     p.add_argument("--eval-every", type=non_negative_int, default=None,
-                   help="env steps between evaluations (0: none) (default: steps/4; with --minutes "
-                        "and no --steps: 1000)")
+                   help="env steps between evaluations (default: steps/4; with --minutes "
+                        "and no --steps: 1000; 0: none)")
     p.add_argument("--eval-episodes", type=non_negative_int, default=None,
                    help="episodes per periodic evaluation (default 5; with --minutes 20)")
     p.add_argument("--eval-workers", type=positive_int, default=2,
                    help="envs (worker processes) the periodic and final evaluations step in "
                         "parallel (1: one in-process env)")
-    p.add_argument("--max-updates", type=non_negative_int, default=None, help="stop after this many iterations")
+    p.add_argument("--max-updates", type=non_negative_int, default=None,
+                   help="stop after this many iterations")
     p.add_argument("--checkpoint-every", type=positive_int, default=100,
                    help="SLAC iterations between checkpoints (and at the end); a killed run "
                         "resumes from the last one")
@@ -94,7 +95,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the cores: docs/RESULTS.md \"Local run\")")
     p.add_argument("--device", default="cpu", help="learner device: cpu, cuda, auto")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--progress-every", type=non_negative_float, default=5.0, help="seconds between progress lines")
+    p.add_argument("--progress-every", type=non_negative_float, default=5.0,
+                   help="seconds between progress lines")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="agent config override, e.g. sac.batch_size=16 (repeatable)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line on stdout")

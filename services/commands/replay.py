@@ -20,8 +20,10 @@ HELP = "run the replay service: ingest and ack chunks, persist them, serve batch
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--run", type=identifier, default="default", help="run id ([A-Za-z0-9_-], <= 64 chars)")
-    p.add_argument("--id", type=identifier, default="replay", help="this replay's id (liveliness, status key)")
+    p.add_argument("--run", type=identifier, default="default",
+                   help="run id ([A-Za-z0-9_-], <= 64 chars)")
+    p.add_argument("--id", type=identifier, default="replay",
+                   help="this replay's id (liveliness, status key)")
     p.add_argument("--mode", default=None, choices=("peer", "client"),
                    help="Zenoh mode (default: client when --connect is given, else peer)")
     p.add_argument(
@@ -65,7 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="persist chunks in append-only segment files here; reload on start",
     )
-    p.add_argument("--segment-mb", type=positive_float, default=64.0, help="segment file size (MiB)")
+    p.add_argument("--segment-mb", type=positive_float, default=64.0,
+                   help="segment file size (MiB)")
     p.add_argument(
         "--max-disk-mb",
         type=positive_float,
@@ -74,7 +77,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-fsync", action="store_true", help="ack after the write, without fsync")
     p.add_argument(
-        "--min-size", type=non_negative_int, default=1, help="steps inserted before any sample is served"
+        "--min-size", type=non_negative_int, default=1,
+        help="steps inserted before any sample is served"
     )
     p.add_argument(
         "--samples-per-insert",
@@ -83,7 +87,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="windows sampled per step inserted (0: no ratio limit)",
     )
     p.add_argument(
-        "--error-buffer", type=positive_float, default=None, help="rate limiter tolerance, in windows"
+        "--error-buffer", type=positive_float, default=None,
+        help="rate limiter tolerance, in windows"
     )
     p.add_argument("--sample-threads", type=positive_int, default=2)
     p.add_argument(

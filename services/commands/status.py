@@ -77,13 +77,12 @@ def run(args: argparse.Namespace) -> int:
     session = open_session(zenoh_config(args))
     try:
         answers: dict[tuple[str, str], dict] = {}
-        for reply in session.get(f"vtt/{keys.check_id(args.run, 'run')}/control/status/**",
-                                 timeout=args.timeout):
+        for reply in session.get(keys.status_every_role(args.run), timeout=args.timeout):
             if reply.ok is None:
                 continue
             st = Status.decode(reply.ok.payload.to_bytes(), run=args.run)
             answers[(st.role, st.id)] = st.fields
-        alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1]
+        alive = sorted(keys.parse(str(r.ok.key_expr)).id
                        for r in session.liveliness().get(keys.alive_all(args.run, "actor"),
                                                           timeout=args.timeout)
                        if r.ok is not None)

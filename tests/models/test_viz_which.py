@@ -122,6 +122,7 @@ def test_viz_attention_takes_best_then_latest(run_folder, tmp_path, capsys):
     message = user_error(capsys, [*base, "--which", "best"])
     assert message.startswith("vtt viz attention: error: no best.pt in ")
     message = user_error(capsys, ["viz", "attention", "--checkpoint", str(tmp_path / "gone")])
-    assert message == f"vtt viz attention: error: no checkpoint file or run folder at {tmp_path / 'gone'}"
+    assert message == ("vtt viz attention: error: no checkpoint file or run folder at "
+                       f"{tmp_path / 'gone'}")
     message = user_error(capsys, ["viz", "attention", "--which", "latest"])
     assert "--which needs --checkpoint" in message
