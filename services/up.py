@@ -9,7 +9,8 @@ port and one run folder for all of them:
         replay/                                           the replay's segment log
         learner/                                          the learner's run folder
         command.toml                                      `vtt up --config` runs it again
-        up.json                                           the launch: config, ports, argv
+        up.json                                           the launch: config, ports, argv,
+                                                          the supervisor's pid, summaries
 
 While they run it prints one line every `progress_every_s` seconds built from the roles'
 own progress lines (`services.progress.parse_line`). An actor that exits is started again
@@ -20,6 +21,16 @@ The run stops after `minutes`, or on SIGINT/SIGTERM: the actors and the learner 
 learner checkpoints), then the replay, then the router; a process that does not exit in
 `stop_timeout_s` is killed. The summary (per-actor env steps and restarts, the learner's
 own summary) is returned and written to up.json.
+
+`resume` continues a stopped (or crashed) run in its folder: the replay reloads its segment
+log, the learner continues its checkpoint (`--resume-if-any`: one stopped before its first
+checkpoint starts afresh), and the actors start with new seed streams and only the random
+steps the run still owes. Only the launch's resources may change (`RESUME_FREE`: the number
+of actors and envs, threads, timings, the router port); `minutes` is the budget of the whole
+run, earlier segments included, as for `vtt local --resume`. The summary counts every
+segment's env steps and restarts, from up.json's last summary (a supervisor that was
+killed wrote none: its segment's actor steps are then missing from the counts, not from the
+replay or the learner).
 """
 
 from __future__ import annotations
@@ -53,6 +64,10 @@ log = logging.getLogger("vtt.up")
 BACKOFF_FIRST_S, BACKOFF_MAX_S, BACKOFF_RESET_S = 1.0, 30.0, 60.0
 READY = {"router": "vtt router: up", "replay": "replay ready", "learner": "learner ready",
          "actor": "actor ready"}
+# UpConfig fields a resumed run may change: the launch's resources and timings, not the run.
+RESUME_FREE = frozenset({
+    "actors", "num_envs", "minutes", "run_root", "run_dir", "resume", "threads",
+    "progress_every_s", "stop_timeout_s", "ready_timeout_s", "router_port"})
 
 
 @dataclass
@@ -78,18 +93,59 @@ class UpConfig:
     stop_timeout_s: float = 60.0
     ready_timeout_s: float = 180.0  # a loaded 2-core machine imports torch slowly
     router_port: int | None = None  # None: 7447 if free, else any free port
+    resume: bool = False  # continue the run in run_dir (its up.json)
 
 
 def free_port(preferred: int | None = None) -> int:
     """`preferred` when it can be bound on 127.0.0.1, else a port the kernel picks."""
     for candidate in ([preferred] if preferred else []) + [0]:
         with socket.socket() as s:
+            # as the router's listener does: a port whose last connections are in TIME_WAIT
+            # (a run just stopped) is free; one something listens on is not, on Linux
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
                 s.bind(("127.0.0.1", candidate))
             except OSError:
                 continue
             return s.getsockname()[1]
     raise UserError("no free TCP port on 127.0.0.1")
+
+
+def _alive_supervisor(pid: object) -> bool:
+    """Whether `pid` is a running `vtt up` (up.json's writer) other than this process."""
+    if not isinstance(pid, int) or pid == os.getpid():
+        return False
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
+    return b"up" in cmdline and any(b"vtt" in part or b"services.cli" in part
+                                    for part in cmdline)
+
+
+def previous_launch(folder: Path, cfg: UpConfig) -> dict:
+    """up.json of the run `cfg.resume` continues; UserError when there is none, it is still
+    running, or it was started with other values of the fields outside RESUME_FREE."""
+    path = folder / "up.json"
+    if not path.exists():
+        raise UserError(f"--resume: {folder} holds no vtt up run (no up.json)")
+    try:
+        launch = json.loads(path.read_text())
+        saved = launch["config"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"--resume: cannot read {path}: {exc}") from exc
+    if _alive_supervisor(launch.get("pid")) and "summary" not in launch:
+        raise UserError(f"--resume: the run in {folder} is still running (vtt up pid "
+                        f"{launch['pid']}): stop it first")
+    now = json.loads(json.dumps(asdict(cfg)))  # tuples as lists, as up.json holds them
+    diffs = [f"{k}={saved[k]!r} (now {v!r})" for k, v in now.items()
+             if k not in RESUME_FREE and k in saved and saved[k] != v]
+    if diffs:
+        raise UserError(f"--resume: {folder} was started with " + ", ".join(diffs)
+                        + "; repeat the run's own flags (e.g. --config "
+                        f"{folder / 'command.toml'}); only --actors, --num-envs, --minutes, "
+                        "--threads, the timings and --router-port may change")
+    return launch
 
 
 class Child:
@@ -205,16 +261,37 @@ class Up:
         self.agent_cfg = agent_config(cfg.preset, cfg.fusion, cfg.task, seed=cfg.seed,
                                       overrides=parse_overrides(cfg.overrides))
         stamp = time.strftime("%Y%m%d-%H%M%S")
+        if cfg.resume and not cfg.run_dir:
+            raise UserError("--resume needs --run-dir (the folder holding up.json)")
         self.folder = writable_dir(cfg.run_dir or Path(cfg.run_root)
                                    / f"up-{cfg.task}-{cfg.fusion}-{stamp}", "--run-dir")
-        if (self.folder / "up.json").exists():
-            raise UserError(f"{self.folder} already holds a run: choose another --run-dir")
+        # earlier segments of a resumed run: their summaries, the last one cumulative
+        self.segments: list[dict] = []
+        if cfg.resume:
+            launch = previous_launch(self.folder, cfg)
+            self.segments = list(launch.get("segments", []))
+            if "summary" in launch:
+                self.segments.append(launch["summary"])
+        elif (self.folder / "up.json").exists():
+            raise UserError(f"{self.folder} already holds a run: pass --resume to continue "
+                            "it, or choose another --run-dir")
+        last = self.segments[-1] if self.segments else {}
+        self.earlier_wall_s = float(last.get("run_wall_s", last.get("wall_s", 0.0)))
+        self.earlier_env_steps = int(last.get("env_steps", 0))
+        if cfg.minutes is not None and self.earlier_wall_s >= cfg.minutes * 60:
+            raise UserError(f"--resume: the run in {self.folder} has already run "
+                            f"{self.earlier_wall_s / 60:.1f} min of its --minutes "
+                            f"{cfg.minutes:g}: give a larger budget")
         self.router_port = free_port(cfg.router_port or 7447)
         if cfg.router_port and self.router_port != cfg.router_port:
             raise UserError(f"--router-port {cfg.router_port}: in use")
         self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
         self.children = self._children()
-        self.restarts: dict[str, int] = {c.name: 0 for c in self.actors}
+        earlier_actors = last.get("actors", {})
+        for ch in self.actors:
+            ch.banked_steps = int(earlier_actors.get(ch.name, {}).get("env_steps", 0))
+        self.restarts: dict[str, int] = {
+            c.name: int(earlier_actors.get(c.name, {}).get("restarts", 0)) for c in self.actors}
         self._next_start: dict[str, float] = {}
         self._backoff: dict[str, float] = {c.name: BACKOFF_FIRST_S for c in self.actors}
         self.t0 = time.monotonic()
@@ -246,7 +323,7 @@ class Up:
             str(c.min_steps), "--pretrain", str(c.pretrain), "--steps", str(10**9),
             "--eval-every", str(c.eval_every), "--eval-episodes", str(c.eval_episodes),
             "--threads", str(c.threads), "--seed", str(c.seed), "--progress-every",
-            str(c.progress_every_s), "--json")
+            str(c.progress_every_s), "--json", *(["--resume-if-any"] if c.resume else []))
         children = [
             Child("router", "router", self._vtt("router", "--listen", self.endpoint,
                                                 "--log", "error"), f / "router.log"),
@@ -255,7 +332,8 @@ class Up:
         ]
         for i in range(c.actors):
             name = f"a{i}"
-            children.append(Child(name, "actor", self._actor_argv(name, i, 0),
+            stream = int(time.time()) if c.resume else 0  # a resumed run sees new scenes
+            children.append(Child(name, "actor", self._actor_argv(name, i, stream),
                                   f / f"actor-{name}.log"))
         return children
 
@@ -265,8 +343,13 @@ class Up:
             "actor", *self._common(), "--fusion", c.fusion, "--preset", c.preset,
             "--actor-id", name, "--num-envs", str(c.num_envs), "--seed",
             str(c.seed * 100 + index), "--seed-stream", str(seed_stream),
-            "--random-steps", str(math.ceil(c.min_steps / c.actors)), "--threads",
+            "--random-steps", str(self.random_steps_each()), "--threads",
             str(c.threads), "--progress-every", str(c.progress_every_s), "--json")
+
+    def random_steps_each(self) -> int:
+        """Each actor's share of the random steps the run still owes."""
+        owed = max(0, self.cfg.min_steps - self.earlier_env_steps)
+        return math.ceil(owed / self.cfg.actors)
 
     @property
     def actors(self) -> list[Child]:
@@ -360,9 +443,14 @@ class Up:
     def run(self, stop: threading.Event) -> dict:
         cfg = self.cfg
         self._write_launch()
-        deadline = None if cfg.minutes is None else self.t0 + cfg.minutes * 60
+        deadline = (None if cfg.minutes is None
+                    else self.t0 + cfg.minutes * 60 - self.earlier_wall_s)
         failure = None
         try:
+            if self.segments:
+                self.say(f"resuming {self.folder}: segment {len(self.segments) + 1}, "
+                         f"{self.earlier_wall_s:.0f} s and {self.earlier_env_steps} env steps "
+                         f"before; {self.random_steps_each()} random steps per actor")
             self._start_in_order(stop)
             self.say(f"up: router {self.endpoint}, {cfg.actors} actors, run folder "
                      f"{self.folder}" + (f", {cfg.minutes:g} min" if cfg.minutes else ""))
@@ -389,8 +477,8 @@ class Up:
 
     def _write_launch(self, summary: dict | None = None) -> None:
         """up.json: the config, the endpoint, each process's command line (and the summary)."""
-        launch = {"config": asdict(self.cfg), "endpoint": self.endpoint,
-                  "argv": {c.name: c.argv for c in self.children}}
+        launch = {"config": asdict(self.cfg), "endpoint": self.endpoint, "pid": os.getpid(),
+                  "argv": {c.name: c.argv for c in self.children}, "segments": self.segments}
         write_json(self.folder / "up.json", launch if summary is None
                    else {**launch, "summary": summary})
 
@@ -409,12 +497,18 @@ class Up:
 
     def summary(self, codes: dict[str, int | None], failure: str | None) -> dict:
         learner = self.child("learner").summaries
+        earlier = (self.segments[-1] if self.segments else {}).get("actors", {})
         actors = {a.name: {"env_steps": a.env_steps(), "restarts": self.restarts[a.name],
-                           "episodes": sum(int(s.get("episodes", 0)) for s in a.summaries)}
+                           "episodes": int(earlier.get(a.name, {}).get("episodes", 0))
+                           + sum(int(s.get("episodes", 0)) for s in a.summaries)}
                   for a in self.actors}
+        # actors of earlier segments that this one does not run (a smaller --actors)
+        actors |= {name: a for name, a in earlier.items() if name not in actors}
+        wall_s = round(time.monotonic() - self.t0, 1)
         return {
             "run_dir": str(self.folder), "endpoint": self.endpoint,
-            "wall_s": round(time.monotonic() - self.t0, 1),
+            "segment": len(self.segments) + 1, "wall_s": wall_s,
+            "run_wall_s": round(self.earlier_wall_s + wall_s, 1),
             "env_steps": sum(a["env_steps"] for a in actors.values()), "actors": actors,
             "learner": learner[-1] if learner else None, "exit": codes, "failure": failure,
         }

@@ -10,11 +10,13 @@ its log setup is once per process).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -22,13 +24,15 @@ import pytest
 from services.cli import main
 from services.errors import UserError
 from services.learner.checkpoint import save_checkpoint
+from services.up import UpConfig
 from tests.conftest import error_lines, free_port, user_error
 
 REPO = Path(__file__).resolve().parents[1]
 
 # (argv, words the error line must hold); {busy}: a port something listens on, {closed}: a
 # port nothing listens on, {tmp}: this test's folder, {held}: a folder with a learner
-# checkpoint, {junk}: a file that is not a checkpoint, {toml}: a file that is not TOML.
+# checkpoint, {junk}: a file that is not a checkpoint, {toml}: a file that is not TOML,
+# {upheld}: a stopped `vtt up` run of the default flags (its up.json).
 CASES = [
     (["local", "--set", "sac.batch_size=abc"], "config field sac.batch_size takes int, got 'abc'"),
     (["local", "--set", "sac.nope=1"], "unknown config field sac.nope; known: batch_size"),
@@ -83,6 +87,13 @@ CASES = [
     (["fake-robot", "--wrench-offset", "1,2,x"], "--wrench-offset needs 6 comma-separated numbers"),
     (["viz", "curves", "{tmp}/none", "--out", "{tmp}/x.png"], "no evaluations"),
     (["envs", "check", "--tasks", "juggling"], "juggling"),
+    (["up", "--resume"], "--resume needs --run-dir (the folder holding up.json)"),
+    (["up", "--resume", "--run-dir", "{tmp}/none"], "holds no vtt up run (no up.json)"),
+    (["up", "--run-dir", "{upheld}"], "already holds a run: pass --resume to continue it"),
+    (["up", "--resume", "--run-dir", "{upheld}", "--task", "pushing", "--fusion", "concat"],
+     "was started with task='reach' (now 'pushing'), fusion='vtt' (now 'concat')"),
+    (["up", "--resume", "--run-dir", "{upheld}", "--minutes", "1"],
+     "has already run 2.0 min of its --minutes 1: give a larger budget"),
     ([], "the following arguments are required: COMMAND"),
 ]
 
@@ -96,12 +107,17 @@ def places(tmp_path):
     (held / "config.json").write_text('{"learner": {}, "agent": {}}')
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     (tmp_path / "bad.toml").write_text("tasks = [[[\n")
+    upheld = tmp_path / "upheld"
+    upheld.mkdir()
+    (upheld / "up.json").write_text(json.dumps(
+        {"config": asdict(UpConfig()), "summary": {"wall_s": 120.0, "env_steps": 500}}))
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         yield {"busy": busy.getsockname()[1], "closed": free_port(), "tmp": tmp_path,
-               "held": held, "junk": tmp_path / "junk.pt", "toml": tmp_path / "bad.toml"}
+               "held": held, "upheld": upheld, "junk": tmp_path / "junk.pt",
+               "toml": tmp_path / "bad.toml"}
     for sig, handler in handlers.items():  # commands install their stop handlers
         signal.signal(sig, handler)
 

@@ -31,6 +31,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run-dir", default=None,
                    help="default: runs/up-<task>-<fusion>-<timestamp> (under --runs)")
     p.add_argument("--runs", default="runs", help="folder for new run folders")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the stopped run in --run-dir: the replay's data, the "
+                        "learner's checkpoint, the actors' step counts; repeat its flags (e.g. "
+                        "--config <run-dir>/command.toml); --minutes counts its earlier "
+                        "segments")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--min-steps", type=non_negative_int, default=1000,
                    help="random env steps before updates, split over the actors")
@@ -65,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         pretrain=args.pretrain, updates_per_step=args.updates_per_step,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes, threads=args.threads,
         progress_every_s=args.progress_every, stop_timeout_s=args.stop_timeout,
-        router_port=args.router_port,
+        router_port=args.router_port, resume=args.resume,
     )
     stop = install_stop_signals()
     up = Up(cfg)

@@ -2,7 +2,9 @@
 
 The launcher trains (the learner's updates and weight versions rise, both actors step), an
 actor killed with SIGKILL is restarted and its steps still count, SIGTERM stops everything in
-order with exit status 0, and the last stdout line is the JSON summary.
+order with exit status 0, and the last stdout line is the JSON summary. `vtt up --resume`
+then continues that run with one actor: the learner from its checkpoint, the replay from its
+data, no random steps owed, every segment's steps counted.
 """
 
 from __future__ import annotations
@@ -104,6 +106,63 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
     text = status["text"]
     assert "run up" in text and "learner: phase " in text and "actors: 2 alive (a0, a1)" in text
     assert re.search(r"replay replay: [\d,]+ steps", text), text
+    _resume(folder, summary, router_port)
+
+
+def _resume(folder: Path, first: dict, router_port: int) -> None:
+    """`vtt up --resume` of the stopped run with one actor, until the learner trains past the
+    first segment's updates; then SIGTERM."""
+    argv = [sys.executable, "-m", "services.cli", "up", "--resume", "--run-dir", str(folder),
+            "--actors", "1", "--minutes", "12", "--min-steps", "60", "--pretrain", "3",
+            "--eval-every", "100000", "--progress-every", "3", "--router-port",
+            str(router_port), "--stop-timeout", "60"]
+    proc = subprocess.Popen(argv, cwd=folder.parent, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    err: queue.Queue = queue.Queue()
+    reader = threading.Thread(target=_lines, args=(proc.stderr, err), daemon=True)
+    reader.start()
+    seen: list[str] = []
+    first_updates = first["learner"]["updates"]
+    trained = False
+    deadline = time.monotonic() + 300
+    try:
+        while time.monotonic() < deadline and not trained:
+            try:
+                line = err.get(timeout=5)
+            except queue.Empty:
+                assert proc.poll() is None, "\n".join(seen[-20:])
+                continue
+            seen.append(line)
+            m = re.search(r"\] up \| learner \S+ updates (\d+) v\d+.*\ba0 (\d+)", line)
+            trained = bool(m) and int(m.group(1)) > first_updates and (
+                int(m.group(2)) > first["actors"]["a0"]["env_steps"])
+        assert trained, "\n".join(seen[-30:])
+        proc.send_signal(signal.SIGTERM)
+        out = proc.stdout.read()
+        proc.wait(timeout=180)
+        reader.join(timeout=30)
+    finally:
+        terminate(proc)
+    while not err.empty():
+        seen.append(err.get())
+    text = "\n".join(seen)
+    assert proc.returncode == 0, text[-3000:]
+    assert re.search(r"resuming .*: segment 2, \d+ s and \d+ env steps before; 0 random "
+                     r"steps per actor", text), text
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["failure"] is None and summary["segment"] == 2
+    assert summary["run_wall_s"] > summary["wall_s"] >= 0
+    # a0's steps continue from the first segment's; a1 (not run now) keeps its count
+    assert summary["actors"]["a0"]["env_steps"] > first["actors"]["a0"]["env_steps"]
+    assert summary["actors"]["a1"] == first["actors"]["a1"]
+    assert summary["learner"]["updates"] > first_updates, summary["learner"]
+    launch = json.loads((folder / "up.json").read_text())
+    assert launch["segments"] == [first] and launch["summary"] == summary
+    assert "--resume-if-any" in launch["argv"]["learner"]
+    assert launch["argv"]["a0"][launch["argv"]["a0"].index("--random-steps") + 1] == "0"
+    learner_log = (folder / "learner.log").read_text()
+    assert re.search(r"learner ready .*resume=True", learner_log), learner_log[-2000:]
 
 
 def _status(router_port: int, cwd: Path) -> dict:
