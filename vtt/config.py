@@ -35,7 +35,7 @@ class FusionConfig:
     dropout: float = 0.0
     cnn_channels: int = 16  # concat / poe image CNN base width (reference: 16 -> 256-d image)
     # VTT and MulT: the patch embedding sees the image in [-1, 1] (False: [0, 1], as the
-    # reference); concat and poe always see [0, 1] (vtt/models/fusion.py TokenFusion).
+    # reference); concat and poe always see [0, 1] (vtt/models/tokens.py TokenFusion).
     center_patches: bool = True
     # VTT and MulT: the patch embedding's xavier init counts its fan-out as a Linear's
     # ("linear": d, as ViT/MAE) or as a convolution's ("conv": d * patch_size**2, the

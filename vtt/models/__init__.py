@@ -14,15 +14,10 @@ import dataclasses
 import torch
 
 from vtt.config import FUSIONS, FusionConfig
-from vtt.models.fusion import (
-    AttentionNotAvailable,
-    ConcatFusion,
-    FusionEncoder,
-    FusionOutput,
-    MulTFusion,
-    PoEFusion,
-)
+from vtt.models.baselines import ConcatFusion, PoEFusion
+from vtt.models.fusion import AttentionNotAvailable, FusionEncoder, FusionOutput
 from vtt.models.layers import init_weights
+from vtt.models.mult import MulTFusion
 from vtt.models.vtt import VTT
 
 ENCODERS: dict[str, type[FusionEncoder]] = {

@@ -1,26 +1,20 @@
-"""The visuo-tactile fusion interface and the three baselines: concat, poe and mult.
+"""The visuo-tactile fusion interface: every encoder is a `FusionEncoder`.
 
-Every fusion is a `FusionEncoder`: `forward(rgb, wrench) -> FusionOutput(feature,
-align_logit, contact_logit)`. `rgb` is (..., 3, 84, 84), uint8 (divided by 255 here) or float
-in [0, 1]; `wrench` is (..., 6) in N / Nm (divided by `cfg.wrench_scale` here); any leading
-shape is allowed as long as both inputs share it, and the outputs keep it. Outputs are always
-float32, also under `torch.autocast(..., dtype=torch.bfloat16)`, so they feed fp32 losses and
-fp32 downstream networks directly.
+`forward(rgb, wrench) -> FusionOutput(feature, align_logit, contact_logit)`. `rgb` is
+(..., 3, 84, 84), uint8 (divided by 255 here) or float in [0, 1]; `wrench` is (..., 6) in N /
+Nm (divided by `cfg.wrench_scale` here); any leading shape is allowed as long as both inputs
+share it, and the outputs keep it. Outputs are always float32, also under
+`torch.autocast(..., dtype=torch.bfloat16)`, so they feed fp32 losses and fp32 downstream
+networks directly.
 
 `forward_with_aux` also returns a dict of extra loss terms (only PoE has one: `kl`, the KL of
 the fused posterior to the unit Gaussian prior, per sample). `attention(rgb, wrench, layer)`
 returns a layer's head-averaged attention weights for transformer fusions; the others raise
 `AttentionNotAvailable`.
 
-Baselines (same feature size, same heads, so the SLAC side cannot tell them apart):
-- `ConcatFusion`: CNN image feature and wrench MLP feature, concatenated, LayerNorm, a Linear
-  bottleneck to the feature size; align/contact logits from Linear heads on the fused vector.
-- `PoEFusion`: image and wrench Gaussian experts and a fixed N(0, I) prior expert, fused by
-  a product of experts (precision-weighted mean); the feature is a reparameterised sample in
-  training mode and the fused mean in eval mode.
-- `MulTFusion`: MulT-style; image tokens attend to tactile tokens and tactile tokens to image
-  tokens (cross-attention blocks), then joint self-attention blocks with the alignment and
-  contact tokens, then the same token compression and heads as VTT (`vtt.models.vtt`).
+The encoders: `vtt.models.vtt` (VTT), `vtt.models.mult` (MulT) on the shared token embedding
+of `vtt.models.tokens`, and `vtt.models.baselines` (concat, PoE); build them with
+`vtt.models.make_encoder`.
 """
 
 from __future__ import annotations
@@ -28,11 +22,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vtt.config import FusionConfig
-from vtt.models.layers import build_mlp
 
 WRENCH_DIM = 6
 
@@ -175,189 +167,3 @@ class FusionEncoder(nn.Module):
             f"fusion {self.cfg.name!r} has no attention weights to show; "
             "attention maps exist for the transformer fusions 'vtt' and 'mult'"
         )
-
-
-def check_layer(layer: int, depth: int) -> int:
-    """A block index in -depth..depth-1, normalised to 0..depth-1 (ValueError otherwise)."""
-    if not -depth <= layer < depth:
-        raise ValueError(f"layer must be in {-depth}..{depth - 1} for depth {depth}, got {layer}")
-    return layer % depth
-
-
-class TokenFusion(FusionEncoder):
-    """A fusion that builds a token sequence (`tokens`), runs joint self-attention `blocks`
-    over it and reads the feature and both logits out (`readout`): VTT and MulT.
-
-    With `cfg.center_patches` (the default) the patch embedding sees the image in [-1, 1]
-    instead of [0, 1]. A 14x14 linear patch of these mostly static scenes is dominated by the
-    image's mean; centred, the part of a patch token that changes between frames is ~3x larger
-    against the part that does not (12% -> 35% at init, cpu preset, reach frames), and the
-    latent model leaves the mean-image plateau earlier (three seeds; docs/RESULTS.md
-    "Representation").
-    """
-
-    blocks: nn.ModuleList
-    readout: nn.Module
-
-    def __init__(self, cfg: FusionConfig) -> None:
-        super().__init__(cfg)
-        self.signed_image = bool(cfg.center_patches)
-
-    def tokens(self, image: Tensor, wrench: Tensor) -> Tensor:
-        raise NotImplementedError
-
-    def _encode(self, image: Tensor, wrench: Tensor) -> tuple[Tensor, Tensor, Tensor, dict]:
-        x = self.tokens(image, wrench)
-        for block in self.blocks:
-            x = block(x)
-        feature, align, contact = self.readout(x)
-        return feature, align, contact, {}
-
-    @torch.no_grad()
-    def attention(self, rgb: Tensor, wrench: Tensor, layer: int = -1) -> Tensor:
-        """Head-averaged attention weights (B, T, T) of joint self-attention block `layer`;
-        rows sum to 1."""
-        index = check_layer(layer, len(self.blocks))
-        lead, image, wrench = self._inputs(rgb, wrench)
-        if len(lead) != 1:
-            raise ValueError(f"attention() takes a batch (B, 3, H, W), got {tuple(rgb.shape)}")
-        x = self.tokens(image, wrench)
-        for block in self.blocks[:index]:
-            x = block(x)
-        return self.blocks[index].attention_weights(x).mean(1).float()
-
-
-def _image_cnn(channels: int, out_dim: int) -> nn.Sequential:
-    """The reference's 5-layer CNN: 84x84 -> 41 -> 19 -> 8 -> 3 -> 1x1 of `out_dim` channels."""
-    c = channels
-    layers: list[nn.Module] = []
-    # In-place activations: a convolution's output is not needed for its backward.
-    for cin, cout in ((3, c), (c, 2 * c), (2 * c, 4 * c), (4 * c, 8 * c)):
-        layers += [nn.Conv2d(cin, cout, 6, 2, 1), nn.LeakyReLU(0.2, inplace=True)]
-    layers += [nn.Conv2d(8 * c, out_dim, 3, 2), nn.LeakyReLU(0.2, inplace=True), nn.Flatten()]
-    return nn.Sequential(*layers)
-
-
-def _check_cnn_input(cfg: FusionConfig) -> None:
-    if cfg.image_size != 84:
-        raise ValueError(f"the concat/poe image CNN is built for 84x84 images, not {cfg.image_size}")
-
-
-class ConcatFusion(FusionEncoder):
-    """Concatenation baseline (the reference's `Concatenation_Encoder`, widths from cfg)."""
-
-    TACTILE_DIM = 32
-
-    def __init__(self, cfg: FusionConfig) -> None:
-        super().__init__(cfg)
-        _check_cnn_input(cfg)
-        image_dim = 16 * cfg.cnn_channels  # 256 at the reference's 16
-        fused = image_dim + self.TACTILE_DIM
-        self.image_net = _image_cnn(cfg.cnn_channels, image_dim)
-        self.image_norm = nn.LayerNorm(image_dim)
-        self.tactile_net = nn.Sequential(
-            nn.Tanh(), nn.Linear(WRENCH_DIM, self.TACTILE_DIM), nn.LayerNorm(self.TACTILE_DIM),
-            nn.LeakyReLU(0.2),
-        )
-        self.fused_norm = nn.LayerNorm(fused)
-        self.bottleneck = nn.Linear(fused, cfg.feature_dim)
-        self.align_head = nn.Linear(fused, 1)
-        self.contact_head = nn.Linear(fused, 1)
-
-    def _encode(self, image: Tensor, wrench: Tensor) -> tuple[Tensor, Tensor, Tensor, dict]:
-        x = torch.cat([self.image_norm(self.image_net(image)), self.tactile_net(wrench)], dim=-1)
-        x = self.fused_norm(x)
-        return self.bottleneck(x), self.align_head(x)[:, 0], self.contact_head(x)[:, 0], {}
-
-
-class PoEFusion(FusionEncoder):
-    """Product-of-experts baseline: image expert x wrench expert x N(0, I) prior expert.
-
-    Each expert gives a diagonal Gaussian (mean, softplus variance) over the feature; the
-    product has precision = sum of precisions and mean = precision-weighted mean. aux `kl` is
-    KL(product || N(0, I)) summed over feature dimensions (the reference does not use it; the
-    agent may add it with a weight).
-    """
-
-    def __init__(self, cfg: FusionConfig) -> None:
-        super().__init__(cfg)
-        _check_cnn_input(cfg)
-        z = cfg.feature_dim
-        self.image_net = nn.Sequential(
-            _image_cnn(cfg.cnn_channels, 16 * cfg.cnn_channels), nn.Linear(16 * cfg.cnn_channels, 2 * z)
-        )
-        self.tactile_net = nn.Sequential(nn.Tanh(), build_mlp(WRENCH_DIM, 2 * z, hidden=(64,)))
-        self.norm = nn.LayerNorm(z)
-        self.align_head = nn.Linear(z, 1)
-        self.contact_head = nn.Linear(z, 1)
-
-    @staticmethod
-    def _gaussian(h: Tensor) -> tuple[Tensor, Tensor]:
-        mean, raw = h.float().chunk(2, dim=-1)
-        return mean, F.softplus(raw) + 1e-4
-
-    def _encode(self, image: Tensor, wrench: Tensor) -> tuple[Tensor, Tensor, Tensor, dict]:
-        m_img, v_img = self._gaussian(self.image_net(image))
-        m_tac, v_tac = self._gaussian(self.tactile_net(wrench))
-        # The prior expert N(0, 1) adds precision 1 and contributes 0 to the weighted mean.
-        precision = 1.0 / v_img + 1.0 / v_tac + 1.0
-        var = 1.0 / precision
-        mean = (m_img / v_img + m_tac / v_tac) * var
-        z = mean + var.sqrt() * torch.randn_like(mean) if self.training else mean
-        kl = 0.5 * (var + mean.square() - 1.0 - var.log()).sum(-1)
-        z = self.norm(z.to(self.param_dtype()))
-        return z, self.align_head(z)[:, 0], self.contact_head(z)[:, 0], {"kl": kl}
-
-
-class MulTFusion(TokenFusion):
-    """MulT-style cross-modal transformer with VTT's tokens, compression and heads.
-
-    Stage 1 (`cross_depth = max(1, depth // 3)` layers): image tokens attend to the tactile
-    tokens and tactile tokens attend to the image tokens, both directions in parallel from
-    the previous layer's streams. Stage 2 (`max(1, depth - 2 * cross_depth)` layers): joint
-    self-attention over [align, contact, image, tactile]. At depth 6 that is 2 + 2 cross and
-    2 self blocks: as many blocks (and about as many parameters) as VTT. `attention()` shows
-    stage 2.
-    """
-
-    def __init__(self, cfg: FusionConfig) -> None:
-        super().__init__(cfg)
-        from vtt.models.transformer import Block, CrossBlock, TokenReadout
-
-        d = cfg.embed_dim
-        self.grid = cfg.image_size // cfg.patch_size
-        self.num_tokens = 2 + self.grid * self.grid + 2
-        cross_depth = max(1, cfg.depth // 3)
-        self_depth = max(1, cfg.depth - 2 * cross_depth)
-        self.patch_embed = nn.Conv2d(3, d, kernel_size=cfg.patch_size, stride=cfg.patch_size)
-        self.tactile_embed = nn.Linear(WRENCH_DIM, 2 * d)
-        self.align_token = nn.Parameter(torch.zeros(1, 1, d))
-        self.contact_token = nn.Parameter(torch.zeros(1, 1, d))
-        self.pos_embed = nn.Parameter(torch.zeros(1, self.num_tokens, d))
-        for p in (self.align_token, self.contact_token, self.pos_embed):
-            nn.init.trunc_normal_(p, std=0.02)
-        args = (d, cfg.num_heads, cfg.mlp_ratio, cfg.dropout)
-        self.image_from_tactile = nn.ModuleList(CrossBlock(*args) for _ in range(cross_depth))
-        self.tactile_from_image = nn.ModuleList(CrossBlock(*args) for _ in range(cross_depth))
-        self.blocks = nn.ModuleList(Block(*args) for _ in range(self_depth))
-        self.readout = TokenReadout(
-            d, self.num_tokens, cfg.compression, cfg.compress_hidden, cfg.feature_dim
-        )
-
-    @property
-    def token_names(self) -> list[str]:
-        from vtt.models.vtt import token_names
-
-        return token_names(self.grid)
-
-    def tokens(self, image: Tensor, wrench: Tensor) -> Tensor:
-        n = image.shape[0]
-        img = self.patch_embed(image).flatten(2).transpose(1, 2)
-        dtype = img.dtype
-        tac = self.tactile_embed(wrench).view(n, 2, -1).to(dtype)
-        pos = self.pos_embed.to(dtype)
-        img, tac = img + pos[:, 2:-2], tac + pos[:, -2:]
-        for img_block, tac_block in zip(self.image_from_tactile, self.tactile_from_image, strict=True):
-            img, tac = img_block(img, tac), tac_block(tac, img)
-        special = torch.cat([self.align_token, self.contact_token], dim=1).to(dtype) + pos[:, :2]
-        return torch.cat([special.expand(n, -1, -1), img, tac], dim=1)
