@@ -31,44 +31,29 @@ def _lines(stream, out: queue.Queue) -> None:
         out.put(line.rstrip("\n"))
 
 
-def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
-    router_port = free_port()
-    argv = [sys.executable, "-m", "services.cli", "up", "--actors", "2", "--minutes", "6",
-            "--min-steps", "60", "--pretrain", "3", "--eval-every", "100000",
-            "--progress-every", "3", "--router-port", str(router_port),
-            "--runs", str(tmp_path), "--stop-timeout", "60"]
-    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+def _run_up(argv: list[str], cwd: Path, done) -> tuple[int, str, dict]:
+    """Run `vtt up argv` until `done(line)` is true for one of its stderr lines (it may act on
+    the run: kill a process, ask for its status), then SIGTERM it; its exit status, its
+    stderr and its summary (the last stdout line)."""
+    argv = [sys.executable, "-m", "services.cli", "up", *argv]
+    proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
     err: queue.Queue = queue.Queue()
     reader = threading.Thread(target=_lines, args=(proc.stderr, err), daemon=True)
     reader.start()
     seen: list[str] = []
-    pids: dict[str, int] = {}
-    killed = restarted = trained_after_restart = False
-    a1_before = 0
+    finished = False
     deadline = time.monotonic() + 300
     try:
-        while time.monotonic() < deadline and not trained_after_restart:
+        while time.monotonic() < deadline and not finished:
             try:
                 line = err.get(timeout=5)
             except queue.Empty:
                 assert proc.poll() is None, "\n".join(seen[-20:])
                 continue
             seen.append(line)
-            started = re.search(r"\] (a\d|router|replay|learner) (?:re)?started \(pid (\d+)", line)
-            if started:
-                pids[started.group(1)] = int(started.group(2))
-                restarted = restarted or (killed and "restarted" in line)
-            m = re.search(r"\] up \| learner \S+ updates (\d+) v(\d+)", line)
-            a1 = re.search(r"\ba1 (\d+)", line)
-            if m and int(m.group(1)) > 0 and not killed:
-                os.kill(pids["a1"], signal.SIGKILL)
-                killed, a1_before = True, int(a1.group(1))
-            # the restarted a1 has stepped: its new run's steps add to the killed run's
-            if m and restarted and a1 and int(a1.group(1)) > a1_before and "actors 2/2" in line:
-                trained_after_restart = True
-        assert trained_after_restart, "\n".join(seen[-30:])
-        status = _status(router_port, tmp_path)
+            finished = done(line)
+        assert finished, "\n".join(seen[-30:])
         proc.send_signal(signal.SIGTERM)
         out = proc.stdout.read()  # until the launcher exits (it stops its processes first)
         proc.wait(timeout=180)
@@ -77,12 +62,40 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
         terminate(proc)
     while not err.empty():
         seen.append(err.get())
-    text = "\n".join(seen)
-    assert proc.returncode == 0, text[-3000:]
+    return proc.returncode, "\n".join(seen), json.loads(out.strip().splitlines()[-1])
+
+
+def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
+    router_port = free_port()
+    argv = ["--actors", "2", "--minutes", "6", "--min-steps", "60", "--pretrain", "3",
+            "--eval-every", "100000", "--progress-every", "3", "--router-port",
+            str(router_port), "--runs", str(tmp_path), "--stop-timeout", "60"]
+    pids: dict[str, int] = {}
+    seen = {"killed": False, "restarted": False, "a1_before": 0}
+    status: dict = {}
+
+    def done(line: str) -> bool:
+        started = re.search(r"\] (a\d|router|replay|learner) (?:re)?started \(pid (\d+)", line)
+        if started:
+            pids[started.group(1)] = int(started.group(2))
+            seen["restarted"] |= seen["killed"] and "restarted" in line
+        m = re.search(r"\] up \| learner \S+ updates (\d+) v(\d+)", line)
+        a1 = re.search(r"\ba1 (\d+)", line)
+        if m and int(m.group(1)) > 0 and not seen["killed"]:
+            os.kill(pids["a1"], signal.SIGKILL)
+            seen["killed"], seen["a1_before"] = True, int(a1.group(1))
+        # the restarted a1 has stepped: its new run's steps add to the killed run's
+        if (m and seen["restarted"] and a1 and int(a1.group(1)) > seen["a1_before"]
+                and "actors 2/2" in line):
+            status.update(_status(router_port, tmp_path))
+            return True
+        return False
+
+    code, text, summary = _run_up(argv, tmp_path, done)
+    assert code == 0, text[-3000:]
     assert re.search(r"a1 exited with signal SIGKILL after \d+ s .*; restart in 1 s", text), text
     assert re.search(r"stopped: learner status 0, a0 status 0, a1 status 0, replay status 0, "
                      r"router status 0", text), text
-    summary = json.loads(out.strip().splitlines()[-1])
     assert summary["failure"] is None
     assert summary["actors"]["a1"]["restarts"] == 1 and summary["actors"]["a0"]["restarts"] == 0
     assert all(a["env_steps"] > 0 for a in summary["actors"].values()), summary
@@ -112,45 +125,20 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
 def _resume(folder: Path, first: dict, router_port: int) -> None:
     """`vtt up --resume` of the stopped run with one actor, until the learner trains past the
     first segment's updates; then SIGTERM."""
-    argv = [sys.executable, "-m", "services.cli", "up", "--resume", "--run-dir", str(folder),
-            "--actors", "1", "--minutes", "12", "--min-steps", "60", "--pretrain", "3",
-            "--eval-every", "100000", "--progress-every", "3", "--router-port",
-            str(router_port), "--stop-timeout", "60"]
-    proc = subprocess.Popen(argv, cwd=folder.parent, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(REPO)})
-    err: queue.Queue = queue.Queue()
-    reader = threading.Thread(target=_lines, args=(proc.stderr, err), daemon=True)
-    reader.start()
-    seen: list[str] = []
+    argv = ["--resume", "--run-dir", str(folder), "--actors", "1", "--minutes", "12",
+            "--min-steps", "60", "--pretrain", "3", "--eval-every", "100000",
+            "--progress-every", "3", "--router-port", str(router_port), "--stop-timeout", "60"]
     first_updates = first["learner"]["updates"]
-    trained = False
-    deadline = time.monotonic() + 300
-    try:
-        while time.monotonic() < deadline and not trained:
-            try:
-                line = err.get(timeout=5)
-            except queue.Empty:
-                assert proc.poll() is None, "\n".join(seen[-20:])
-                continue
-            seen.append(line)
-            m = re.search(r"\] up \| learner \S+ updates (\d+) v\d+.*\ba0 (\d+)", line)
-            trained = bool(m) and int(m.group(1)) > first_updates and (
-                int(m.group(2)) > first["actors"]["a0"]["env_steps"])
-        assert trained, "\n".join(seen[-30:])
-        proc.send_signal(signal.SIGTERM)
-        out = proc.stdout.read()
-        proc.wait(timeout=180)
-        reader.join(timeout=30)
-    finally:
-        terminate(proc)
-    while not err.empty():
-        seen.append(err.get())
-    text = "\n".join(seen)
-    assert proc.returncode == 0, text[-3000:]
+
+    def done(line: str) -> bool:
+        m = re.search(r"\] up \| learner \S+ updates (\d+) v\d+.*\ba0 (\d+)", line)
+        return bool(m) and int(m.group(1)) > first_updates and (
+            int(m.group(2)) > first["actors"]["a0"]["env_steps"])
+
+    code, text, summary = _run_up(argv, folder.parent, done)
+    assert code == 0, text[-3000:]
     assert re.search(r"resuming .*: segment 2, \d+ s and \d+ env steps before; 0 random "
                      r"steps per actor", text), text
-    summary = json.loads(out.strip().splitlines()[-1])
     assert summary["failure"] is None and summary["segment"] == 2
     assert summary["run_wall_s"] > summary["wall_s"] >= 0
     # a0's steps continue from the first segment's; a1 (not run now) keeps its count
