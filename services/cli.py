@@ -25,7 +25,7 @@ import pkgutil
 import sys
 from types import ModuleType
 
-from services import command_file
+from services import command_file, lifeline
 from services.errors import EXIT_USER_ERROR, UserError
 
 COMMAND_PACKAGES = ("services.commands", "bench")
@@ -119,6 +119,7 @@ def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.N
 
 
 def main(argv: list[str] | None = None) -> int:
+    lifeline.follow_supervisor()  # a role of `vtt up` stops when the supervisor dies
     parser = build_parser(discover())
     args = parse(parser, argv)
     try:

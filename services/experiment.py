@@ -68,6 +68,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from services.lifeline import supervised_env
+
 TOP_KEYS = {"name", "out", "description", "tasks", "fusions", "seeds", "preset", "budget",
             "ablations"}
 BUDGET_KEYS = {"minutes", "final_eval_episodes", "args", "set"}
@@ -337,7 +339,9 @@ def plan(spec: Spec, jobs: int = 1) -> list[Run]:
 
 
 def _child_env(jobs: int) -> dict:
-    env = dict(os.environ)
+    # a runner that dies (SIGKILL) stops its runs: a restarted one would resume them again
+    # while the orphans still ran (services.lifeline)
+    env = supervised_env()
     if jobs > 1:  # one torch/OpenMP thread per child: the children share the cores
         env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     return env

@@ -16,7 +16,8 @@ While they run it prints one line every `progress_every_s` seconds built from th
 own progress lines (`services.progress.parse_line`). An actor that exits is started again
 after a backoff (1 s, doubling to 30 s; back to 1 s once it has run a minute), with a new
 seed stream so that it does not replay its scenes; the router, the replay or the learner
-exiting ends the run (their restarts are the orchestrator's job: compose, Kubernetes).
+exiting ends the run (their restarts are the orchestrator's job: compose, Kubernetes); a
+supervisor that dies takes the roles with it (`services.lifeline`: each gets SIGTERM).
 The run stops after `minutes`, or on SIGINT/SIGTERM: the actors and the learner first (the
 learner checkpoints), then the replay, then the router; a process that does not exit in
 `stop_timeout_s` is killed. The summary (per-actor env steps and restarts, the learner's
@@ -57,6 +58,7 @@ from services.builder import (
     write_json,
 )
 from services.errors import UserError, writable_dir
+from services.lifeline import supervised_env
 from services.progress import parse_line
 
 log = logging.getLogger("vtt.up")
@@ -178,7 +180,8 @@ class Child:
         # the roles in order
         self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, bufsize=1, start_new_session=True,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                     env=supervised_env({**os.environ,
+                                                         "PYTHONUNBUFFERED": "1"}))
         with self.log_path.open("a") as f:
             f.write(f"# {time.strftime('%H:%M:%S')} start {self.runs}: {' '.join(self.argv)}\n")
         self._readers = [threading.Thread(target=self._read, args=(stream, is_out), daemon=True,
