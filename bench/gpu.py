@@ -35,11 +35,6 @@ STAGES = ("matmul", "learner_fp32", "learner_bf16", "policy_fp32", "policy_bf16"
 # Seconds per stage (capped by what is left of --budget-s).
 TIMEOUTS = {"matmul": 60, "learner_fp32": 120, "learner_bf16": 100, "policy_fp32": 45,
             "policy_bf16": 45, "train": 200}
-# The small network of `vtt bench system --tiny` (tests on the CPU).
-TINY_SET = ["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2",
-            "fusion.feature_dim=32", "fusion.cnn_channels=8", "fusion.compress_hidden=32",
-            "latent.z2_dim=32", "latent.hidden=64", "latent.decoder_channels=32",
-            "latent.batch_size=4", "sac.hidden=64", "sac.batch_size=8"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -130,23 +125,23 @@ def _vtt(*args: str) -> list[str]:
 
 def stage_argv(name: str, args: argparse.Namespace, out) -> list[str]:
     dev, threads = args.device, str(args.threads)
-    sets = [a for s in (TINY_SET if args.tiny else []) for a in ("--set", s)]
+    preset = "tiny" if args.tiny else args.preset  # tiny: tests of the script on the CPU
     if name == "matmul":
         extra = ["--square", "256,512", "--min-time", "0.05", "--preset", "cpu"] if args.tiny else [
             "--preset", args.preset]
         return _vtt("bench", "matmul", "--device", dev, "--threads", threads, *extra, "--json")
     if name.startswith("learner_"):
-        argv = _vtt("bench", "learner", "--preset", args.preset, "--device", dev,
+        argv = _vtt("bench", "learner", "--preset", preset, "--device", dev,
                     "--threads", threads, "--iters", str(args.iters), "--warmup",
-                    str(args.warmup), *sets, "--json")
+                    str(args.warmup), "--json")
         if (out / "matmul.json").exists():
             argv += ["--peak-json", str(out / "matmul.json")]
         if args.tiny:
             argv += ["--shape-min-time", "0.02"]
         return argv + (["--bf16"] if name.endswith("bf16") else [])
     if name.startswith("policy_"):
-        argv = _vtt("bench", "policy", "--preset", args.preset, "--device", dev,
-                    "--threads", threads, "--steps", str(args.policy_steps), *sets, "--json")
+        argv = _vtt("bench", "policy", "--preset", preset, "--device", dev,
+                    "--threads", threads, "--steps", str(args.policy_steps), "--json")
         return argv + (["--bf16"] if name.endswith("bf16") else [])
     if name == "train":
         cfg = {"device": dev, "task": args.task, "preset": args.train_preset,
@@ -169,8 +164,7 @@ def train(cfg: dict) -> dict:
 
     t0 = time.monotonic()
     deadline = t0 + float(cfg.get("deadline_s", 200)) - 15.0  # leave time to stop
-    sets = TINY_SET if cfg["tiny"] else []
-    agent_args = ["--preset", cfg["preset"], *[a for s in sets for a in ("--set", s)]]
+    agent_args = ["--preset", "tiny" if cfg["tiny"] else cfg["preset"]]
     cluster = Cluster(cfg["workdir"], run="gpucheck", task=cfg["task"], agent_args=agent_args)
     actors = [f"actor-{i}" for i in range(cfg["actors"])]
     phases: dict[str, float] = {}

@@ -40,7 +40,7 @@ REFERENCE_S = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--preset", default="paper", help="config preset (paper, real, cpu)")
+    parser.add_argument("--preset", default="paper", help="config preset (paper, real, cpu, tiny)")
     parser.add_argument("--fusion", default="vtt", help="fusion encoder (vtt, concat, poe, mult)")
     parser.add_argument("--iters", type=int, default=3, help="timed iterations")
     parser.add_argument("--warmup", type=int, default=1, help="untimed iterations first")

@@ -22,7 +22,7 @@ REFERENCE_MS = 38.0  # the VTT reference code at paper size, one env, re-encodin
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--preset", default="paper", help="config preset (paper, real, cpu)")
+    parser.add_argument("--preset", default="paper", help="config preset (paper, real, cpu, tiny)")
     parser.add_argument("--fusion", default="vtt", help="fusion encoder (vtt, concat, poe, mult)")
     parser.add_argument("--envs", type=int, default=1, help="E: envs batched in one step")
     parser.add_argument("--steps", type=int, default=50, help="timed steps")

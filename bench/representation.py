@@ -29,6 +29,7 @@ import json
 import time
 
 from services.errors import UserError
+from vtt.config import PRESETS
 
 COMMAND = ("bench", "representation")
 HELP = "train the latent model alone on random task data: posterior spread, recon vs mean image"
@@ -37,7 +38,7 @@ HELP = "train the latent model alone on random task data: posterior spread, reco
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="reach")
     parser.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
-    parser.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
+    parser.add_argument("--preset", default="cpu", choices=tuple(PRESETS))
     parser.add_argument("--lr", type=float, default=None,
                         help="the model step's lr, encoder and latent model (default: the preset's)")
     parser.add_argument("--episodes", type=int, default=40, help="random episodes to train on")

@@ -22,12 +22,6 @@ from services.errors import UserError
 COMMAND = ("bench", "system")
 HELP = "replay + learner + K actor processes on loopback: env steps/s, updates/s, policy lag"
 
-# A small network for tests and quick benches (the cpu preset's shapes, shrunk).
-TINY = ["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2", "fusion.feature_dim=32",
-        "fusion.cnn_channels=8", "latent.z2_dim=32", "latent.hidden=64",
-        "latent.decoder_channels=32", "latent.batch_size=8", "sac.hidden=64", "sac.batch_size=8"]
-
-
 class Cluster:
     """Separate OS processes of one run on loopback, routed by `vtt router`."""
 
@@ -206,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--actors >= 1 and --seconds > 0 required")
     workdir = args.workdir or tempfile.mkdtemp(prefix="vtt-bench-system-")
     cluster = Cluster(workdir, run="bench", task=args.task,
-                      agent_args=[a for s in (TINY if args.tiny else []) for a in ("--set", s)])
+                      agent_args=["--preset", "tiny"] if args.tiny else [])
     actors = [f"actor-{i}" for i in range(args.actors)]
     try:
         cluster.start_router()

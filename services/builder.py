@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from services.errors import UserError
+from vtt.config import PRESETS
 
 
 def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "reach",
@@ -110,7 +111,7 @@ non_negative_float = bounded(float, 0, strict=False)
 
 def add_agent_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
-    p.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
+    p.add_argument("--preset", default="cpu", choices=tuple(PRESETS))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="agent config override, e.g. sac.batch_size=16 (repeatable); "
                         "network shapes must match between learner and actors")

@@ -125,7 +125,25 @@ def _cpu() -> AgentConfig:
     return cfg
 
 
-PRESETS = {"paper": _paper, "real": _real, "cpu": _cpu}
+def _tiny() -> AgentConfig:
+    """The cpu preset shrunk until an update takes milliseconds: for tests and benches of the
+    machinery, not for learning."""
+    cfg = _cpu()
+    cfg.fusion.embed_dim = 32
+    cfg.fusion.depth = 1
+    cfg.fusion.num_heads = 2
+    cfg.fusion.feature_dim = 32
+    cfg.fusion.compress_hidden = 32
+    cfg.latent.z2_dim = 32
+    cfg.latent.hidden = 64
+    cfg.latent.decoder_channels = 32
+    cfg.latent.batch_size = 8
+    cfg.sac.hidden = 64
+    cfg.sac.batch_size = 8
+    return cfg
+
+
+PRESETS = {"paper": _paper, "real": _real, "cpu": _cpu, "tiny": _tiny}
 
 
 def _typed(value: Any, type_name: str, name: str) -> Any:

@@ -24,6 +24,7 @@ from services.builder import (
     positive_int,
 )
 from services.errors import UserError
+from vtt.config import PRESETS
 
 TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
 COMMAND = ("local",)
@@ -45,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="reach",
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
     p.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
-    p.add_argument("--preset", default="cpu", choices=("cpu", "real", "paper"))
+    p.add_argument("--preset", default="cpu", choices=tuple(PRESETS))
     p.add_argument("--steps", type=bounded(int, 100, strict=False), default=None,
                    help="env-step budget (default 4000; with --minutes: none)")
     p.add_argument("--minutes", type=positive_float, default=None,

@@ -13,11 +13,6 @@ from torch.nn import functional as F
 from bench import _roofline as rl
 from services.cli import main
 
-TINY = ["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2", "fusion.feature_dim=32",
-        "fusion.compress_hidden=32", "latent.z2_dim=32", "latent.hidden=64",
-        "latent.decoder_channels=32", "latent.batch_size=4", "sac.hidden=64",
-        "sac.batch_size=8"]
-
 
 def test_one_linear_layer_matches_the_hand_count():
     b, i, o = 64, 48, 40
@@ -74,9 +69,8 @@ def test_profiler_events_fall_into_the_named_buckets():
 
 
 def test_bench_learner_reports_the_roofline_beside_its_old_fields(capsys):
-    sets = [a for s in TINY for a in ("--set", s)]
-    code = main(["bench", "learner", "--preset", "cpu", "--iters", "1", "--warmup", "0",
-                 "--threads", "1", "--shape-min-time", "0.01", *sets, "--json"])
+    code = main(["bench", "learner", "--preset", "tiny", "--iters", "1", "--warmup", "0",
+                 "--threads", "1", "--shape-min-time", "0.01", "--json"])
     assert code == 0
     out = capsys.readouterr().out
     r = json.loads(out.strip().splitlines()[-1])

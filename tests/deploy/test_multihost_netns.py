@@ -20,13 +20,12 @@ from pathlib import Path
 
 import pytest
 
-from bench.system import TINY
 from tests.conftest import terminate
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 REPO = Path(__file__).resolve().parents[2]
-AGENT = [a for s in TINY for a in ("--set", s)]
+AGENT = ["--preset", "tiny"]
 LEARNER = ["--min-steps", "100", "--pretrain", "2", "--steps", "100000000", "--publish-every",
            "2", "--eval-every", "0", "--checkpoint-every", "50", "--prefetch", "1",
            "--threads", "1"]

@@ -10,13 +10,8 @@ import time
 from replay_probe import RUN
 
 from services.actor import Actor, ActorConfig
-from services.builder import agent_config, parse_overrides
+from services.builder import agent_config
 from services.replay.synthetic import ChunkMaker
-
-TINY = parse_overrides(["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2",
-                        "fusion.feature_dim=32", "latent.z2_dim=32", "latent.hidden=64",
-                        "latent.decoder_channels=32", "latent.batch_size=8", "sac.hidden=64",
-                        "sac.batch_size=8"])
 
 
 def test_actor_does_not_resend_chunks_the_limiter_holds(make_replay, sessions):
@@ -26,7 +21,7 @@ def test_actor_does_not_resend_chunks_the_limiter_holds(make_replay, sessions):
     actor = Actor(sessions[1], ActorConfig(
         run=RUN, actor_id="a1", task="reach", num_envs=1, chunk_steps=4, outbox_capacity=4,
         resend_after_s=1.5, env_overrides={"max_episode_steps": 20}),
-        agent_config("cpu", "vtt", "reach", overrides=TINY))
+        agent_config("tiny", "vtt", "reach"))
     stop = threading.Event()
     t = threading.Thread(target=lambda: actor.run(stop, max_steps=400))
     try:

@@ -9,20 +9,15 @@ import time
 from replay_probe import RUN
 
 from proto import WeightsAnnounce, keys
-from services.builder import agent_config, parse_overrides
+from services.builder import agent_config
 from services.learner import Learner, LearnerConfig
 from services.replay.synthetic import ChunkMaker
-
-TINY = parse_overrides(["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2",
-                        "fusion.feature_dim=32", "latent.z2_dim=32", "latent.hidden=64",
-                        "latent.decoder_channels=32", "latent.batch_size=8", "sac.hidden=64",
-                        "sac.batch_size=8"])
 
 
 def learner(session, run_dir, resume=False) -> Learner:
     cfg = LearnerConfig(run=RUN, run_dir=str(run_dir), resume=resume, eval_every_steps=0,
                         status_every_s=0.2, sample_timeout_s=0.5, transfer_slack_s=1.0)
-    return Learner(session, cfg, agent_config("cpu", "vtt", "reach", overrides=TINY))
+    return Learner(session, cfg, agent_config("tiny", "vtt", "reach"))
 
 
 class Announces:

@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from bench.system import TINY, Cluster
+from bench.system import Cluster
 
-TINY_AGENT = [a for s in TINY for a in ("--set", s)]
+TINY_AGENT = ["--preset", "tiny"]
 
 
 @pytest.fixture

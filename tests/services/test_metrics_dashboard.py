@@ -27,7 +27,6 @@ from pathlib import Path
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from bench.system import TINY
 from proto.errors import REASONS
 from proto.messages import ACK_STATUSES
 from tests.conftest import terminate
@@ -115,7 +114,7 @@ def live(tmp_path_factory):
            "60", "--pretrain", "2", "--eval-every", "0", "--eval-episodes", "1",
            "--updates-per-step", "0.05", "--threads", "1", "--runs", str(runs),
            "--metrics-port", "0", "--progress-every", "5",
-           *[a for s in TINY for a in ("--set", s)]]
+           "--preset", "tiny"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     lines: list[str] = []

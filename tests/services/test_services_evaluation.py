@@ -89,12 +89,11 @@ def test_learner_keeps_the_best_evaluation_and_vtt_eval_reproduces_it(tmp_path, 
 
     import torch
 
-    from bench.system import TINY
-    from services.builder import agent_config, parse_overrides
+    from services.builder import agent_config
     from services.cli import main
     from services.learner import Learner, LearnerConfig
 
-    cfg = agent_config("cpu", "vtt", "reach", overrides=parse_overrides(TINY))
+    cfg = agent_config("tiny", "vtt", "reach")
     learner = Learner(None, LearnerConfig(run="t", task="reach", run_dir=str(tmp_path),
                                           eval_episodes=1, eval_seed=10_000), cfg)
     results = []

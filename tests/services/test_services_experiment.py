@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from bench.system import TINY
 from services.experiment import (
     SpecError,
     collect,
@@ -194,12 +193,12 @@ out = "{tmp_path / 'out'}"
 tasks = ["reach"]
 fusions = ["vtt"]
 seeds = [0]
+preset = "tiny"
 [budget]
 minutes = {minutes}
 final_eval_episodes = 2
 args = ["--min-steps", "40", "--pretrain", "1", "--eval-every", "40", "--eval-episodes", "1",
         "--threads", "1"]
-set = {json.dumps(TINY)}
 """)
     return spec
 

@@ -10,14 +10,12 @@ from pathlib import Path
 
 import torch
 
-from bench.system import TINY
-
 
 def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path):
     cmd = [sys.executable, "-m", "services.cli", "local", "--steps", "300", "--min-steps", "60",
            "--pretrain", "2", "--eval-every", "150", "--eval-episodes", "1",
            "--updates-per-step", "0.5", "--runs", str(tmp_path), "--metrics-port", "0",
-           "--progress-every", "2", "--json", *[a for s in TINY for a in ("--set", s)]]
+           "--progress-every", "2", "--json", "--preset", "tiny"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -68,7 +66,7 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
            "--eval-every", "60", "--eval-episodes", "1", "--updates-per-step", "0.05",
            "--runs", str(tmp_path),
            "--metrics-port", "-1", "--threads", "1", "--progress-every", "2",
-           *[a for s in TINY for a in ("--set", s)]]  # no --json: --minutes prints the line
+           "--preset", "tiny"]  # no --json: --minutes prints the line
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     lines = proc.stdout.strip().splitlines()
@@ -127,7 +125,7 @@ def _local_cmd(run_dir, *extra):
             "--pretrain", "5", "--updates-per-step", "0.5", "--eval-every", "100000",
             "--eval-episodes", "1", "--run-dir", str(run_dir), "--metrics-port", "-1",
             "--threads", "1", "--progress-every", "1", "--json", *extra,
-            *[a for s in TINY for a in ("--set", s)]]
+            "--preset", "tiny"]
 
 
 def test_vtt_local_killed_outright_resumes_from_its_checkpoint_and_saved_replay(tmp_path):

@@ -20,11 +20,6 @@ from services.replay.server import ReplayConfig, ReplayServer
 from services.transport import open_session
 from tests.conftest import user_error
 
-TINY = parse_overrides(["fusion.embed_dim=32", "fusion.depth=1", "fusion.num_heads=2",
-                        "fusion.feature_dim=32", "latent.z2_dim=32", "latent.hidden=64",
-                        "latent.decoder_channels=32", "latent.batch_size=8", "sac.hidden=64",
-                        "sac.batch_size=8"])
-
 
 def test_outbox_backpressure_ack_and_resend():
     box = Outbox(capacity=2, resend_after_s=0.05)
@@ -131,7 +126,7 @@ def test_actor_chunks_are_stored_by_a_real_replay_and_backpressure_holds():
     acked, the replay holds exactly the steps taken; without a replay the outbox fills and
     stepping pauses instead of dropping."""
     session = open_session()
-    agent_cfg = agent_config("cpu", "vtt", "reach", overrides=TINY)
+    agent_cfg = agent_config("tiny", "vtt", "reach")
     replay = ReplayServer(session, ReplayConfig(run="t1", capacity_steps=5000, task="reach")).start()
     overrides = {"max_episode_steps": 20}
     actor = Actor(session, ActorConfig(run="t1", actor_id="a1", task="reach", num_envs=2,
@@ -168,7 +163,7 @@ def test_step_chunks_on_the_wire_match_the_contract():
     session = open_session()
     got = []
     sub = session.declare_subscriber("vtt/t3/chunks/*", lambda s: got.append(s.payload.to_bytes()))
-    agent_cfg = agent_config("cpu", "vtt", "reach", overrides=TINY)
+    agent_cfg = agent_config("tiny", "vtt", "reach")
     actor = Actor(session, ActorConfig(run="t3", actor_id="a3", task="reach", chunk_steps=5,
                                        env_overrides={"max_episode_steps": 8}), agent_cfg)
     try:
@@ -194,7 +189,7 @@ def test_learner_reports_a_replay_min_size_below_its_min_steps(tmp_path, caplog)
     from services.learner import Learner, LearnerConfig
 
     session = open_session()
-    agent_cfg = agent_config("cpu", "vtt", "reach", overrides={**TINY, "alignment_loss": False})
+    agent_cfg = agent_config("tiny", "vtt", "reach", overrides={"alignment_loss": False})
     replay = ReplayServer(session, ReplayConfig(
         run="t3", capacity_steps=5000, action_dim=agent_cfg.action_dim,
         seq_len=agent_cfg.seq_len, min_size=40, samples_per_insert=2.0,

@@ -8,12 +8,12 @@ import json
 import signal
 import time
 
-from bench.system import TINY, Cluster
+from bench.system import Cluster
 from proto import keys
 from services.replay.client import ReplayClient
 from services.transport import ZenohConfig, open_session
 
-AGENT = [a for s in TINY for a in ("--set", s)]
+AGENT = ["--preset", "tiny"]
 LEARNER = ["--min-steps", "100", "--pretrain", "2", "--steps", "100000000", "--publish-every",
            "2", "--eval-every", "0", "--checkpoint-every", "20", "--prefetch", "1"]
 ACTOR = ["--max-episode-steps", "40", "--chunk-steps", "8", "--resend-after", "1"]
