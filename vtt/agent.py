@@ -44,9 +44,7 @@ from vtt import models
 from vtt.config import AgentConfig
 from vtt.models.latent import LatentModel
 from vtt.models.sac import TanhGaussianActor, TwinQ, actor_inputs_of_window, soft_update
-
-BATCH_KEYS = ("rgb", "wrench", "contact", "action", "reward", "done")
-IMAGE_SHAPE = (3, 84, 84)
+from vtt.spec import BATCH_KEYS, IMAGE_SHAPE, WRENCH_DIM, batch_shapes
 
 
 def resolve_device(name: str) -> torch.device:
@@ -63,25 +61,19 @@ def resolve_device(name: str) -> torch.device:
 
 
 def check_batch(batch: Mapping[str, np.ndarray], seq_len: int, action_dim: int) -> int:
-    """Check a batch against the shared contract; return B. ValueError says what is wrong."""
+    """Check a batch against the shared contract (`vtt.spec`); return B. ValueError says what
+    is wrong."""
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
         raise ValueError(f"batch lacks {missing}; a batch holds {list(BATCH_KEYS)}")
     rgb = batch["rgb"]
     if rgb.ndim != 5 or tuple(rgb.shape[1:]) != (seq_len + 1, *IMAGE_SHAPE):
         raise ValueError(
-            f"batch rgb must be (B, {seq_len + 1}, 3, 84, 84), got {tuple(rgb.shape)}"
+            f"batch rgb must be (B, {seq_len + 1}, {', '.join(map(str, IMAGE_SHAPE))}), "
+            f"got {tuple(rgb.shape)}"
         )
     b = rgb.shape[0]
-    expected = {
-        "rgb": ((b, seq_len + 1, *IMAGE_SHAPE), np.uint8),
-        "wrench": ((b, seq_len + 1, 6), np.float32),
-        "contact": ((b, seq_len + 1), np.float32),
-        "action": ((b, seq_len, action_dim), np.float32),
-        "reward": ((b, seq_len), np.float32),
-        "done": ((b, seq_len), np.float32),
-    }
-    for key, (shape, dtype) in expected.items():
+    for key, (shape, dtype) in batch_shapes(b, seq_len, action_dim).items():
         arr = batch[key]
         if tuple(arr.shape) != shape or arr.dtype != dtype:
             raise ValueError(
@@ -104,7 +96,7 @@ def random_batch(
     s1 = seq_len + 1
     return {
         "rgb": rng.integers(0, 256, (batch_size, s1, *IMAGE_SHAPE), dtype=np.uint8),
-        "wrench": (rng.standard_normal((batch_size, s1, 6)) * 10).astype(np.float32),
+        "wrench": (rng.standard_normal((batch_size, s1, WRENCH_DIM)) * 10).astype(np.float32),
         "contact": (rng.random((batch_size, s1)) < contact_rate).astype(np.float32),
         "action": rng.uniform(-1, 1, (batch_size, seq_len, action_dim)).astype(np.float32),
         "reward": rng.standard_normal((batch_size, seq_len)).astype(np.float32),
@@ -389,7 +381,7 @@ class SlacAgent:
             return {}
         b = self.to_device(misaligned)
         rgb = b["rgb"].reshape(-1, *IMAGE_SHAPE)
-        wrench = b["wrench"].reshape(-1, 6)
+        wrench = b["wrench"].reshape(-1, WRENCH_DIM)
         n = rgb.shape[0]
         # The model optimiser holds the encoder; parameters without a gradient are skipped.
         self.optim_model.zero_grad(set_to_none=True)

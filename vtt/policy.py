@@ -40,6 +40,7 @@ from torch import Tensor
 from vtt import models
 from vtt.config import AgentConfig
 from vtt.models.sac import TanhGaussianActor, actor_input
+from vtt.spec import IMAGE_SHAPE, WRENCH_DIM
 
 PREFIXES = ("encoder", "actor")
 
@@ -75,8 +76,8 @@ class Policy:
         self.generator = torch.Generator(device=dev).manual_seed(seed)
         self.features = torch.zeros(num_envs, s, f, device=dev)  # f_{t-S+1} .. f_t
         # The raw frames behind `features`, re-encoded when new weights arrive.
-        self.rgb_history = torch.zeros(num_envs, s, 3, 84, 84, dtype=torch.uint8, device=dev)
-        self.wrench_history = torch.zeros(num_envs, s, 6, device=dev)
+        self.rgb_history = torch.zeros(num_envs, s, *IMAGE_SHAPE, dtype=torch.uint8, device=dev)
+        self.wrench_history = torch.zeros(num_envs, s, WRENCH_DIM, device=dev)
         self.started = torch.zeros(num_envs, dtype=torch.bool, device=dev)  # a history to re-encode
         self.actions = torch.zeros(num_envs, s - 1, a, device=dev)  # a_{t-S+1} .. a_{t-1}
         self.last_action = torch.zeros(num_envs, a, device=dev)  # a_t, enters `actions` next act
@@ -190,10 +191,11 @@ class Policy:
         rgb = np.asarray(obs_batch["rgb"])
         wrench = np.asarray(obs_batch["wrench"], dtype=np.float32)
         e = self.num_envs
-        if rgb.shape != (e, 3, 84, 84) or rgb.dtype != np.uint8:
-            raise ValueError(f"obs rgb must be uint8 ({e}, 3, 84, 84), got {rgb.dtype} {rgb.shape}")
-        if wrench.shape != (e, 6):
-            raise ValueError(f"obs wrench must be ({e}, 6), got {wrench.shape}")
+        if rgb.shape != (e, *IMAGE_SHAPE) or rgb.dtype != np.uint8:
+            raise ValueError(f"obs rgb must be uint8 {(e, *IMAGE_SHAPE)}, got {rgb.dtype} "
+                             f"{rgb.shape}")
+        if wrench.shape != (e, WRENCH_DIM):
+            raise ValueError(f"obs wrench must be ({e}, {WRENCH_DIM}), got {wrench.shape}")
         return torch.from_numpy(np.ascontiguousarray(rgb)), torch.from_numpy(wrench)
 
 

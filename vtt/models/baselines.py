@@ -15,8 +15,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vtt.config import FusionConfig
-from vtt.models.fusion import WRENCH_DIM, FusionEncoder
+from vtt.models.fusion import FusionEncoder
 from vtt.models.layers import build_mlp
+from vtt.spec import WRENCH_DIM
 
 
 def _image_cnn(channels: int, out_dim: int) -> nn.Sequential:

@@ -25,8 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from vtt.config import FusionConfig
-
-WRENCH_DIM = 6
+from vtt.spec import WRENCH_DIM
 
 
 class FusionOutput(NamedTuple):

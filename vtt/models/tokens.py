@@ -20,7 +20,8 @@ import torch
 from torch import Tensor, nn
 
 from vtt.config import FusionConfig
-from vtt.models.fusion import WRENCH_DIM, FusionEncoder
+from vtt.models.fusion import FusionEncoder
+from vtt.spec import WRENCH_DIM
 
 ALIGN_TOKEN = 0
 CONTACT_TOKEN = 1

@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-WRENCH_DIM = 6
+from vtt.spec import IMAGE_SHAPE, WRENCH_DIM, batch_shapes
+
 _TOMBSTONES = 4096  # evicted episode keys remembered for clearer errors
 
 
@@ -80,7 +81,7 @@ class SequenceStore:
         capacity_steps: int,
         action_dim: int,
         seq_len: int = 8,
-        image_shape: tuple[int, ...] = (3, 84, 84),
+        image_shape: tuple[int, ...] = IMAGE_SHAPE,
         frame_reserve: int | None = None,
     ) -> None:
         if int(seq_len) < 1:
@@ -363,16 +364,7 @@ class SequenceStore:
 
     def batch_shapes(self, batch_size: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
         """(shape, dtype) of each array of a batch of ``batch_size`` windows."""
-        b, s, a = int(batch_size), self.seq_len, self.action_dim
-        f32 = np.dtype(np.float32)
-        return {
-            "rgb": ((b, s + 1, *self.image_shape), np.dtype(np.uint8)),
-            "wrench": ((b, s + 1, WRENCH_DIM), f32),
-            "contact": ((b, s + 1), f32),
-            "action": ((b, s, a), f32),
-            "reward": ((b, s), f32),
-            "done": ((b, s), f32),
-        }
+        return batch_shapes(batch_size, self.seq_len, self.action_dim, self.image_shape)
 
     def _gather(
         self, ends: np.ndarray, tactile_ends: np.ndarray | None = None, out: dict | None = None
