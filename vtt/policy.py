@@ -38,6 +38,7 @@ import torch
 from torch import Tensor
 
 from vtt import models
+from vtt.agent import resolve_device
 from vtt.config import AgentConfig
 from vtt.models.sac import TanhGaussianActor, actor_input
 from vtt.spec import IMAGE_SHAPE, WRENCH_DIM
@@ -54,7 +55,6 @@ class Policy:
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        from vtt.agent import resolve_device
 
         self.device = resolve_device(str(device))
         self.cfg = cfg

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 
 
 def _dtype_name(value: torch.Tensor | np.ndarray) -> str:
@@ -68,7 +70,6 @@ def from_numpy(arrays: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
 def save(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor],
          metadata: Mapping[str, str] | None = None) -> None:
     """Write `tensors` to a safetensors file at `path` atomically (temp file, then rename)."""
-    from safetensors.torch import save_file
 
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
@@ -79,14 +80,12 @@ def save(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor],
 
 def load(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     """Read a safetensors file into {name: CPU tensor}."""
-    from safetensors.torch import load_file
 
     return load_file(str(path), device="cpu")
 
 
 def load_metadata(path: str | os.PathLike) -> dict[str, str]:
     """The string metadata stored in a safetensors file's header."""
-    from safetensors import safe_open
 
     with safe_open(str(path), framework="pt") as f:
         return dict(f.metadata() or {})
