@@ -1,0 +1,72 @@
+"""An actor against a real in-process replay over a real Zenoh session (no sockets): its
+chunks are stored, backpressure holds, and what it sends matches the wire contract."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from proto.messages import StepChunk
+from services.actor import Actor, ActorConfig
+from services.builder import agent_config
+from services.replay.server import ReplayConfig, ReplayServer
+from services.transport import open_session
+
+
+def test_actor_chunks_are_stored_by_a_real_replay_and_backpressure_holds():
+    """An actor with 2 envs, against a replay on one in-process Zenoh session: every chunk is
+    acked, the replay holds exactly the steps taken; without a replay the outbox fills and
+    stepping pauses instead of dropping."""
+    session = open_session()
+    agent_cfg = agent_config("tiny", "vtt", "reach")
+    replay = ReplayServer(session, ReplayConfig(run="t1", capacity_steps=5000, task="reach")).start()
+    overrides = {"max_episode_steps": 20}
+    actor = Actor(session, ActorConfig(run="t1", actor_id="a1", task="reach", num_envs=2,
+                                       chunk_steps=8, env_overrides=overrides), agent_cfg)
+    try:
+        out = actor.run(max_steps=60)
+        assert actor.outbox.wait_empty(10), f"unacked chunks: {actor.outbox.pending()}"
+        st = replay.status_fields()
+        assert st["steps"] == out["env_steps"] == 60
+        assert st["episodes"] == 4 and st["chunks_stored"] == actor.outbox.acked
+        assert out["episodes"] == 2 and out["policy_version"] == 0
+    finally:
+        actor.close()
+        replay.close()
+    # no replay: a 2-chunk outbox fills and the loop waits (no silent drop)
+    lonely = Actor(session, ActorConfig(run="t2", actor_id="a2", task="reach", num_envs=1,
+                                        chunk_steps=4, outbox_capacity=2, resend_after_s=0.2,
+                                        env_overrides=overrides), agent_cfg)
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: lonely.run(stop, max_steps=1000))
+    t.start()
+    time.sleep(4.0)
+    try:
+        assert lonely.steps <= 12, "stepping must pause once the outbox is full"
+        assert len(lonely.outbox) == 2 and lonely.outbox.resends >= 2
+    finally:
+        stop.set()
+        t.join(10)
+        lonely.close()
+        session.close()
+
+
+def test_step_chunks_on_the_wire_match_the_contract():
+    session = open_session()
+    got = []
+    sub = session.declare_subscriber("vtt/t3/chunks/*", lambda s: got.append(s.payload.to_bytes()))
+    agent_cfg = agent_config("tiny", "vtt", "reach")
+    actor = Actor(session, ActorConfig(run="t3", actor_id="a3", task="reach", chunk_steps=5,
+                                       env_overrides={"max_episode_steps": 8}), agent_cfg)
+    try:
+        actor.run(max_steps=8)
+        time.sleep(0.3)
+        chunks = [StepChunk.decode(b, run="t3") for b in got]
+        assert [c.first_step for c in chunks] == [0, 5]
+        assert chunks[0].rgb0 is not None and chunks[1].rgb0 is None
+        assert chunks[1].truncated[-1] and chunks[1].chunk_seq == chunks[0].chunk_seq + 1
+        assert all(c.policy_version == 0 and c.task == "reach" for c in chunks)
+    finally:
+        actor.close()
+        sub.undeclare()
+        session.close()
