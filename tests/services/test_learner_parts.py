@@ -75,16 +75,20 @@ def test_learner_reports_a_replay_min_size_below_its_min_steps(tmp_path, caplog)
         assert learner.collect_blocked, f"not reported; replay {replay.status_fields()}"
         assert learner.env_steps < 400 and learner.phase == "collect"
         # while the learner's prefetchers still draw their first batches the hold comes and
-        # goes; once their queues are full it stays, and the collection never finishes
-        deadline = time.monotonic() + 30
-        while not replay.status_fields()["inserts_blocked"] and time.monotonic() < deadline:
+        # goes (for longer on a loaded machine); once their queues are full it stays, and the
+        # collection never finishes
+        def held() -> bool:
+            return replay.status_fields()["inserts_blocked"] and learner.collect_blocked
+
+        deadline = time.monotonic() + 60
+        while not held() and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert replay.status_fields()["inserts_blocked"] is True
-        time.sleep(1.0)
-        assert learner.env_steps < 400 and learner.collect_blocked
+        assert held(), f"replay {replay.status_fields()}"
         text = " ".join(r.getMessage() for r in caplog.records)
         assert "cannot finish" in text and "min_size 40" in text and "400 steps" in text
         assert learner.m.collect_blocked._value.get() == 1
+        time.sleep(1.0)
+        assert learner.env_steps < 400 and learner.phase == "collect"
     finally:
         stop.set()
         for t in threads:
