@@ -118,8 +118,11 @@ def add_agent_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def windows_per_iteration(agent_cfg) -> int:
-    """Windows one SLAC iteration samples: model + SAC (+ misaligned) batches."""
-    n = agent_cfg.latent.batch_size + agent_cfg.sac.batch_size
+    """Windows one SLAC iteration samples: model + SAC (+ misaligned) batches; no SAC batch
+    with `sac.on_model_batch`."""
+    n = agent_cfg.latent.batch_size
+    if not agent_cfg.sac.on_model_batch:
+        n += agent_cfg.sac.batch_size
     if agent_cfg.alignment_loss:
         n += agent_cfg.latent.batch_size
     return n
@@ -135,7 +138,9 @@ def samples_per_insert(agent_cfg, updates_per_step: float) -> float:
 def error_buffer(agent_cfg, spi: float, insert_steps: int) -> float:
     """A tight rate-limiter tolerance (windows) that still lets an insert of `insert_steps`
     and any one batch proceed (the limiter's liveness condition n*spi + m <= 2*eb, doubled)."""
-    biggest = max(agent_cfg.latent.batch_size, agent_cfg.sac.batch_size)
+    biggest = agent_cfg.latent.batch_size
+    if not agent_cfg.sac.on_model_batch:
+        biggest = max(biggest, agent_cfg.sac.batch_size)
     return max(1.0, spi, spi * insert_steps + 2 * biggest)
 
 

@@ -71,6 +71,10 @@ class SACConfig:
     # False (default, as the reference code): the SAC batch is encoded once under no_grad;
     # True (as the paper says): the critic loss also trains the fusion encoder.
     critic_grad_to_encoder: bool = False
+    # True: the SAC step trains on the model step's windows and reuses their features
+    # (encoded once, with the encoder before that step's update): no SAC batch is sampled or
+    # encoded, `batch_size` is unused (the model's batch size counts). False: its own batch.
+    on_model_batch: bool = False
 
 
 @dataclass

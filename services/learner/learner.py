@@ -231,6 +231,8 @@ class Learner:
                  "misaligned": self.agent_cfg.latent.batch_size}
         if not self.agent_cfg.alignment_loss:
             del sizes["misaligned"]
+        if self.agent_cfg.sac.on_model_batch:
+            del sizes["sac"]  # the SAC step takes the model batch's windows
         for kind, size in sizes.items():
             self._prefetch[kind] = Prefetcher(self.client, kind, size,
                                               depth=self.cfg.prefetch_depth,
@@ -299,7 +301,8 @@ class Learner:
             batches = {k: self._batch(k, stop) for k in self._prefetch}
             if any(b is None for b in batches.values()):
                 break
-            out = self.agent.iteration(batches["model"], batches["sac"], batches.get("misaligned"))
+            out = self.agent.iteration(batches["model"], batches.get("sac"),
+                                       batches.get("misaligned"))
             self._record_iteration(out)
             it = self.counters["iterations"]
             if it % cfg.publish_every == 0:
