@@ -102,7 +102,9 @@ def run(args: argparse.Namespace) -> int:
 
     parts = {"model": agent.update_model, "sac": agent.update_sac,
              "alignment": agent.update_alignment}
-    batches = {"model": model_batch, "sac": sac_batch, "alignment": misaligned}
+    # sac.on_model_batch: the SAC step takes the model step's windows (it runs right after)
+    batches = {"model": model_batch, "sac": None if cfg.sac.on_model_batch else sac_batch,
+               "alignment": misaligned}
     for _ in range(args.warmup):
         for name, fn in parts.items():
             timed(fn, batches[name])
@@ -121,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "bf16": args.bf16, "threads": args.threads, "iters": args.iters,
         "critic_grad_to_encoder": args.critic_grad_to_encoder,
-        "model_batch": cfg.latent.batch_size, "sac_batch": cfg.sac.batch_size,
+        "model_batch": cfg.latent.batch_size,
+        "sac_batch": cfg.latent.batch_size if cfg.sac.on_model_batch else cfg.sac.batch_size,
         "overrides": list(args.overrides),
     }
     for name in parts:
