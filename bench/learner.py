@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
     from services.builder import parse_overrides
     from vtt.agent import SlacAgent, random_batch
-    from vtt.config import preset
+    from vtt.config import iteration_batches, preset
 
     if args.iters < 1 or args.warmup < 0 or args.threads < 1 or args.profile_iters < 0:
         raise ValueError("--iters and --threads must be >= 1, --warmup and --profile-iters >= 0")
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         "bf16": args.bf16, "threads": args.threads, "iters": args.iters,
         "critic_grad_to_encoder": args.critic_grad_to_encoder,
         "model_batch": cfg.latent.batch_size,
-        "sac_batch": cfg.latent.batch_size if cfg.sac.on_model_batch else cfg.sac.batch_size,
+        "sac_batch": iteration_batches(cfg).get("sac", cfg.latent.batch_size),
         "overrides": list(args.overrides),
     }
     for name in parts:

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from services.errors import UserError
-from vtt.config import PRESETS
+from vtt.config import PRESETS, iteration_batches
 
 
 def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "reach",
@@ -118,14 +118,8 @@ def add_agent_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def windows_per_iteration(agent_cfg) -> int:
-    """Windows one SLAC iteration samples: model + SAC (+ misaligned) batches; no SAC batch
-    with `sac.on_model_batch`."""
-    n = agent_cfg.latent.batch_size
-    if not agent_cfg.sac.on_model_batch:
-        n += agent_cfg.sac.batch_size
-    if agent_cfg.alignment_loss:
-        n += agent_cfg.latent.batch_size
-    return n
+    """Windows one SLAC iteration samples (`vtt.config.iteration_batches`)."""
+    return sum(iteration_batches(agent_cfg).values())
 
 
 def samples_per_insert(agent_cfg, updates_per_step: float) -> float:
@@ -138,9 +132,7 @@ def samples_per_insert(agent_cfg, updates_per_step: float) -> float:
 def error_buffer(agent_cfg, spi: float, insert_steps: int) -> float:
     """A tight rate-limiter tolerance (windows) that still lets an insert of `insert_steps`
     and any one batch proceed (the limiter's liveness condition n*spi + m <= 2*eb, doubled)."""
-    biggest = agent_cfg.latent.batch_size
-    if not agent_cfg.sac.on_model_batch:
-        biggest = max(biggest, agent_cfg.sac.batch_size)
+    biggest = max(iteration_batches(agent_cfg).values())
     return max(1.0, spi, spi * insert_steps + 2 * biggest)
 
 

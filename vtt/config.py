@@ -150,6 +150,18 @@ def _tiny() -> AgentConfig:
 PRESETS = {"paper": _paper, "real": _real, "cpu": _cpu, "tiny": _tiny}
 
 
+def iteration_batches(cfg: AgentConfig) -> dict[str, int]:
+    """The batches one SLAC iteration samples, by sample kind, and their sizes in windows: the
+    model batch, the SAC batch (none with `sac.on_model_batch`) and the misaligned pairs (none
+    without the alignment loss)."""
+    sizes = {"model": cfg.latent.batch_size}
+    if not cfg.sac.on_model_batch:
+        sizes["sac"] = cfg.sac.batch_size
+    if cfg.alignment_loss:
+        sizes["misaligned"] = cfg.latent.batch_size
+    return sizes
+
+
 def _typed(value: Any, type_name: str, name: str) -> Any:
     """`value` as the field's declared type (an int is a float too); ValueError otherwise."""
     ok = {

@@ -62,6 +62,7 @@ from services.learner.train_log import TrainLog
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
 from services.progress import PeerLog, Silence, status_fields
+from vtt.config import iteration_batches
 
 log = logging.getLogger(__name__)
 
@@ -226,14 +227,7 @@ class Learner:
             keys.alive_all(self.cfg.run, "actor"),
             lambda s: self.actors.update(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
             history=True))
-        sizes = {"model": self.agent_cfg.latent.batch_size,
-                 "sac": self.agent_cfg.sac.batch_size,
-                 "misaligned": self.agent_cfg.latent.batch_size}
-        if not self.agent_cfg.alignment_loss:
-            del sizes["misaligned"]
-        if self.agent_cfg.sac.on_model_batch:
-            del sizes["sac"]  # the SAC step takes the model batch's windows
-        for kind, size in sizes.items():
+        for kind, size in iteration_batches(self.agent_cfg).items():
             self._prefetch[kind] = Prefetcher(self.client, kind, size,
                                               depth=self.cfg.prefetch_depth,
                                               timeout=self.cfg.sample_timeout_s)
