@@ -12,10 +12,10 @@ them, and every `--every` model steps reports, on held-out windows (other reset 
 - `recon_mse` beside `mean_image_mse`: per-pixel squared error of the decoded posterior
   samples, and that of the best constant guess (the held-out frames' average); a model whose
   error is not below the mean image's decodes the mean scene.
-- `moving_recon_mse` beside `moving_mean_image_mse`: the same on the moving part only, the
-  pixels where a held-out frame differs from the mean frame by more than 0.1 in some channel
-  (the arm where it is not on average, the block in reach); most of a frame is static table,
-  so a model can beat the mean image overall while still not drawing the hand or the block.
+- `moving_recon_mse` beside `moving_mean_image_mse`: the same on the moving part only
+  (`vtt.reconstruction`: the pixels where a held-out frame differs from the mean frame); most
+  of a frame is static table, so a model can beat the mean image overall while still not
+  drawing the hand or the block.
 
 It is the A/B bench of the encoder's representation: fusions (`--fusion`), the model lr
 (`--lr`) and any config knob (`--set fusion.patch_init=conv`) on the same frames (`--data`).
@@ -136,32 +136,15 @@ def _windows(data, episodes, starts, seq_len):
     }
 
 
-MOVING_THRESHOLD = 0.1  # |frame - mean frame| in some channel above this: a moving pixel
-
-
-def _moving_mask(target, mean_frame=None):
-    """(W, S+1, 1, H, W) bool: pixels of the frames that differ from their mean frame."""
-    if mean_frame is None:
-        mean_frame = target.mean(axis=(0, 1), keepdims=True)
-    return (abs(target - mean_frame) > MOVING_THRESHOLD).any(axis=2, keepdims=True)
-
-
-def _moving_mse(images, target, mask) -> float:
-    import numpy as np
-
-    count = mask.sum() * target.shape[2]
-    return float(np.sum(((images - target) ** 2) * mask) / max(count, 1))
-
-
 def _evaluate(agent, batch, target, moving) -> dict:
     """Scores of the held-out `batch`; `target` its frames in [0, 1], `moving` their mask."""
-    import numpy as np
+    from vtt import reconstruction
 
     images, z1_mean = agent.reconstruct(batch["rgb"], batch["wrench"], batch["action"])
     return {
         "posterior_spread": float(z1_mean[:, 0].std(0).mean()),
-        "recon_mse": float(np.mean((images - target) ** 2)),
-        "moving_recon_mse": _moving_mse(images, target, moving),
+        "recon_mse": reconstruction.mse(images, target),
+        "moving_recon_mse": reconstruction.moving_mse(images, target, moving),
     }
 
 
@@ -170,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from services.builder import agent_config, parse_overrides
+    from vtt import reconstruction
     from vtt.agent import SlacAgent
 
     for name in ("episodes", "episode_steps", "eval_windows", "steps", "every", "threads"):
@@ -195,10 +179,11 @@ def run(args: argparse.Namespace) -> int:
                           rng.integers(0, args.episode_steps - cfg.seq_len, args.eval_windows),
                           cfg.seq_len)
     target = eval_batch["rgb"].astype(np.float32) / 255.0
-    mean_frame = target.mean(axis=(0, 1), keepdims=True)
-    mean_image_mse = float(np.mean((target - mean_frame) ** 2))
-    moving = _moving_mask(target, mean_frame)
-    moving_mean_image_mse = _moving_mse(np.broadcast_to(mean_frame, target.shape), target, moving)
+    mean_frame = reconstruction.mean_frame(target)
+    mean_image_mse = reconstruction.mean_image_mse(target)
+    moving = reconstruction.moving_mask(target, mean_frame)
+    moving_mean_image_mse = reconstruction.moving_mse(
+        np.broadcast_to(mean_frame, target.shape), target, moving)
     collect_s = time.perf_counter() - t0
     print(f"collected {args.episodes} + {args.eval_windows} episodes of {args.episode_steps} "
           f"steps in {collect_s:.0f}s; mean-image MSE of the held-out windows "

@@ -221,15 +221,9 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from proto import SampleRequest, keys
+    from services.ports import free_port
     from services.replay.client import ReplayClient, ReplayUnavailable
     from services.transport import ZenohConfig, open_session
-
-    def free_port() -> int:
-        import socket
-
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
 
     run_id = "bench"
     port = free_port()

@@ -42,7 +42,6 @@ import logging
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -59,6 +58,7 @@ from services.builder import (
 )
 from services.errors import UserError, writable_dir
 from services.lifeline import supervised_env
+from services.ports import free_port
 from services.progress import parse_line
 
 log = logging.getLogger("vtt.up")
@@ -96,21 +96,6 @@ class UpConfig:
     ready_timeout_s: float = 180.0  # a loaded 2-core machine imports torch slowly
     router_port: int | None = None  # None: 7447 if free, else any free port
     resume: bool = False  # continue the run in run_dir (its up.json)
-
-
-def free_port(preferred: int | None = None) -> int:
-    """`preferred` when it can be bound on 127.0.0.1, else a port the kernel picks."""
-    for candidate in ([preferred] if preferred else []) + [0]:
-        with socket.socket() as s:
-            # as the router's listener does: a port whose last connections are in TIME_WAIT
-            # (a run just stopped) is free; one something listens on is not, on Linux
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                s.bind(("127.0.0.1", candidate))
-            except OSError:
-                continue
-            return s.getsockname()[1]
-    raise UserError("no free TCP port on 127.0.0.1")
 
 
 def _alive_supervisor(pid: object) -> bool:

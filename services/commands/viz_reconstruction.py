@@ -119,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from vtt import reconstruction
     from vtt.agent import SlacAgent
     from vtt.config import from_dict
     from vtt.envs import ACTION_DIMS
@@ -140,8 +141,8 @@ def run(args: argparse.Namespace) -> int:
     images, z1_mean = agent.reconstruct(rgb, wrench, action,
                                         torch.Generator().manual_seed(args.seed))
     target = rgb.astype(np.float32) / 255.0
-    recon_mse = float(np.mean((images - target) ** 2))
-    mean_image_mse = float(np.mean((target - target.mean(axis=(0, 1), keepdims=True)) ** 2))
+    recon_mse = reconstruction.mse(images, target)
+    mean_image_mse = reconstruction.mean_image_mse(target)
     spread = float(z1_mean[:, 0].std(axis=0).mean()) if args.windows > 1 else float("nan")
 
     os.makedirs(args.out, exist_ok=True)

@@ -17,16 +17,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from services.ports import free_port
+
 REPO = Path(__file__).resolve().parents[2]
 CLIENT_TLS = str(REPO / "deploy" / "zenohd" / "client-tls.json5")
 ROUTER_TLS = str(REPO / "deploy" / "zenohd" / "router-tls.json5")
 ROUTER_TCP = str(REPO / "deploy" / "zenohd" / "router.json5")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _finish(zc: zenoh.Config, endpoint: str) -> zenoh.Config:
@@ -106,7 +102,7 @@ def _until_delivered(sender, key: str, inbox: Inbox, timeout: float = 10.0) -> N
 
 
 def test_router_routes_and_exits_0_on_sigterm(start_router):
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = start_router(["--config", ROUTER_TCP, "--listen", endpoint])
     line = router.wait_up()
@@ -143,7 +139,7 @@ def test_router_errors_are_one_line(args, code, words):
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
-        fill = {"port": _free_port(), "busy": busy.getsockname()[1]}
+        fill = {"port": free_port(), "busy": busy.getsockname()[1]}
         argv = [a.format(**fill) for a in args]
         r = subprocess.run([sys.executable, "-m", "services.cli", "router", "--log", "off",
                             *argv], cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -159,7 +155,7 @@ def test_router_errors_are_one_line(args, code, words):
 
 @pytest.fixture
 def tls_router(start_router, tls_settings):
-    endpoint = f"tls/127.0.0.1:{_free_port()}"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
     line = start_router(["--config", ROUTER_TLS, "--listen", endpoint, *tls_settings]).wait_up()
     assert "tls=on mtls=on acl=on" in line, line
     return endpoint.replace("127.0.0.1", "localhost")  # the certificate's name

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from bench.system import Cluster
+from services.cluster import Cluster
 
 TINY_AGENT = ["--preset", "tiny"]
 

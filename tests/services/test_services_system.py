@@ -8,8 +8,8 @@ import json
 import signal
 import time
 
-from bench.system import Cluster
 from proto import keys
+from services.cluster import Cluster
 from services.replay.client import ReplayClient
 from services.transport import ZenohConfig, open_session
 

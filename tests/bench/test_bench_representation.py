@@ -30,22 +30,6 @@ def test_reports_a_row_per_interval_against_the_mean_image(capsys):
     assert all(r["moving_recon_mse"] > 0 for r in result["rows"])
 
 
-def test_moving_mse_counts_only_the_masked_pixels():
-    import numpy as np
-
-    from bench.representation import _moving_mask, _moving_mse
-
-    target = np.zeros((2, 1, 3, 4, 4), np.float32)
-    target[0, 0, :, 0, 0] = 1.0  # one pixel moves: mean 0.5 there, 0 elsewhere
-    mask = _moving_mask(target)
-    assert mask.sum() == 2 and mask[0, 0, 0, 0, 0] and mask[1, 0, 0, 0, 0]
-    images = target.copy()
-    images[:, :, :, 3, 3] = 1.0  # wrong on a static pixel: not counted
-    assert _moving_mse(images, target, mask) == 0.0
-    images[1, 0, :, 0, 0] = 0.5
-    assert _moving_mse(images, target, mask) == np.float32(0.25) / 2
-
-
 def test_refuses_windows_longer_than_the_episodes(capsys):
     message = user_error(capsys, ["bench", "representation", "--episode-steps", "5",
                                   "--steps", "1"])

@@ -1,0 +1,155 @@
+"""Separate `vtt` processes of one run on loopback: the harness of `vtt bench system`, the
+GPU check and the multi-process tests.
+
+`Cluster` starts a router, a replay, a learner and actors as OS processes routed over
+127.0.0.1 (free ports, one log per process under its folder), kills and stops them in order,
+and scrapes their /metrics endpoints.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+from prometheus_client.parser import text_string_to_metric_families
+
+from services.ports import free_port
+
+
+class Cluster:
+    """Separate OS processes of one run on loopback, routed by `vtt router`."""
+
+    def __init__(self, workdir, run: str = "bench", task: str = "reach",
+                 agent_args: list[str] | None = None):
+        self.python = sys.executable
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.run = run
+        self.task = task
+        self.agent_args = list(agent_args or [])
+        self.router_port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.procs: dict[str, object] = {}
+        self.metrics_ports: dict[str, int] = {}
+        self.logs: dict[str, object] = {}
+
+    # ------------------------------------------------------------------ processes
+    def spawn(self, name: str, argv: list[str], metrics: bool = True):
+        if metrics:
+            port = free_port()
+            self.metrics_ports[name] = port
+            argv = [*argv, "--metrics-port", str(port)]
+        log = open(self.workdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in stop()
+        self.logs[name] = log
+        env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
+        return self.procs[name]
+
+    def vtt(self, *args: str) -> list[str]:
+        return [self.python, "-m", "services.cli", *args]
+
+    def start_router(self):
+        return self.spawn("router", self.vtt("router", "--listen", self.endpoint), metrics=False)
+
+    def start_replay(self, *extra: str, data_dir: str | None = None, fsync: bool = False):
+        argv = self.vtt("replay", "--run", self.run, "--mode", "client", "--connect",
+                        self.endpoint, "--task", self.task, *([] if fsync else ["--no-fsync"]), *extra)
+        if data_dir:
+            argv += ["--data-dir", data_dir]
+        return self.spawn("replay", argv)
+
+    def start_learner(self, *extra: str, run_dir: str | None = None, resume: bool = False):
+        argv = self.vtt("learner", "--run", self.run, "--connect", self.endpoint,
+                        "--task", self.task, "--threads", "1",
+                        "--run-dir", run_dir or str(self.workdir / "learner"), *self.agent_args,
+                        *extra)
+        if resume:
+            argv.append("--resume")
+        return self.spawn("learner", argv)
+
+    def start_actor(self, actor_id: str, *extra: str):
+        argv = self.vtt("actor", "--run", self.run, "--connect", self.endpoint,
+                        "--task", self.task, "--actor-id", actor_id, *self.agent_args, *extra)
+        return self.spawn(actor_id, argv)
+
+    def kill(self, name: str, sig: int | None = None) -> int:
+        proc = self.procs.pop(name)
+        proc.send_signal(signal.SIGKILL if sig is None else sig)
+        return proc.wait(timeout=60)
+
+    def alive(self, name: str) -> bool:
+        proc = self.procs.get(name)
+        return proc is not None and proc.poll() is None
+
+    def stop(self, timeout_s: float = 20.0) -> None:
+        """SIGTERM everything, one group at a time: every actor at once (while the replay still
+        acks), then the learner, the replay and the router; whatever a group leaves running
+        after `timeout_s` is killed."""
+        order = ["learner", "replay", "router"]
+        groups = [[n for n in self.procs if n not in order]] + [[n] for n in order]
+        for group in groups:
+            procs = [self.procs[n] for n in group if n in self.procs]
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGTERM)
+            until = time.monotonic() + timeout_s
+            for proc in procs:
+                try:
+                    proc.wait(timeout=max(0.1, until - time.monotonic()))
+                except Exception:
+                    proc.kill()
+                    proc.wait(timeout=10)
+        self.procs.clear()
+        for log in self.logs.values():
+            log.close()
+
+    def log_tail(self, name: str, chars: int = 3000) -> str:
+        path = self.workdir / f"{name}.log"
+        return path.read_text(errors="replace")[-chars:] if path.exists() else ""
+
+    # ------------------------------------------------------------------ metrics
+    def scrape(self, name: str, timeout: float = 2.0) -> dict[str, float]:
+        """{'metric{label="v",...}': value} from a process's /metrics; {} if unreachable."""
+        port = self.metrics_ports.get(name)
+        if port is None:
+            return {}
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=timeout) as r:
+                text = r.read().decode()
+        except OSError:
+            return {}
+        out: dict[str, float] = {}
+        for fam in text_string_to_metric_families(text):
+            for s in fam.samples:
+                labels = ",".join(f'{k}="{v}"' for k, v in sorted(s.labels.items()))
+                out[f"{s.name}{{{labels}}}" if labels else s.name] = float(s.value)
+        return out
+
+    @staticmethod
+    def total(metrics: dict[str, float], name: str) -> float:
+        """Sum of a metric over all its label sets; 0 for an empty scrape (the process was
+        unreachable). A metric that a non-empty scrape lacks raises KeyError (a renamed metric
+        must not read 0)."""
+        values = [v for k, v in metrics.items() if k == name or k.startswith(name + "{")]
+        if not values and metrics:
+            raise KeyError(f"metric {name!r} is not in the scrape")
+        return sum(values)
+
+    def wait_for(self, predicate, timeout: float, what: str, every: float = 0.5):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = predicate()
+            if value:
+                return value
+            dead = [n for n, p in self.procs.items() if p.poll() is not None]
+            if dead:
+                raise RuntimeError(f"while waiting for {what}: {dead} exited\n"
+                                   + "\n".join(f"--- {n}\n{self.log_tail(n)}" for n in dead))
+            time.sleep(every)
+        raise TimeoutError(f"timed out after {timeout}s waiting for {what}\n" + "\n".join(
+            f"--- {n}\n{self.log_tail(n, 1500)}" for n in self.logs))
