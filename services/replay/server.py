@@ -57,7 +57,6 @@ from proto.messages import (
 )
 from services.metrics import ServiceMetrics
 from services.progress import PeerLog
-from services.replay.dedupe import SeenChunks
 from services.replay.ingest_queue import IngestQueue
 from services.replay.payload import BufferPool, PayloadMaker
 from vtt.replay import (
@@ -68,6 +67,7 @@ from vtt.replay import (
     UnknownEpisode,
     WindowSampler,
 )
+from vtt.replay.table import DUPLICATE, EARLY, REFUSE, ReplayTable
 
 log = logging.getLogger(__name__)
 
@@ -187,6 +187,7 @@ class ReplayServer:
             tuple(self.limits.image_shape),
         )
         self.sampler = WindowSampler(self.store, config.seq_len, config.seed)
+        self.table = ReplayTable(self.store, config.task)  # what is admitted, and storing it
         spi = config.samples_per_insert or 0.0
         eb = config.error_buffer
         if spi > 0 and eb is None:
@@ -196,11 +197,9 @@ class ReplayServer:
         self.limiter = RateLimiter(config.min_size, spi or None, eb)
         self._insert_held = False
         self._unsynced = False  # records appended to the log since its last fsync
-        self.max_policy_version = 0  # newest weights version in a stored chunk
         self._held_sent: dict[tuple[str, int], float] = {}  # chunk -> when last acked held
         self._queued_ids: dict = {}  # (key, arrival time) of a queued chunk -> its ids
         self._held_puts, self._held_due = -1, 0.0  # queue puts / time at the last held scan
-        self.seen = SeenChunks()
         self.segment_log: SegmentLog | None = None
         if config.data_dir:
             max_disk = config.max_disk_bytes or max(
@@ -408,7 +407,7 @@ class ReplayServer:
             "actors_alive": len(self._actors_alive),
             "memory_bytes": st.nbytes if st else 0,
             "disk_bytes": self.segment_log.nbytes_on_disk if self.segment_log else 0,
-            "max_policy_version": self.max_policy_version,
+            "max_policy_version": self.table.max_policy_version,
             "limiter_inserts": int(lim["inserts"]),
             "limiter_samples": int(lim["samples"]),
             "limiter_min_size": self.limiter.min_size,
@@ -546,35 +545,20 @@ class ReplayServer:
             ids = None if e.reason in _SKIP_NACK else self._salvage_ids(key, payload)
             return (self._nack(*ids, e.reason) if ids else None), False
         actor, seq, k = chunk.actor_id, chunk.chunk_seq, chunk.num_steps
-        if (actor, seq) in self.seen:
+        admission = self.table.admit(chunk)
+        if admission.outcome == DUPLICATE:
             return self._duplicate(chunk), False
-        store = self.store
-        if chunk.action.shape[1] != store.action_dim or (
-            self.cfg.task is not None and chunk.task != self.cfg.task
-        ):
-            log.warning(
-                "chunk %s/%d of task %s, action dim %d refused: this replay stores %s",
-                actor, seq, chunk.task, chunk.action.shape[1], self._spec(),
-            )
-            self._reject("store_error")
-            return self._nack(actor, seq, "store_error"), False
-        ep = (actor, chunk.episode_id)
-        length = store.episode_length(ep)
-        if length is None:
-            if chunk.first_step != 0:
-                self._reject("unknown_episode")
-                if reloading:
-                    self.seen.add(actor, seq)
-                    return None, False
-                return self._nack(actor, seq, "unknown_episode"), False
-        elif chunk.first_step > length:
-            self._reject("out_of_order")  # a gap: the actor resends the missing chunk first
+        if admission.outcome == EARLY:  # a gap: the actor resends the missing chunk first
+            self._reject(admission.reason)
             return None, False
-        elif chunk.first_step + k <= length:
-            return self._duplicate(chunk), False
-        elif chunk.first_step < length or store.episode_finished(ep):
-            self._reject("overlap")
-            return self._nack(actor, seq, "overlap"), False
+        if admission.outcome == REFUSE:
+            if admission.detail:
+                log.warning("%s", admission.detail)
+            self._reject(admission.reason)
+            if reloading and admission.reason == "unknown_episode":
+                self.table.seen.add(actor, seq)
+                return None, False
+            return self._nack(actor, seq, admission.reason), False
 
         if not reloading:
             self._wait_insert(k, pending, (actor, seq))
@@ -589,27 +573,13 @@ class ReplayServer:
                 self._reject("disk_error")
                 return None, False
         try:
-            with store.lock:
-                if length is None:
-                    store.begin_episode(ep, chunk.rgb0, chunk.wrench0, chunk.contact0)
-                store.append(
-                    ep,
-                    chunk.rgb,
-                    chunk.wrench,
-                    chunk.contact,
-                    chunk.action,
-                    chunk.reward,
-                    chunk.terminated,
-                    chunk.truncated,
-                )
+            self.table.insert(chunk, admission)
         except (UnknownEpisode, ValueError) as e:
             log.warning("store refused chunk %s/%d: %s", actor, seq, e)
             self._reject("store_error")
             return (None if reloading else self._nack(actor, seq, "store_error")), wrote
         if reloading:
             self.limiter.insert(k)
-        self.seen.add(actor, seq)
-        self.max_policy_version = max(self.max_policy_version, chunk.policy_version)
         self.counts["stored"] += 1
         self.m_chunks.inc()
         self.m_steps.inc(k)
@@ -651,7 +621,7 @@ class ReplayServer:
                 del self._held_sent[i]
 
     def _duplicate(self, chunk: StepChunk) -> Ack:
-        self.seen.add(chunk.actor_id, chunk.chunk_seq)
+        self.table.seen.add(chunk.actor_id, chunk.chunk_seq)
         self.counts["duplicate"] += 1
         self.m_dedup.inc()
         return Ack(self.run, chunk.actor_id, chunk.chunk_seq, "duplicate", "", self.cfg.replay_id)
@@ -676,10 +646,6 @@ class ReplayServer:
         if self._stop.is_set():
             self.limiter.insert(k)
         self.m_limiter_wait.labels(op="insert").observe(time.perf_counter() - t0)
-
-    def _spec(self) -> str:
-        task = f"task {self.cfg.task}" if self.cfg.task else "any task"
-        return f"{task}, action dim {self.store.action_dim}"
 
     def _reload(self) -> None:
         t0 = time.perf_counter()

@@ -4,7 +4,7 @@ The replay drops a chunk whose (actor_id, chunk_seq) it has stored before and re
 Actors resend only chunks that are still in their bounded outbox, so a window of the most
 recent `per_actor` sequence numbers per actor (and at most `max_actors` actors, least
 recently seen forgotten first) is enough; a resend older than the window is still caught
-by the episode-length check in the server (its steps are already stored).
+by the episode-length check of `vtt.replay.table` (its steps are already stored).
 """
 
 from __future__ import annotations
