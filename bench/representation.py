@@ -63,30 +63,32 @@ def _episodes(task: str, count: int, steps: int, seed: int):
     import numpy as np
 
     from vtt import envs
+    from vtt.env_loop import EnvLoop
 
-    env = envs.make(task, seed=seed)
+    loop = EnvLoop([envs.make(task, seed=seed)])
+    action_dim = loop.envs[0].action_dim
     rng = np.random.default_rng(seed)
     rgbs, wrenches, actions = [], [], []
     episode_seed = seed
     try:
         while len(rgbs) < count:
-            obs, _ = env.reset(seed=episode_seed)
+            obs, _ = loop.reset(0, seed=episode_seed)
             episode_seed += 1
             rgb, wrench, act = [obs["rgb"]], [obs["wrench"]], []
             for _ in range(steps):
-                a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
-                obs, _, terminated, truncated, _ = env.step(a)
-                rgb.append(obs["rgb"])
-                wrench.append(obs["wrench"])
+                a = rng.uniform(-1, 1, action_dim).astype(np.float32)
+                (t,) = loop.step([a])
+                rgb.append(t.obs["rgb"])
+                wrench.append(t.obs["wrench"])
                 act.append(a)
-                if terminated or truncated:
+                if t.ended:
                     break
             if len(act) == steps:
                 rgbs.append(np.stack(rgb))
                 wrenches.append(np.stack(wrench))
                 actions.append(np.stack(act))
     finally:
-        env.close()
+        loop.close()
     return np.stack(rgbs), np.stack(wrenches).astype(np.float32), np.stack(actions)
 
 

@@ -43,7 +43,7 @@ from services.actor.chunker import EpisodeChunker
 from services.actor.outbox import Outbox
 from services.metrics import Bound, ServiceMetrics
 from services.progress import Silence, status_fields
-from vtt.envs.worker import step_all
+from vtt.env_loop import EnvLoop
 
 log = logging.getLogger(__name__)
 
@@ -266,12 +266,10 @@ class Actor:
         stop = stop or threading.Event()
         e = self.cfg.num_envs
         chunkers = [EpisodeChunker(self.cfg.chunk_steps) for _ in range(e)]
-        obs = []
-        ep_return = np.zeros(e)
+        loop = EnvLoop(self.envs)
         ep_versions = [0] * e
-        for i, env in enumerate(self.envs):
-            o, info = env.reset()
-            obs.append(o)
+        for i in range(e):
+            o, info = loop.reset(i)
             chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
         self.policy.reset()
         t_rate, steps_rate = time.monotonic(), self.steps
@@ -279,25 +277,22 @@ class Actor:
             if max_steps is not None and self.steps >= max_steps:
                 break
             self._maybe_load_weights()
-            actions, version = self._act(obs)
-            for i, (env, result) in enumerate(zip(self.envs, step_all(self.envs, actions),
-                                                  strict=True)):
-                o, reward, terminated, truncated, info = result
-                ep_return[i] += float(reward)
+            actions, version = self._act(loop.obs)
+            for t in loop.step(actions):
+                i = t.slot
                 ep_versions[i] = version
-                chunk = chunkers[i].add(actions[i], reward, terminated, truncated, o,
-                                        info.get("contact", False))
+                chunk = chunkers[i].add(t.action, t.reward, t.terminated, t.truncated, t.obs,
+                                        t.info.get("contact", False))
                 if chunk is not None:
                     self._send(chunk, ep_versions[i], stop)
                 self.steps += 1
                 self.m.steps.inc()
-                if terminated or truncated:
-                    self._episode_end(float(ep_return[i]), bool(info.get("success", False)))
-                    ep_return[i] = 0.0
-                    o, info = env.reset()
+                if t.ended:
+                    # the episode's last step decides its success, as the actor always counted
+                    self._episode_end(t.episode_return, bool(t.info.get("success", False)))
+                    o, info = loop.reset(i)
                     chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
                     self.policy.reset(i)
-                obs[i] = o
             now = time.monotonic()
             if now - t_rate >= 2.0:
                 self.m.rate.set((self.steps - steps_rate) / (now - t_rate))

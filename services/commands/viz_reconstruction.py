@@ -83,31 +83,33 @@ def rollout_windows(task: str, windows: int, seq_len: int, seed: int):
     import numpy as np
 
     from vtt import envs
+    from vtt.env_loop import EnvLoop
 
     env = envs.make(task, seed=seed)
+    loop = EnvLoop([env])
     rng = np.random.default_rng(seed)
     rgbs, wrenches, actions = [], [], []
     try:
         for w in range(windows):
-            obs, _ = env.reset(seed=seed + w)
+            obs, _ = loop.reset(0, seed=seed + w)
             rgb, wrench, act = [obs["rgb"]], [obs["wrench"]], []
-            done = False
             for _ in range(seq_len):
-                if done:
-                    a = np.zeros(env.action_dim, np.float32)
-                else:
+                if loop.active[0]:
                     noise = rng.uniform(-0.5, 0.5, env.action_dim)
                     a = np.clip(0.5 * env.expert_action() + noise, -1, 1).astype(np.float32)
-                    obs, _, terminated, truncated, _ = env.step(a)
-                    done = terminated or truncated
-                rgb.append(obs["rgb"])
-                wrench.append(obs["wrench"])
+                    (t,) = loop.step([a])
+                    if t.ended:
+                        loop.idle(0)
+                else:  # the episode ended: its last frame again, a zero action
+                    a = np.zeros(env.action_dim, np.float32)
+                rgb.append(loop.obs[0]["rgb"])
+                wrench.append(loop.obs[0]["wrench"])
                 act.append(a)
             rgbs.append(np.stack(rgb))
             wrenches.append(np.stack(wrench))
             actions.append(np.stack(act))
     finally:
-        env.close()
+        loop.close()
     return np.stack(rgbs), np.stack(wrenches).astype(np.float32), np.stack(actions)
 
 

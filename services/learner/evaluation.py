@@ -35,6 +35,8 @@ import time
 
 import numpy as np
 
+from vtt.env_loop import EnvLoop
+
 EVAL_OVERRIDES = {"door": {"curriculum": False}}
 DEFAULT_WORKERS = 2
 
@@ -72,6 +74,7 @@ class Evaluator:
         self.episodes = episodes
         self.seed = seed
         self.max_steps = max_steps or self.env.max_episode_steps
+        self.loop = EnvLoop(self.envs, self.max_steps)
         self.last_episodes: dict | None = None
 
     def evaluate(self, weights, progress=None, stop=None) -> dict:
@@ -99,53 +102,43 @@ class Evaluator:
                            stop=None) -> dict:
         """Episodes 0..N-1 over the slots of `self.envs`, stepped together. `act_all(obs_list,
         rngs)` gives one action per slot; an idle slot's rng is None and its action unused."""
-        from vtt.envs.worker import step_all
-
         t0 = time.perf_counter()
-        n_slots, n = len(self.envs), self.episodes
+        loop, n = self.loop, self.episodes
         returns, successes, lengths = [0.0] * n, [0.0] * n, [0] * n
-        episode: list[int | None] = [None] * n_slots  # the episode index each slot runs
-        obs: list = [None] * n_slots
-        rngs: list = [None] * n_slots
-        total, success, steps = [0.0] * n_slots, [False] * n_slots, [0] * n_slots
+        episode: list[int | None] = [None] * len(loop)  # the episode index each slot runs
+        rngs: list = [None] * len(loop)
         next_k, done, succeeded = 0, 0, 0
 
         def start(slot: int) -> None:
             nonlocal next_k
             if next_k >= n:  # no episode left: the slot idles, keeping its last obs
                 episode[slot], rngs[slot] = None, None
+                loop.idle(slot)
                 return
             k, next_k = next_k, next_k + 1
-            obs[slot], _ = self.envs[slot].reset(seed=self.seed + k)
+            loop.reset(slot, seed=self.seed + k)
             rngs[slot] = np.random.default_rng(self.seed + k)
             if reset_policy:
                 self.policy.reset(slot)
-            episode[slot], total[slot], success[slot], steps[slot] = k, 0.0, False, 0
+            episode[slot] = k
 
-        for slot in range(n_slots):
+        for slot in range(len(loop)):
             start(slot)
         while done < n:
             if stop is not None and stop.is_set():
                 raise EvaluationStopped(f"stopped after {done} of {n} episodes")
-            actions = act_all(obs, rngs)
-            active = [i for i in range(n_slots) if episode[i] is not None]
-            outs = step_all([self.envs[i] for i in active], [actions[i] for i in active])
-            ended = []
-            for i, (o, reward, terminated, truncated, info) in zip(active, outs, strict=True):
-                obs[i] = o
-                total[i] += float(reward)
-                success[i] = success[i] or bool(info.get("success", False))
-                steps[i] += 1
-                if terminated or truncated or steps[i] >= self.max_steps:
-                    ended.append(i)
-            for i in ended:  # slot order: which slot runs which episode is deterministic
-                k = episode[i]
-                returns[k], successes[k], lengths[k] = total[i], float(success[i]), steps[i]
+            for t in loop.step(act_all(loop.obs, rngs)):
+                if not t.ended:
+                    continue
+                # slot order: which slot runs which episode is deterministic
+                k = episode[t.slot]
+                returns[k], successes[k], lengths[k] = (t.episode_return, float(t.success),
+                                                        t.episode_steps)
                 done += 1
-                succeeded += int(success[i])
+                succeeded += int(t.success)
                 if progress is not None:
                     progress(done, n, succeeded)
-                start(i)
+                start(t.slot)
         return self._result(returns, successes, lengths, t0)
 
     def _result(self, returns, successes, lengths, t0) -> dict:
