@@ -106,7 +106,9 @@ class LocalConfig:
     @property
     def eval_seed(self) -> int:
         """Reset seed of the periodic evaluation's first episode."""
-        return 10_000 + self.seed
+        from services.builder import eval_seed
+
+        return eval_seed(self.seed)
 
 
 class RunFolderError(UserError):
@@ -190,9 +192,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     from services.actor import Actor, ActorConfig
     from services.builder import (
         agent_config,
-        error_buffer,
         latest_run_dir,
-        samples_per_insert,
+        replay_pacing,
         set_torch_threads,
         write_json,
     )
@@ -232,12 +233,11 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     http = serve_metrics(cfg.metrics_port, [m.registry for m in registries.values()], "local")
     session = open_session()  # in-process only: no sockets
     capacity = cfg.replay_capacity or min(max(cfg.env_steps, 1000), 100_000)
-    spi = samples_per_insert(agent_cfg, cfg.updates_per_step)
+    pacing = replay_pacing(agent_cfg, cfg.updates_per_step, cfg.min_env_steps,
+                           cfg.chunk_steps * cfg.num_envs)
     replay = ReplayServer(session, ReplayConfig(
         run=run, capacity_steps=capacity, action_dim=agent_cfg.action_dim,
-        seq_len=agent_cfg.seq_len, min_size=max(cfg.min_env_steps, agent_cfg.seq_len + 1),
-        samples_per_insert=spi,
-        error_buffer=error_buffer(agent_cfg, spi, cfg.chunk_steps * cfg.num_envs) if spi else None,
+        seq_len=agent_cfg.seq_len, **pacing,
         data_dir=str(folder / "replay") if cfg.persist_replay else None,
         seed=cfg.seed), registries["replay"])
     learner = Learner(session, LearnerConfig(

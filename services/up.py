@@ -51,9 +51,8 @@ from pathlib import Path
 
 from services.builder import (
     agent_config,
-    error_buffer,
     parse_overrides,
-    samples_per_insert,
+    replay_pacing,
     write_json,
 )
 from services.errors import UserError, writable_dir
@@ -296,15 +295,16 @@ class Up:
 
     def _children(self) -> list[Child]:
         c, f = self.cfg, self.folder
-        spi = samples_per_insert(self.agent_cfg, c.updates_per_step)
-        insert_steps = 16 * c.num_envs * c.actors  # a chunk from every env at once
+        # a chunk from every env of every actor at once
+        pacing = replay_pacing(self.agent_cfg, c.updates_per_step, c.min_steps,
+                               16 * c.num_envs * c.actors)
         replay_argv = self._vtt(
             "replay", "--run", c.run, "--connect", self.endpoint, "--task", c.task,
-            "--data-dir", str(f / "replay"), "--min-size", str(c.min_steps),
-            "--samples-per-insert", str(spi), "--progress-every", str(c.progress_every_s),
-            "--seed", str(c.seed),
-            *(["--error-buffer", str(error_buffer(self.agent_cfg, spi, insert_steps))]
-              if spi else []))
+            "--data-dir", str(f / "replay"), "--min-size", str(pacing["min_size"]),
+            "--samples-per-insert", str(pacing["samples_per_insert"]),
+            "--progress-every", str(c.progress_every_s), "--seed", str(c.seed),
+            *(["--error-buffer", str(pacing["error_buffer"])]
+              if pacing["error_buffer"] is not None else []))
         model = ["--fusion", c.fusion, "--preset", c.preset]
         learner_argv = self._vtt(
             "learner", *self._common(), *model, "--run-dir", str(f / "learner"), "--min-steps",

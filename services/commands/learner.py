@@ -92,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     from services import command_file
     from services.builder import (
         agent_config,
+        eval_seed,
         install_stop_signals,
         parse_overrides,
         run_dir,
@@ -130,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every, eval_every_steps=args.eval_every,
         eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
         prefetch_depth=args.prefetch, resume=resume,
-        eval_seed=10_000 + args.seed, env_overrides=env_overrides,
+        eval_seed=eval_seed(args.seed), env_overrides=env_overrides,
         replay_silence_s=args.replay_silence,
     )
     stop = install_stop_signals()
