@@ -29,9 +29,10 @@ checkpoint starts afresh), and the actors start with new seed streams and only t
 steps the run still owes. Only the launch's resources may change (`RESUME_FREE`: the number
 of actors and envs, threads, timings, the router port); `minutes` is the budget of the whole
 run, earlier segments included, as for `vtt local --resume`. The summary counts every
-segment's env steps and restarts, from up.json's last summary (a supervisor that was
-killed wrote none: its segment's actor steps are then missing from the counts, not from the
-replay or the learner).
+segment's env steps and restarts, from up.json's last summary. While the run goes, that
+summary is rewritten with every progress line (at least every `SNAPSHOT_EVERY_S`), marked
+`"running": true`, so a supervisor killed outright leaves its counts up to its last line: a
+resume then owes no random steps the run already took, and counts the segment's steps.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ BACKOFF_FIRST_S, BACKOFF_MAX_S, BACKOFF_RESET_S = 1.0, 30.0, 60.0
 READY = {"router": "vtt router: up", "replay": "replay ready", "learner": "learner ready",
          "actor": "actor ready"}
 # UpConfig fields a resumed run may change: the launch's resources and timings, not the run.
+SNAPSHOT_EVERY_S = 10.0  # up.json's running summary, when progress lines are off or rarer
 RESUME_FREE = frozenset({
     "actors", "num_envs", "minutes", "run_root", "run_dir", "resume", "threads",
     "progress_every_s", "stop_timeout_s", "ready_timeout_s", "router_port"})
@@ -120,7 +122,8 @@ def previous_launch(folder: Path, cfg: UpConfig) -> dict:
         saved = launch["config"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise UserError(f"--resume: cannot read {path}: {exc}") from exc
-    if _alive_supervisor(launch.get("pid")) and "summary" not in launch:
+    finished = "summary" in launch and not launch["summary"].get("running", False)
+    if _alive_supervisor(launch.get("pid")) and not finished:
         raise UserError(f"--resume: the run in {folder} is still running (vtt up pid "
                         f"{launch['pid']}): stop it first")
     now = json.loads(json.dumps(asdict(cfg)))  # tuples as lists, as up.json holds them
@@ -443,6 +446,8 @@ class Up:
             self.say(f"up: router {self.endpoint}, {cfg.actors} actors, run folder "
                      f"{self.folder}" + (f", {cfg.minutes:g} min" if cfg.minutes else ""))
             next_line = time.monotonic() + cfg.progress_every_s
+            every = min(cfg.progress_every_s or SNAPSHOT_EVERY_S, SNAPSHOT_EVERY_S)
+            next_snapshot = time.monotonic() + every
             while not stop.wait(0.5):
                 if deadline is not None and time.monotonic() >= deadline:
                     self.say("time is up: stopping")
@@ -457,6 +462,9 @@ class Up:
                 if cfg.progress_every_s > 0 and time.monotonic() >= next_line:
                     next_line += cfg.progress_every_s
                     self.say(self.line())
+                if time.monotonic() >= next_snapshot:  # what a kill -9 would leave
+                    next_snapshot += every
+                    self._write_launch(self.summary({}, None) | {"running": True})
         finally:
             codes = self.stop()
         summary = self.summary(codes, failure)

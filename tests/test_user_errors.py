@@ -92,6 +92,8 @@ CASES = [
     (["up", "--run-dir", "{upheld}"], "already holds a run: pass --resume to continue it"),
     (["up", "--resume", "--run-dir", "{upheld}", "--task", "pushing", "--fusion", "concat"],
      "was started with task='reach' (now 'pushing'), fusion='vtt' (now 'concat')"),
+    # a live supervisor's running summary (what it rewrites as it goes) is not a finished run
+    (["up", "--resume", "--run-dir", "{uplive}"], "is still running (vtt up pid"),
     (["up", "--resume", "--run-dir", "{upheld}", "--minutes", "1"],
      "has already run 2.0 min of its --minutes 1: give a larger budget"),
     ([], "the following arguments are required: COMMAND"),
@@ -111,15 +113,25 @@ def places(tmp_path):
     upheld.mkdir()
     (upheld / "up.json").write_text(json.dumps(
         {"config": asdict(UpConfig()), "summary": {"wall_s": 120.0, "env_steps": 500}}))
+    uplive = tmp_path / "uplive"
+    uplive.mkdir()
+    # a process whose command line reads as a `vtt up` supervisor's
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)",
+                             "services.cli", "up"])
+    (uplive / "up.json").write_text(json.dumps(
+        {"config": asdict(UpConfig()), "pid": live.pid,
+         "summary": {"wall_s": 5.0, "env_steps": 50, "running": True}}))
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         yield {"busy": busy.getsockname()[1], "closed": free_port(), "tmp": tmp_path,
-               "held": held, "upheld": upheld, "junk": tmp_path / "junk.pt",
+               "held": held, "upheld": upheld, "uplive": uplive, "junk": tmp_path / "junk.pt",
                "toml": tmp_path / "bad.toml"}
     for sig, handler in handlers.items():  # commands install their stop handlers
         signal.signal(sig, handler)
+    live.kill()
+    live.wait()
 
 
 @pytest.mark.timeout(120)

@@ -129,11 +129,17 @@ def _resume(folder: Path, first: dict, router_port: int) -> None:
             "--min-steps", "60", "--pretrain", "3", "--eval-every", "100000",
             "--progress-every", "3", "--router-port", str(router_port), "--stop-timeout", "60"]
     first_updates = first["learner"]["updates"]
+    snapshot: dict = {}
 
     def done(line: str) -> bool:
         m = re.search(r"\] up \| learner \S+ updates (\d+) v\d+.*\ba0 (\d+)", line)
-        return bool(m) and int(m.group(1)) > first_updates and (
-            int(m.group(2)) > first["actors"]["a0"]["env_steps"])
+        if not (m and int(m.group(1)) > first_updates
+                and int(m.group(2)) > first["actors"]["a0"]["env_steps"]):
+            return False
+        # what a kill -9 of the supervisor would leave: this segment's counts so far
+        snapshot.update(json.loads((folder / "up.json").read_text()).get("summary", {}))
+        return snapshot.get("running", False) and (
+            snapshot["actors"]["a0"]["env_steps"] > first["actors"]["a0"]["env_steps"])
 
     code, text, summary = _run_up(argv, folder.parent, done)
     assert code == 0, text[-3000:]
@@ -148,6 +154,8 @@ def _resume(folder: Path, first: dict, router_port: int) -> None:
     launch = json.loads((folder / "up.json").read_text())
     assert launch["segments"] == [first] and launch["summary"] == summary
     assert "--resume-if-any" in launch["argv"]["learner"]
+    assert snapshot["segment"] == 2 and snapshot["env_steps"] > first["env_steps"]
+    assert "running" not in summary
     assert launch["argv"]["a0"][launch["argv"]["a0"].index("--random-steps") + 1] == "0"
     learner_log = (folder / "learner.log").read_text()
     assert re.search(r"learner ready .*resume=True", learner_log), learner_log[-2000:]
