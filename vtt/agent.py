@@ -119,6 +119,25 @@ def real_steps(batch: Mapping[str, Tensor]) -> Tensor:
     return (~(same_frame & still)).float()
 
 
+def l_vtt(align_logit: Tensor | None, aligned: bool, contact_logit: Tensor | None = None,
+          contact: Tensor | None = None, reduction: str = "mean") -> dict[str, Tensor]:
+    """The VTT self-supervision l_VTT on encoder outputs, as BCE-with-logits terms: "align"
+    (the alignment token's logit against 1 for frames whose image and wrench belong together,
+    0 for the misaligned pairs of the alignment step) and "contact" (the contact token's logit
+    against the batch's contact label). A term whose logit is None is left out; `reduction`
+    applies to every term. The model step takes both on its aligned windows; the alignment
+    step takes "align" alone on misaligned pairs, with the encoder only stepping."""
+    terms: dict[str, Tensor] = {}
+    if align_logit is not None:
+        target = torch.ones_like(align_logit) if aligned else torch.zeros_like(align_logit)
+        terms["align"] = F.binary_cross_entropy_with_logits(align_logit, target,
+                                                            reduction=reduction)
+    if contact_logit is not None:
+        terms["contact"] = F.binary_cross_entropy_with_logits(contact_logit, contact,
+                                                              reduction=reduction)
+    return terms
+
+
 class SlacAgent:
     """The learner side of VTT-SLAC; see the module docstring."""
 
@@ -291,15 +310,10 @@ class SlacAgent:
             generator=self.generator,
             decoder_autocast=self._decoder_autocast(),
         )
-        # l_VTT: every frame of a window is aligned (label 1); contact from the batch label.
-        if self.cfg.alignment_loss:
-            losses["align"] = F.binary_cross_entropy_with_logits(
-                out.align_logit, torch.ones_like(out.align_logit)
-            )
-        if self.cfg.contact_loss:
-            losses["contact"] = F.binary_cross_entropy_with_logits(
-                out.contact_logit, b["contact"]
-            )
+        # l_VTT: every frame of a window is aligned; contact from the batch label
+        losses |= l_vtt(out.align_logit if self.cfg.alignment_loss else None, aligned=True,
+                        contact_logit=out.contact_logit if self.cfg.contact_loss else None,
+                        contact=b["contact"])
         if self.cfg.sac.on_model_batch:
             self._model_windows = (out.feature.detach(), b)
         total = sum(losses.values())
@@ -414,9 +428,7 @@ class SlacAgent:
         # accumulated chunk by chunk (cache-sized pieces on the CPU), the same gradient.
         for piece in self._chunks(n):
             logit = self.encode(rgb[piece], wrench[piece]).align_logit
-            part = F.binary_cross_entropy_with_logits(
-                logit, torch.zeros_like(logit), reduction="sum"
-            ) / n
+            part = l_vtt(logit, aligned=False, reduction="sum")["align"] / n
             part.backward()
             loss += part.detach()
         self.optim_model.step()
