@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
     from services.builder import parse_overrides
     from vtt.agent import SlacAgent, random_batch
-    from vtt.config import iteration_batches, preset
+    from vtt.config import preset
 
     if args.iters < 1 or args.warmup < 0 or args.threads < 1 or args.profile_iters < 0:
         raise ValueError("--iters and --threads must be >= 1, --warmup and --profile-iters >= 0")
@@ -102,9 +102,7 @@ def run(args: argparse.Namespace) -> int:
 
     parts = {"model": agent.update_model, "sac": agent.update_sac,
              "alignment": agent.update_alignment}
-    # sac.on_model_batch: the SAC step takes the model step's windows (it runs right after)
-    batches = {"model": model_batch, "sac": None if cfg.sac.on_model_batch else sac_batch,
-               "alignment": misaligned}
+    batches = {"model": model_batch, "sac": sac_batch, "alignment": misaligned}
     for _ in range(args.warmup):
         for name, fn in parts.items():
             timed(fn, batches[name])
@@ -124,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         "bf16": args.bf16, "threads": args.threads, "iters": args.iters,
         "critic_grad_to_encoder": args.critic_grad_to_encoder,
         "model_batch": cfg.latent.batch_size,
-        "sac_batch": iteration_batches(cfg).get("sac", cfg.latent.batch_size),
+        "sac_batch": cfg.sac.batch_size,
         "overrides": list(args.overrides),
     }
     for name in parts:

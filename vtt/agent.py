@@ -147,10 +147,6 @@ class SlacAgent:
         s, a = cfg.seq_len, cfg.action_dim
         if s < 1 or a < 1:
             raise ValueError(f"seq_len and action_dim must be >= 1, got {s} and {a}")
-        if cfg.sac.on_model_batch and cfg.sac.critic_grad_to_encoder:
-            raise ValueError("sac.on_model_batch reuses the model step's detached features; "
-                             "it cannot train the encoder through the critic "
-                             "(sac.critic_grad_to_encoder)")
 
         # Build on the CPU from the seed without touching the global RNG, then move.
         with torch.random.fork_rng(devices=[]):
@@ -196,8 +192,6 @@ class SlacAgent:
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(cfg.seed)
         self.steps = {"model": 0, "sac": 0, "alignment": 0}
-        # sac.on_model_batch: the last model step's windows and detached features, once
-        self._model_windows: tuple[Tensor, dict[str, Tensor]] | None = None
 
     # -- plumbing ---------------------------------------------------------------------------
 
@@ -314,8 +308,6 @@ class SlacAgent:
         losses |= l_vtt(out.align_logit if self.cfg.alignment_loss else None, aligned=True,
                         contact_logit=out.contact_logit if self.cfg.contact_loss else None,
                         contact=b["contact"])
-        if self.cfg.sac.on_model_batch:
-            self._model_windows = (out.feature.detach(), b)
         total = sum(losses.values())
         self.optim_model.zero_grad(set_to_none=True)
         total.backward()
@@ -379,26 +371,10 @@ class SlacAgent:
         return {"actor": loss_actor, "alpha_loss": loss_alpha, "entropy": entropy,
                 "alpha": self.alpha[0]}
 
-    def _model_window_states(self) -> tuple[Tensor, Tensor, Tensor, dict[str, Tensor]]:
-        """`_latent_states` of the last model step's windows from its features (no encode)."""
-        if self._model_windows is None:
-            raise ValueError("update_sac(None) needs sac.on_model_batch and a model step "
-                             "before it (each model step's windows serve one SAC step)")
-        features, b = self._model_windows
-        self._model_windows = None
-        with torch.no_grad():
-            _, _, z1, z2 = self.latent.sample_posterior(features, b["action"], self.generator)
-        z = torch.cat([z1, z2], dim=-1)
-        return features, z[:, -2], z[:, -1], b
-
-    def update_sac(self, batch: Mapping[str, np.ndarray] | None) -> dict[str, float]:
-        """Critic, actor and temperature steps on one SAC batch, then the target update.
-        With `sac.on_model_batch`, `batch` is None: the last model step's windows."""
-        if batch is None:
-            features, z, next_z, b = self._model_window_states()
-        else:
-            b = self.to_device(batch)
-            features, z, next_z = self._latent_states(b)
+    def update_sac(self, batch: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """Critic, actor and temperature steps on one SAC batch, then the target update."""
+        b = self.to_device(batch)
+        features, z, next_z = self._latent_states(b)
         x, next_x = actor_inputs_of_window(features, b["action"])
         action = b["action"][:, -1]
         reward = b["reward"][:, -1:]
@@ -440,12 +416,11 @@ class SlacAgent:
     def iteration(
         self,
         model_batch: Mapping[str, np.ndarray],
-        sac_batch: Mapping[str, np.ndarray] | None,
+        sac_batch: Mapping[str, np.ndarray],
         misaligned_batch: Mapping[str, np.ndarray] | None = None,
     ) -> dict[str, float]:
         """Model, SAC and alignment steps; losses as 'model/...', 'sac/...', 'alignment/...'
-        and the seconds each part took as 'time/...'. `sac_batch` is None with
-        `sac.on_model_batch` (the SAC step takes the model batch's windows)."""
+        and the seconds each part took as 'time/...'."""
         out: dict[str, float] = {}
         parts = [("model", self.update_model, model_batch), ("sac", self.update_sac, sac_batch)]
         if misaligned_batch is not None and self.cfg.alignment_loss:

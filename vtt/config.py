@@ -71,10 +71,6 @@ class SACConfig:
     # False (default, as the reference code): the SAC batch is encoded once under no_grad;
     # True (as the paper says): the critic loss also trains the fusion encoder.
     critic_grad_to_encoder: bool = False
-    # True: the SAC step trains on the model step's windows and reuses their features
-    # (encoded once, with the encoder before that step's update): no SAC batch is sampled or
-    # encoded, `batch_size` is unused (the model's batch size counts). False: its own batch.
-    on_model_batch: bool = False
 
 
 @dataclass
@@ -152,11 +148,8 @@ PRESETS = {"paper": _paper, "real": _real, "cpu": _cpu, "tiny": _tiny}
 
 def iteration_batches(cfg: AgentConfig) -> dict[str, int]:
     """The batches one SLAC iteration samples, by sample kind, and their sizes in windows: the
-    model batch, the SAC batch (none with `sac.on_model_batch`) and the misaligned pairs (none
-    without the alignment loss)."""
-    sizes = {"model": cfg.latent.batch_size}
-    if not cfg.sac.on_model_batch:
-        sizes["sac"] = cfg.sac.batch_size
+    model batch, the SAC batch and the misaligned pairs (none without the alignment loss)."""
+    sizes = {"model": cfg.latent.batch_size, "sac": cfg.sac.batch_size}
     if cfg.alignment_loss:
         sizes["misaligned"] = cfg.latent.batch_size
     return sizes

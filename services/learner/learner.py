@@ -295,7 +295,7 @@ class Learner:
             batches = {k: self._batch(k, stop) for k in self._prefetch}
             if any(b is None for b in batches.values()):
                 break
-            out = self.agent.iteration(batches["model"], batches.get("sac"),
+            out = self.agent.iteration(batches["model"], batches["sac"],
                                        batches.get("misaligned"))
             self._record_iteration(out)
             it = self.counters["iterations"]
