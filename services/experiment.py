@@ -589,7 +589,7 @@ def mean_curve(curves: list[list[dict]]) -> dict:
 
 def collect(runs: list[Run]) -> list[dict]:
     """Per-run results of the finished runs: final_eval.json and the eval.csv rows."""
-    from services.learner.curves import CurveLog
+    from vtt.learning.curves import CurveLog
 
     out = []
     for run in runs:
@@ -684,7 +684,7 @@ def report(spec: Spec, runs: list[Run], out=sys.stderr) -> dict:
     """Write table.md, table.json and the figure from the finished runs; returns the paths
     and the table."""
     from services.builder import write_json
-    from services.learner.curves import plot_bands
+    from vtt.learning.curves import plot_bands
 
     spec.out.mkdir(parents=True, exist_ok=True)
     results = collect(runs)

@@ -371,7 +371,7 @@ def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict,
     `cfg.final_eval_episodes` held-out episodes beside the random policy on the same ones;
     writes and returns final_eval.json (None when `stop` interrupts it)."""
     from services.builder import write_json
-    from services.learner.evaluation import EvaluationStopped, evaluate_checkpoint
+    from vtt.learning.evaluation import EvaluationStopped, evaluate_checkpoint
 
     t0 = time.monotonic()
     n = cfg.final_eval_episodes

@@ -23,9 +23,9 @@ import pytest
 
 from services.cli import main
 from services.errors import UserError
-from services.learner.checkpoint import save_checkpoint
 from services.up import UpConfig
 from tests.conftest import error_lines, free_port, user_error
+from vtt.learning.checkpoint import save_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 

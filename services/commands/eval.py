@@ -53,7 +53,7 @@ def progress_printer(out, every: int = 10):
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from services.learner.evaluation import evaluate_checkpoint
+    from vtt.learning.evaluation import evaluate_checkpoint
 
     # OpenMP threads sleep at a barrier instead of spinning (read when torch loads, which is
     # after this): a spinning team of 2 starves the in-process env (W=1) and the env workers

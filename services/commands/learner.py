@@ -70,7 +70,7 @@ def resumable(folder: str, resume: bool, resume_if_any: bool) -> bool:
     """Whether the learner continues `folder`'s checkpoint. `--resume` wants one there;
     `--resume-if-any` continues one if present; without either, a folder that holds one is
     refused rather than overwritten."""
-    from services.learner.checkpoint import find_latest
+    from vtt.learning.checkpoint import find_latest
 
     held = find_latest(Path(folder) / "checkpoints") is not None
     if resume and not held:

@@ -2,7 +2,7 @@
 
 Reads each run folder's `eval.csv` (and `baseline.json`, the random policy on that run's
 evaluation episodes) and draws success rate and mean return against env steps, one line per
-run, each run's random baseline dashed in the same colour (`services.learner.curves.plot_runs`,
+run, each run's random baseline dashed in the same colour (`vtt.learning.curves.plot_runs`,
 which also draws a run's own `eval.png`). Labels default to the folder
 names; `--labels` gives others. Runs without an `eval.csv`, or with an empty one, are refused
 by name.
@@ -31,7 +31,7 @@ def load(run_dirs: list[str]) -> list[dict]:
     folder without evaluations."""
     from pathlib import Path
 
-    from services.learner.curves import CurveLog
+    from vtt.learning.curves import CurveLog
 
     runs = []
     for folder in run_dirs:
@@ -48,7 +48,7 @@ def load(run_dirs: list[str]) -> list[dict]:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from services.learner.curves import plot_runs
+    from vtt.learning.curves import plot_runs
 
     labels = args.labels or [Path(r).name for r in args.runs]
     if len(labels) != len(args.runs):

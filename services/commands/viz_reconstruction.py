@@ -1,7 +1,7 @@
 """`vtt viz reconstruction`: what the latent model of a learner checkpoint sees.
 
 `--checkpoint` is a checkpoint file or a run folder; a run folder resolves as in `vtt eval`
-(`services.learner.checkpoint.resolve`): its best.pt when present, else latest.pt, or the
+(`vtt.learning.checkpoint.resolve`): its best.pt when present, else latest.pt, or the
 one `--which best|latest` names. A missing folder or checkpoint is a one-line error.
 
 Rolls `--windows` episodes of the task (reset seeds `--seed`, `--seed`+1, ...) for S steps
@@ -28,7 +28,7 @@ from pathlib import Path
 from services.errors import UserError
 
 COMMAND = ("viz", "reconstruction")
-WHICH = ("best", "latest")  # services.learner.checkpoint.WHICH (not imported: --help stays fast)
+WHICH = ("best", "latest")  # vtt.learning.checkpoint.WHICH (not imported: --help stays fast)
 HELP = "write frames vs the latent model's reconstructions of a learner checkpoint (PNG + MSE)"
 
 
@@ -51,9 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def load_viz_checkpoint(checkpoint: str, which: str | None):
     """(file, "best" | "latest" | "file", state) of `checkpoint` (a file, or a run folder or
     its checkpoints/ folder: best.pt when present, else latest.pt; `which` picks one), as
-    `vtt eval` resolves it (`services.learner.checkpoint.resolve`); a missing or unreadable
+    `vtt eval` resolves it (`vtt.learning.checkpoint.resolve`); a missing or unreadable
     one is a UserError."""
-    from services.learner.checkpoint import BEST, LATEST, load_checkpoint, resolve
+    from vtt.learning.checkpoint import BEST, LATEST, load_checkpoint, resolve
 
     try:
         file = resolve(checkpoint, which)

@@ -65,3 +65,19 @@ def test_the_vtt_package_has_no_import_circle():
 def test_the_cycle_finder_finds_one():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_the_vtt_package_imports_no_service_code_and_no_zenoh():
+    """The layout's rule: `vtt/` is a plain library; only services/ wire it to Zenoh."""
+    bad = []
+    for path in VTT.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            else:
+                continue
+            bad += [f"{_module(path)} imports {n}" for n in names
+                    if n.split(".")[0] in ("services", "zenoh", "bench")]
+    assert not bad, bad

@@ -11,10 +11,10 @@ import torch
 
 from services.actor import Actor, ActorConfig
 from services.builder import agent_config
-from services.learner.checkpoint import load_checkpoint, save_checkpoint
-from services.learner.curves import CurveLog
 from services.replay.server import ReplayConfig, ReplayServer
 from services.transport import open_session
+from vtt.learning.checkpoint import load_checkpoint, save_checkpoint
+from vtt.learning.curves import CurveLog
 
 
 def test_checkpoint_is_atomic_and_loads_weights_only(tmp_path):

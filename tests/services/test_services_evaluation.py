@@ -1,8 +1,8 @@
 """The learner's evaluator: deterministic episodes, and the random baseline on the same ones."""
 
-from services.learner.evaluation import Evaluator
 from vtt.agent import SlacAgent
 from vtt.config import preset
+from vtt.learning.evaluation import Evaluator
 
 
 def test_random_baseline_is_deterministic_and_differs_from_the_policy():
@@ -26,7 +26,7 @@ def test_a_set_stop_ends_an_evaluation_within_a_step():
 
     import pytest
 
-    from services.learner.evaluation import EvaluationStopped
+    from vtt.learning.evaluation import EvaluationStopped
 
     cfg = preset("cpu", device="cpu", action_dim=4)
     ev = Evaluator("picking", cfg, episodes=3, seed=3, max_steps=30, workers=1)
@@ -46,7 +46,7 @@ def test_a_set_stop_ends_an_evaluation_within_a_step():
 
 
 def test_better_eval_rule_success_then_return_then_later():
-    from services.learner.checkpoint import better_eval
+    from vtt.learning.checkpoint import better_eval
 
     assert better_eval({"success_rate": 0.0, "mean_return": -50.0}, None)
     best = {"success_rate": 0.4, "mean_return": -3.0}
@@ -61,7 +61,7 @@ def test_resolve_picks_best_when_present_and_names_what_is_missing(tmp_path):
     import pytest
     import torch
 
-    from services.learner.checkpoint import resolve, save_best, save_checkpoint
+    from vtt.learning.checkpoint import resolve, save_best, save_checkpoint
 
     run = tmp_path / "run"
     state = {"agent": {"w": torch.zeros(1)}, "counters": {"learner_step": 7}, "config": {}}

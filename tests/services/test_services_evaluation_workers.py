@@ -6,10 +6,10 @@ import os
 
 import pytest
 
-from services.learner.evaluation import Evaluator
 from tests.conftest import user_error
 from vtt.agent import SlacAgent
 from vtt.config import preset
+from vtt.learning.evaluation import Evaluator
 
 MAX_STEPS = 12
 # a big block: some random walks touch it within a few steps, so the episodes' lengths differ

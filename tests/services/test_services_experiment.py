@@ -148,7 +148,7 @@ def test_steps_to_and_the_mean_curve_over_seeds():
 
 def _fake_finished(run, success: float, curve: list[tuple[int, float]]) -> None:
     """A run folder as vtt local leaves it: final_eval.json and eval.csv."""
-    from services.learner.curves import CurveLog
+    from vtt.learning.curves import CurveLog
 
     log = CurveLog(run.folder)
     for steps, rate in curve:

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from services.learner.train_log import COLUMNS, TrainLog, read
+from vtt.learning.train_log import COLUMNS, TrainLog, read
 
 
 def counters(step: int, phase: str = "slac") -> dict:

@@ -6,9 +6,9 @@ import torch
 
 from services.cli import main
 from services.commands.viz_attention import QUERY_TOKENS, contact_frame
-from services.learner.checkpoint import save_checkpoint
 from vtt.agent import SlacAgent
 from vtt.config import preset, to_dict
+from vtt.learning.checkpoint import save_checkpoint
 
 
 def test_viz_attention_reads_the_trained_encoder_of_a_run_folder(tmp_path, capsys):

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from services.learner.curves import CurveLog
 from tests.conftest import user_error
+from vtt.learning.curves import CurveLog
 
 
 def test_viz_curves_overlays_runs_and_refuses_a_run_without_evaluations(tmp_path, capsys):

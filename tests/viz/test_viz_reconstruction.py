@@ -8,11 +8,11 @@ import torch
 
 from services.cli import main
 from services.commands.viz_reconstruction import rollout_windows
-from services.learner.checkpoint import save_checkpoint
 from tests.agent.conftest import tiny_config
 from tests.conftest import user_error
 from vtt.agent import SlacAgent
 from vtt.config import to_dict
+from vtt.learning.checkpoint import save_checkpoint
 
 
 @pytest.fixture

@@ -10,11 +10,11 @@ import torch
 
 from services.cli import main
 from services.commands.viz_attention import QUERY_TOKENS, contact_frame
-from services.learner.checkpoint import save_best, save_checkpoint
 from tests.agent.conftest import tiny_config
 from tests.conftest import user_error
 from vtt.agent import SlacAgent
 from vtt.config import to_dict
+from vtt.learning.checkpoint import save_best, save_checkpoint
 
 BEST_STEP, LATEST_STEP = 4, 9
 

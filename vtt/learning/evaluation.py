@@ -174,9 +174,9 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     "which", "seed", "workers", "learner_step", "weights_version", "env_steps", "best_eval"}
     and, with `random`, "random_success_rate", "random_return".
     """
-    from services.learner.checkpoint import BEST, LATEST, load_checkpoint, resolve
     from vtt.agent import SlacAgent
     from vtt.config import from_dict
+    from vtt.learning.checkpoint import BEST, LATEST, load_checkpoint, resolve
 
     file = resolve(path, which)
     state = load_checkpoint(file)

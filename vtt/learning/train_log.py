@@ -108,7 +108,7 @@ def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from services.learner.curves import save_figure
+    from vtt.learning.curves import save_figure
 
     fig, axes = plt.subplots(2, 3, figsize=(12, 6))
     steps = [r["env_steps"] for r in rows]

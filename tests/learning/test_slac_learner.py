@@ -1,0 +1,85 @@
+"""vtt.learning.SlacLearner without a transport: the schedule over an in-memory batch source,
+its counters and outputs, a stop, a resume."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from services.builder import agent_config
+from vtt.agent import random_batch
+from vtt.learning.learner import LatestWeights, ScheduleConfig, SlacLearner
+
+
+def _source(agent_cfg, seen: list):
+    rng = np.random.default_rng(0)
+    sizes = {"model": agent_cfg.latent.batch_size, "sac": agent_cfg.sac.batch_size,
+             "misaligned": agent_cfg.latent.batch_size}
+
+    def batches(kind: str, stop: threading.Event):
+        seen.append(kind)
+        return random_batch(sizes[kind], agent_cfg.seq_len, agent_cfg.action_dim, rng)
+
+    return batches
+
+
+def _learner(tmp_path, agent_cfg, seen, **cfg):
+    schedule = ScheduleConfig(**{"task": "reach", "run_dir": str(tmp_path), "min_env_steps": 10,
+                                 "pretrain_updates": 2, "eval_every_steps": 0,
+                                 "eval_episodes": 1, "eval_workers": 1, "publish_every": 1,
+                                 **cfg})
+    return SlacLearner(schedule, agent_cfg, batches=_source(agent_cfg, seen),
+                       publisher=LatestWeights())
+
+
+def test_the_schedule_collects_pretrains_iterates_and_ends_with_an_evaluation(tmp_path):
+    agent_cfg = agent_config("tiny", "vtt", "reach")
+    seen: list = []
+    learner = _learner(tmp_path, agent_cfg, seen, max_updates=3)
+    stop = threading.Event()
+    assert learner.step(stop) and learner.phase == "collect" and not seen  # waits for data
+    learner.observe_replay_steps(12)
+    phases = []
+    while learner.step(stop):
+        phases.append(learner.phase)
+    assert phases[0] == "pretrain" and phases[-1] == "slac" and learner.phase == "done"
+    assert learner.counters["pretrain_done"] == 2 and learner.counters["iterations"] == 3
+    # pre-training: model + alignment steps; each iteration: model, SAC and alignment
+    assert learner.counters["learner_step"] == 2 * 2 + 3 * 3
+    assert seen == ["model", "misaligned"] * 2 + ["model", "sac", "misaligned"] * 3
+    # v1 after pre-training, one per iteration, one at the end
+    assert learner.publisher.version == learner.counters["weights_version"] == 5
+    assert learner.publisher.learner_step == 13 and learner.publisher.weights
+    assert learner.last_eval is not None and learner.summary()["best_eval"] is not None
+    assert (tmp_path / "eval.csv").exists() and (tmp_path / "checkpoints" / "best.pt").exists()
+    assert not learner.step(stop)
+    learner.close()
+    assert (tmp_path / "checkpoints" / "latest.pt").exists() and (tmp_path / "train.csv").exists()
+
+    # a resumed learner continues the counters and does not wait for the collection again
+    again = _learner(tmp_path, agent_cfg, [], max_updates=4, resume=True)
+    assert again.counters["iterations"] == 3 and again.counters["weights_version"] == 5
+    assert again.run(threading.Event())["iterations"] == 4 and again.phase == "done"
+    again.close(checkpoint=False)
+
+
+def test_a_stop_ends_the_run_in_its_phase_without_the_final_evaluation(tmp_path):
+    agent_cfg = agent_config("tiny", "vtt", "reach")
+    learner = _learner(tmp_path, agent_cfg, [], pretrain_updates=5)
+    learner.observe_replay_steps(20)
+    stop = threading.Event()
+    assert learner.step(stop) and learner.step(stop) and learner.phase == "pretrain"
+    stop.set()
+    assert not learner.step(stop)
+    assert learner.phase == "pretrain" and learner.last_eval is None
+    assert learner.counters["weights_version"] == 0  # a stopped learner publishes nothing
+    learner.close(checkpoint=False, logs=False)
+
+
+def test_the_replay_count_keeps_rising_when_the_replay_starts_over(tmp_path):
+    learner = _learner(tmp_path, agent_config("tiny", "vtt", "reach"), [])
+    for count in (5, 9, 2, 4):  # the replay restarted empty after 9
+        learner.observe_replay_steps(count)
+    assert learner.env_steps == 13
+    learner.close(checkpoint=False, logs=False)
