@@ -35,10 +35,13 @@ UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 # reach seeds ended at 0.44 / 0.40 / 0.56 held-out success instead of 0.17 / 0.20 / 0.32
 # in 30 minutes (the SLAC iterations train the model too, and get the time instead). Reach
 # also drops the alignment step: its scenes have no contact, the alignment logit stays at
-# chance, and the step costs ~30% of an iteration.
+# chance, and the step costs ~30% of an iteration. Reach's SAC lr is 1e-3 (the cpu preset's
+# 3e-4 elsewhere): ~1,400 SAC updates in 30 minutes, and every reach run with 1e-3 (five, two
+# seeds, three arms) ended above the 3e-4 run of its seed (0.61-0.75 against 0.49 on seed 0,
+# 0.78-0.89 against 0.76 on seed 1).
 TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
                 "eval_every": 1000, "eval_episodes": 20}
-TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false"]}
+TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3"]}
 HELP = "train in one process: replay + learner + actor envs on an in-process Zenoh session"
 
 

@@ -79,6 +79,9 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
     assert 24.0 <= out["train_wall_s"] < 24.0 + 60.0  # the clock, not a step count, ended it
     assert "final eval policy    2/2" in proc.stderr and "final eval random    2/2" in proc.stderr
     run_dir = Path(out["run_dir"])
+    # --minutes on reach: the timed recipe's agent overrides reach the run's agent
+    agent = json.loads((run_dir / "config.json").read_text())["agent"]
+    assert agent["sac"]["lr"] == 1e-3 and agent["alignment_loss"] is False
     final = json.loads((run_dir / "final_eval.json").read_text())
     assert {k: final[k] for k in ("final_eval_success", "random_success", "best_checkpoint")} \
         == {k: out[k] for k in ("final_eval_success", "random_success", "best_checkpoint")}
