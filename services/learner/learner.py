@@ -25,7 +25,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 
 import zenoh
 
@@ -43,36 +43,23 @@ UPDATE_BUCKETS = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
 
 
 @dataclass
-class LearnerConfig:
+class LearnerConfig(ScheduleConfig):
+    """The library learner's schedule (`ScheduleConfig`) and this service's transport."""
+
     run: str = "default"
-    task: str = "reach"  # the evaluation env's task (actors choose their own)
-    run_dir: str = "runs/default"  # checkpoints/, eval.csv, eval.png, config.json
     replay_id: str = "replay"
-    min_env_steps: int = 1000  # initial collection before any update
-    pretrain_updates: int = 100  # model (+ alignment) steps before the SLAC schedule
-    env_steps: int = 20_000  # budget: stop once the replay has inserted this many steps
-    max_updates: int | None = None  # or after this many SLAC iterations
-    publish_every: int = 10  # iterations between weight publications
-    checkpoint_every: int = 200  # iterations between checkpoints
-    train_log_every: int = 20  # updates averaged into one row of train.csv
-    eval_every_steps: int = 2000  # env steps between evaluations (0: only at the end)
-    eval_episodes: int = 5
-    eval_seed: int = 10_000
-    eval_workers: int = 2  # evaluation envs in worker processes, stepped in parallel
     prefetch_depth: int = 2  # sample requests in flight per batch kind
     sample_timeout_s: float = 2.0  # the replay may hold a request this long (rate limiter)
     transfer_slack_s: float = 5.0  # on top of that, for the batch's transfer
     status_every_s: float = 1.0  # how often the replay's step count is read
     replay_silence_s: float = 30.0  # warn when the replay has not answered for this long
-    resume: bool = False  # continue from run_dir/checkpoints/latest.pt
-    env_overrides: dict = field(default_factory=dict)  # the eval env's options (--env-set)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         keys.check_id(self.run, "run")
         if int(self.prefetch_depth) < 1:
             raise ValueError(f"LearnerConfig.prefetch_depth must be >= 1, got "
                              f"{self.prefetch_depth}")
-        self.schedule()  # its checks
 
     def schedule(self) -> ScheduleConfig:
         """The library learner's part of this config (everything but the transport)."""
