@@ -1,4 +1,5 @@
-"""The actor role: step E envs of one task, act with the latest weights, publish StepChunks.
+"""The actor service: the library's actor core (`vtt.acting.ActorCore`: E envs of one task,
+the latest weights, chunks of K steps) over Zenoh.
 
     actor = Actor(session, ActorConfig(run="r1", actor_id="a0", task="reach", num_envs=2),
                   agent_cfg)
@@ -6,20 +7,19 @@
     actor.run(stop_event, max_steps=1000)
     actor.close()
 
-One env loop over all E envs in the calling thread: the policy encodes only the newest frame
-of every env in one batch (`vtt.policy.Policy`), each env's steps are cut into chunks of K
-steps (`EpisodeChunker`), and every chunk goes into the bounded `Outbox` before it is
-published; the loop blocks while the outbox is full (backpressure). A resend thread publishes
-chunks the replay has not acknowledged within `resend_after_s` (oldest first), which covers a
-replay restart and a network cut (Zenoh client sessions reconnect by themselves). A weights
-thread fetches the latest weights on start (a get on `weights`) and again on every newer
-`weights/announce` (and every `weights_poll_s`, in case an announce was missed); the env loop
-swaps them in between steps. Until weights arrive, and for the first `random_steps` steps, the
-actions are uniform random (the initial collection phase); such chunks carry
-`policy_version` 0, later ones the version that chose their actions.
+The core steps the envs in the calling thread and hands every chunk to this service, which
+puts it into the bounded `Outbox` before it is published; the core's loop blocks while the
+outbox is full (backpressure). A resend thread publishes chunks the replay has not
+acknowledged within `resend_after_s` (oldest first), which covers a replay restart and a
+network cut (Zenoh client sessions reconnect by themselves). A weights thread fetches the
+latest weights on start (a get on `weights`) and again on every newer `weights/announce` (and
+every `weights_poll_s`, in case an announce was missed) and offers them to the core, which
+swaps them in between steps. The random phase and the policy versions chunks carry are the
+core's (vtt/acting/core.py).
 
-chunk_seq and episode_id start from the wall clock in microseconds, so a restarted actor with
-the same id continues above its old numbers, as the replay's dedupe requires.
+chunk_seq starts from the wall clock in microseconds, as the core's episode ids do, so a
+restarted actor with the same id continues above its old numbers, as the replay's dedupe
+requires.
 """
 
 from __future__ import annotations
@@ -28,22 +28,19 @@ import contextlib
 import logging
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from proto import keys
 from proto.errors import REASONS, ProtocolError
 from proto.limits import DEFAULT_LIMITS, Limits
 from proto.messages import ACK_STATUSES, Ack, Status, StepChunk, Weights, WeightsAnnounce
-from services.actor.chunker import EpisodeChunker
 from services.actor.outbox import Outbox
 from services.metrics import Bound, ServiceMetrics
 from services.progress import Silence, status_fields
-from vtt.env_loop import EnvLoop
+from vtt.acting import ActorCore, ActorObserver, env_seeds, noise_seed
 
 log = logging.getLogger(__name__)
 
@@ -92,22 +89,6 @@ class ActorConfig:
             raise ValueError("env='robot' needs robot_config (a JSON file)")
 
 
-def env_seeds(cfg: ActorConfig) -> list[int]:
-    """The E envs' reset seeds: seed * 1000 + i on a fresh run; on a resumed one
-    (`seed_stream` > 0) seeds drawn from (seed, seed_stream), new for each resume point."""
-    if cfg.seed_stream == 0:
-        return [cfg.seed * 1000 + i for i in range(cfg.num_envs)]
-    state = np.random.SeedSequence([cfg.seed, cfg.seed_stream]).generate_state(cfg.num_envs)
-    return [int(x) for x in state]
-
-
-def noise_seed(cfg: ActorConfig) -> int:
-    """The exploration noise's seed (policy sampling and random-phase actions)."""
-    if cfg.seed_stream == 0:
-        return cfg.seed
-    return int(np.random.SeedSequence([cfg.seed, cfg.seed_stream, 1]).generate_state(1)[0])
-
-
 def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
     """The E envs of an actor: sim tasks seeded apart, or the real-robot env (E must be 1)."""
     if cfg.env == "robot":
@@ -120,17 +101,21 @@ def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
     from vtt import envs
     from vtt.envs.worker import start_envs
 
-    seeds = env_seeds(cfg)
+    seeds = env_seeds(cfg.seed, cfg.num_envs, cfg.seed_stream)
     if cfg.env_workers:
         return start_envs(cfg.task, seeds, **cfg.env_overrides)
     return [envs.make(cfg.task, seed=s, **cfg.env_overrides) for s in seeds]
 
 
-class _Metrics:
+class _Metrics(ActorObserver):
     """The actor's metrics, every one labelled with its `actor_id` (and `task` where it
-    describes episodes); the labelled counters start at 0 for every known value."""
+    describes episodes); the labelled counters start at 0 for every known value. As the
+    core's observer it counts steps, episodes, inference and weight loads."""
 
-    def __init__(self, m: ServiceMetrics, task: str, actor_id: str):
+    def __init__(self, m: ServiceMetrics, task: str, actor_id: str, service: Actor):
+        self._service = service
+        self._t_rate: float | None = None  # the env-step rate's interval start
+        self._steps_rate = 0
         a = {"actor_id": actor_id}
         t = {**a, "task": task}
         at = ["actor_id", "task"]
@@ -145,7 +130,7 @@ class _Metrics:
         ids = ["actor_id"]
         self.rate = m.gauge("env_steps", "per_second", "env steps per second (last interval)",
                             ids).labels(**a)
-        self.inference = m.histogram("inference", "seconds", "batched policy step over E envs",
+        self._inference = m.histogram("inference", "seconds", "batched policy step over E envs",
                                      ids).labels(**a)
         self.outbox = m.gauge("outbox", "chunks", "chunks waiting for an ack", ids).labels(**a)
         self.sent = m.counter("chunks_sent", "chunks published (first sends)", ids).labels(**a)
@@ -161,7 +146,39 @@ class _Metrics:
         self.version = m.gauge("policy", "version", "weights version acting now", ids).labels(**a)
         self.lag = m.gauge("policy_lag", "version", "newest announced version minus acting one",
                            ids).labels(**a)
-        self.weights = m.counter("weights_received", "weight versions loaded", ids).labels(**a)
+        self._weights = m.counter("weights_received", "weight versions loaded", ids).labels(**a)
+
+    # ActorObserver: what the core reports
+    def step(self) -> None:
+        self.steps.inc()
+
+    def episode(self, episode_return: float, success: bool, mean_return: float,
+                mean_success: float) -> None:
+        self.episodes.inc()
+        if success:
+            self.successes.inc()
+        self.ep_return.set(mean_return)
+        self.success.set(mean_success)
+
+    def inference(self, seconds: float) -> None:
+        self._inference.observe(seconds)
+
+    def weights(self, version: int) -> None:
+        self._weights.inc()
+        self.version.set(version)
+        self.lag.set(max(0, self._service.announced - version))
+
+    def rejected(self, reason: str) -> None:
+        self._service._count_reject(reason)
+
+    def tick(self, steps: int) -> None:
+        now = time.monotonic()
+        if self._t_rate is None:
+            self._t_rate, self._steps_rate = now, steps
+        elif now - self._t_rate >= 2.0:
+            self.rate.set((steps - self._steps_rate) / (now - self._t_rate))
+            self._t_rate, self._steps_rate = now, steps
+        self.outbox.set(len(self._service.outbox))
 
 
 class Actor:
@@ -175,41 +192,39 @@ class Actor:
         envs: list | None = None,
         metrics: ServiceMetrics | None = None,
     ):
-        from vtt.policy import Policy
-
         self.session = session
         self.cfg = cfg
         self.agent_cfg = agent_cfg
         self.metrics = metrics or ServiceMetrics("actor")
-        self.m = _Metrics(self.metrics, cfg.task, cfg.actor_id)
-        self.envs = envs if envs is not None else make_envs(cfg, session)
-        if len(self.envs) != cfg.num_envs:
-            raise ValueError(f"got {len(self.envs)} envs for num_envs={cfg.num_envs}")
-        self.policy = Policy(agent_cfg, num_envs=cfg.num_envs, seed=noise_seed(cfg))
+        self.m = _Metrics(self.metrics, cfg.task, cfg.actor_id, self)
+        envs = envs if envs is not None else make_envs(cfg, session)
+        if len(envs) != cfg.num_envs:
+            raise ValueError(f"got {len(envs)} envs for num_envs={cfg.num_envs}")
         self.outbox = Outbox(cfg.outbox_capacity, cfg.resend_after_s)
+        self.core = ActorCore(envs, agent_cfg, self, chunk_steps=cfg.chunk_steps,
+                              random_steps=cfg.random_steps, explore=cfg.explore,
+                              seed=noise_seed(cfg.seed, cfg.seed_stream), observer=self.m)
         self.ack_silence = Silence(
             "acks from the replay", cfg.ack_silence_s, log,
             hint=f"is a replay serving run {cfg.run!r} and reachable from here (--connect)?")
-        self.rng = np.random.default_rng(noise_seed(cfg))
-        self.action_dim = int(agent_cfg.action_dim)
-        base = time.time_ns() // 1000
-        self._next_seq = base
-        self._next_episode = base
-        self.version = 0  # weights version acting now (0: none yet)
+        self._next_seq = time.time_ns() // 1000
         self.announced = 0  # newest version announced
-        self._pending: tuple[int, dict] | None = None  # fetched, not yet loaded
-        self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._entities: list = []
-        self.steps = 0
-        self.episodes = 0
-        self.versions_seen: list[int] = []
-        self.returns: deque = deque(maxlen=20)
-        self.success: deque = deque(maxlen=20)
         self.reject_counts: dict[str, int] = {}
         self.started = False
+
+    @property
+    def steps(self) -> int:
+        """Env steps taken, over all envs."""
+        return self.core.steps
+
+    @property
+    def version(self) -> int:
+        """The weights version acting now (0: none yet)."""
+        return self.core.version
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Actor:
@@ -239,6 +254,7 @@ class Actor:
         if drain_s > 0:
             self.outbox.wait_empty(drain_s)
         self._stop.set()
+        self.core.halt()
         self._wake.set()
         for t in self._threads:
             t.join(timeout=self.cfg.weights_timeout_s + 1)
@@ -246,7 +262,7 @@ class Actor:
             with contextlib.suppress(Exception):  # the session may be closed already
                 e.undeclare()
         self._entities.clear()
-        for env in self.envs:
+        for env in self.core.envs:
             try:
                 env.close()
             except Exception as exc:
@@ -263,80 +279,13 @@ class Actor:
         """Step the envs until `stop` is set or `max_steps` env steps (over all envs)."""
         if not self.started:
             self.start()
-        stop = stop or threading.Event()
-        e = self.cfg.num_envs
-        chunkers = [EpisodeChunker(self.cfg.chunk_steps) for _ in range(e)]
-        loop = EnvLoop(self.envs)
-        ep_versions = [0] * e
-        for i in range(e):
-            o, info = loop.reset(i)
-            chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
-        self.policy.reset()
-        t_rate, steps_rate = time.monotonic(), self.steps
-        while not stop.is_set() and not self._stop.is_set():
-            if max_steps is not None and self.steps >= max_steps:
-                break
-            self._maybe_load_weights()
-            actions, version = self._act(loop.obs)
-            for t in loop.step(actions):
-                i = t.slot
-                ep_versions[i] = version
-                chunk = chunkers[i].add(t.action, t.reward, t.terminated, t.truncated, t.obs,
-                                        t.info.get("contact", False))
-                if chunk is not None:
-                    self._send(chunk, ep_versions[i], stop)
-                self.steps += 1
-                self.m.steps.inc()
-                if t.ended:
-                    # the episode's last step decides its success, as the actor always counted
-                    self._episode_end(t.episode_return, bool(t.info.get("success", False)))
-                    o, info = loop.reset(i)
-                    chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
-                    self.policy.reset(i)
-            now = time.monotonic()
-            if now - t_rate >= 2.0:
-                self.m.rate.set((self.steps - steps_rate) / (now - t_rate))
-                t_rate, steps_rate = now, self.steps
-            self.m.outbox.set(len(self.outbox))
-        for i, chunker in enumerate(chunkers):  # no step taken is left unsent
-            chunk = chunker.flush()
-            if chunk is not None:
-                self._send(chunk, ep_versions[i], stop)
+        self.core.run(stop, max_steps)
         return self.summary()
 
-    def _act(self, obs: list[dict]) -> tuple[np.ndarray, int]:
-        """Actions (E, A) for the current observations and the weights version behind them."""
-        e, a = self.cfg.num_envs, self.action_dim
-        random_phase = self.version == 0 or self.steps < self.cfg.random_steps
-        if self.version == 0:
-            return self.rng.uniform(-1.0, 1.0, (e, a)).astype(np.float32), 0
-        t0 = time.perf_counter()
-        actions = self.policy.act(obs, explore=self.cfg.explore)
-        self.m.inference.observe(time.perf_counter() - t0)
-        if random_phase:
-            actions = self.rng.uniform(-1.0, 1.0, (e, a)).astype(np.float32)
-            self.policy.observe(actions)
-            return actions, 0
-        return actions, self.version
-
-    def _new_episode(self) -> int:
-        self._next_episode += 1
-        return self._next_episode
-
-    def _episode_end(self, ret: float, success: bool) -> None:
-        self.episodes += 1
-        self.returns.append(ret)
-        self.success.append(float(success))
-        self.m.episodes.inc()
-        if success:
-            self.m.successes.inc()
-        self.m.ep_return.set(float(np.mean(self.returns)))
-        self.m.success.set(float(np.mean(self.success)))
-
-    def _send(self, chunk: dict, version: int, stop: threading.Event) -> None:
-        """Publish a chunk and hold it in the outbox until acked, waiting while the outbox is
-        full; once `stop` is set the chunk is held over capacity instead (the steps it carries
-        were taken: the shutdown's drain sends them)."""
+    def add(self, chunk: dict, version: int, stop: threading.Event) -> None:
+        """The core's adder: publish a chunk and hold it in the outbox until acked, waiting
+        while the outbox is full; once `stop` is set the chunk is held over capacity instead
+        (the steps it carries were taken: the shutdown's drain sends them)."""
         first = chunk["first_step"] == 0
         msg = StepChunk(
             run=self.cfg.run,
@@ -433,12 +382,12 @@ class Actor:
     def _weights_loop(self) -> None:
         last_fetch = 0.0
         while not self._stop.is_set():
-            have = self._pending[0] if self._pending else self.version
+            have = self.core.newest_version
             need = have == 0 or self.announced > have
             if need or time.monotonic() - last_fetch >= self.cfg.weights_poll_s:
                 self.fetch_weights()
                 last_fetch = time.monotonic()
-                have = self._pending[0] if self._pending else self.version
+                have = self.core.newest_version
                 if have == 0 or self.announced > have:
                     self._stop.wait(1.0)  # nobody serves weights yet: try again soon
                     continue
@@ -446,7 +395,7 @@ class Actor:
             self._wake.clear()
 
     def fetch_weights(self) -> bool:
-        """One get on `weights`; stash them for the env loop if newer. True if stashed."""
+        """One get on `weights`; offer them to the core if newer. True if it kept them."""
         try:
             replies = self.session.get(
                 keys.weights(self.cfg.run),
@@ -457,38 +406,17 @@ class Actor:
                 if reply.ok is None:
                     continue
                 w = Weights.decode(reply.ok.payload.to_bytes(), self.cfg.limits, run=self.cfg.run)
-                with self._lock:
-                    have = self._pending[0] if self._pending else self.version
-                    if w.version > have:
-                        self._pending = (w.version, w.arrays())
-                        self.announced = max(self.announced, w.version)
-                        return True
+                if w.version <= self.core.newest_version:
+                    return False
+                if self.core.offer(w.version, w.arrays()):
+                    self.announced = max(self.announced, w.version)
+                    return True
                 return False
         except ProtocolError as exc:
             self._count_reject(exc.reason)
         except Exception as exc:  # a closing session, a router away: retried later
             log.debug("weights fetch failed: %s", exc)
         return False
-
-    def _maybe_load_weights(self) -> None:
-        with self._lock:
-            pending, self._pending = self._pending, None
-        if pending is None:
-            return
-        version, arrays = pending
-        try:
-            self.policy.load_weights(arrays)
-        except ValueError as exc:
-            log.error("weights v%d do not fit this actor's policy: %s", version, exc)
-            self._count_reject("bad_shape")
-            return
-        if self.version == 0:
-            self.policy.reset()  # histories start fresh with the first real policy
-        self.version = version
-        self.versions_seen.append(version)
-        self.m.weights.inc()
-        self.m.version.set(version)
-        self.m.lag.set(max(0, self.announced - version))
 
     # ------------------------------------------------------------------ reporting
     def _on_status_query(self, query: zenoh.Query) -> None:
@@ -497,17 +425,18 @@ class Actor:
         query.reply(keys.status(run, "actor", aid), st.encode())
 
     def summary(self) -> dict:
+        core = self.core.summary()
         return {
             "actor_id": self.cfg.actor_id,
-            "env_steps": self.steps,
-            "episodes": self.episodes,
-            "policy_version": self.version,
-            "versions_received": len(self.versions_seen),
-            "policy_lag": max(0, self.announced - self.version),
+            "env_steps": core["env_steps"],
+            "episodes": core["episodes"],
+            "policy_version": core["policy_version"],
+            "versions_received": core["versions_received"],
+            "policy_lag": max(0, self.announced - self.core.version),
             "outbox": len(self.outbox),
             "resends": self.outbox.resends,
             "acked": self.outbox.acked,
-            "return_mean20": float(np.mean(self.returns)) if self.returns else None,
-            "success_mean20": float(np.mean(self.success)) if self.success else None,
+            "return_mean20": core["return_mean20"],
+            "success_mean20": core["success_mean20"],
             "rejected": dict(self.reject_counts),
         }

@@ -70,3 +70,10 @@ def test_step_chunks_on_the_wire_match_the_contract():
         actor.close()
         sub.undeclare()
         session.close()
+
+
+def test_actor_config_refuses_a_negative_seed_stream():
+    import pytest
+
+    with pytest.raises(ValueError, match="seed_stream"):
+        ActorConfig(seed_stream=-1)
