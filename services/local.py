@@ -26,10 +26,8 @@ fsynced), so a run stopped by SIGTERM or killed outright continues with `--resum
 learner from its latest checkpoint (every `checkpoint_every` iterations and at shutdown),
 the replay from every chunk it acked, its rate limiter counting the reloaded steps as
 already trained on (no burst of updates on old data). The budget spans the segments: with
-`minutes`, the run's wall time at its last checkpoint counts against it. A resumed run must
-be the same run: `check_resumable` refuses a config that differs from the folder's saved
-one in anything but the budget and this process's resources, naming the fields; a folder
-that already holds a run is refused without `--resume`.
+`minutes`, the run's wall time at its last checkpoint counts against it. Which folder a run
+takes, and whether it may resume there, is `services/local_folder.py`'s.
 
 Memory stays bounded: the replay holds at most `replay_capacity` steps (FIFO eviction of whole
 episodes), the actor's outbox at most `outbox_capacity` chunks, every prefetch queue a few
@@ -46,7 +44,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from services.errors import UserError, writable_dir
+from services.errors import writable_dir
 from services.progress import Rate, learner_parts
 
 log = logging.getLogger(__name__)
@@ -111,69 +109,6 @@ class LocalConfig:
         return eval_seed(self.seed)
 
 
-class RunFolderError(UserError):
-    """The run folder does not fit the command: nothing to resume, another run's, or taken."""
-
-
-# LocalConfig fields a resumed run may change: its budget and this process's resources.
-RESUME_FREE = frozenset({
-    "env_steps", "minutes", "max_updates", "final_eval_episodes", "final_eval_seed",
-    "replay_capacity", "run_root", "run_dir", "resume", "metrics_port", "threads", "device",
-    "progress_every_s", "eval_workers", "env_workers", "checkpoint_every"})
-
-
-def _plain(value):
-    """A config value as JSON reads it back (tuples become lists)."""
-    import json
-
-    return json.loads(json.dumps(value))
-
-
-def check_resumable(cfg: LocalConfig, agent_cfg, folder: Path) -> None:
-    """Refuse (RunFolderError naming the fields) to resume `folder` with a config that is not
-    its run's: only the budget and the process's resources (RESUME_FREE) may change."""
-    import json
-
-    from vtt.config import to_dict
-
-    saved_path = folder / "config.json"
-    if not saved_path.exists():
-        raise RunFolderError(f"--resume: {folder} holds no run (no config.json)")
-    try:
-        saved = json.loads(saved_path.read_text())
-    except (OSError, ValueError) as exc:
-        raise RunFolderError(f"--resume: cannot read {saved_path}: {exc}") from exc
-    if not isinstance(saved, dict) or "local" not in saved or "agent" not in saved:
-        role = next((r for r in ("learner", "replay", "actor") if isinstance(saved, dict)
-                     and r in saved), None)
-        raise RunFolderError(f"--resume: {folder} holds "
-                             + (f"a vtt {role} run" if role else "another config.json")
-                             + ", not a vtt local one")
-    now = _plain({"local": asdict(cfg), "agent": to_dict(agent_cfg)})
-    diffs = [f"{k}={saved['local'][k]!r} (now {v!r})" for k, v in now["local"].items()
-             if k not in RESUME_FREE and k in saved["local"] and saved["local"][k] != v]
-
-    def walk(old: dict, new: dict, where: str) -> None:
-        for k, v in new.items():
-            if k not in old or where + k == "device":
-                continue
-            if isinstance(v, dict) and isinstance(old[k], dict):
-                walk(old[k], v, f"{where}{k}.")
-            elif old[k] != v:
-                diffs.append(f"agent {where}{k}={old[k]!r} (now {v!r})")
-
-    walk(saved["agent"], now["agent"], "")
-    if diffs:
-        raise RunFolderError(f"--resume: {folder} was started with " + ", ".join(diffs)
-                         + "; repeat the run's own flags (only the budget, --checkpoint-every, "
-                           "--threads, --device, --metrics-port and the workers may change)")
-
-
-def _holds_run(folder: Path) -> bool:
-    return (folder / "checkpoints" / "latest.pt").exists() or any(
-        (folder / "replay").glob("seg-*.log"))
-
-
 def _progress_line(t0: float, learner, actor, replay, rate: Rate | None = None) -> str:
     """One status line of all three roles; `rate` makes the actor's rate cover the interval
     since its last call (without it, the whole run)."""
@@ -190,15 +125,9 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     `on_folder(folder)` runs once the run folder is chosen and writable (`vtt local` saves
     its command.toml there)."""
     from services.actor import Actor, ActorConfig
-    from services.builder import (
-        agent_config,
-        latest_run_dir,
-        replay_pacing,
-        set_torch_threads,
-        write_json,
-    )
-    from services.builder import run_dir as new_run_dir
+    from services.builder import agent_config, replay_pacing, set_torch_threads, write_json
     from services.learner import Learner, LearnerConfig
+    from services.local_folder import choose_folder
     from services.metrics import ServiceMetrics, serve_metrics
     from services.replay.server import ReplayConfig, ReplayServer
     from services.transport import open_session
@@ -207,22 +136,9 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     stop = stop or threading.Event()
     t0 = time.monotonic()
     set_torch_threads(cfg.threads)
-    if cfg.run_dir:
-        folder = Path(cfg.run_dir)
-    elif cfg.resume:
-        folder = latest_run_dir(cfg.task, cfg.fusion, cfg.run_root)
-        if folder is None:
-            raise RunFolderError(
-                f"--resume: no run {cfg.task}-{cfg.fusion}-* under {cfg.run_root}")
-    else:
-        folder = new_run_dir(cfg.task, cfg.fusion, cfg.run_root)
     agent_cfg = agent_config(cfg.preset, cfg.fusion, cfg.task, device=cfg.device, seed=cfg.seed,
                              overrides=cfg.agent_overrides)
-    if cfg.resume:
-        check_resumable(cfg, agent_cfg, folder)
-    elif _holds_run(folder):
-        raise RunFolderError(f"{folder} already holds a run: pass --resume to continue it, or "
-                         "choose another --run-dir")
+    folder = choose_folder(cfg, agent_cfg)
     writable_dir(folder, "--run-dir" if cfg.run_dir else "run folder")
     if on_folder is not None:
         on_folder(folder)
