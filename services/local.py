@@ -44,8 +44,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from services.actor.actor import ActorConfig
 from services.errors import writable_dir
 from services.progress import Rate, learner_parts
+from vtt.learning.learner import ScheduleConfig
 
 log = logging.getLogger(__name__)
 
@@ -54,21 +56,25 @@ FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for ever
 
 @dataclass
 class LocalConfig:
+    """One `vtt local` run. The role fields take the roles' own defaults (ScheduleConfig,
+    ActorConfig) except where local mode's smaller default budget (4,000 env steps against
+    the learner's 20,000) wants its own, marked "local:" below."""
+
     task: str = "reach"
     fusion: str = "vtt"  # vtt | concat | poe | mult
     preset: str = "cpu"
-    env_steps: int = 4000  # budget: env steps over the run
-    num_envs: int = 2  # E envs in the actor, inference batched over them
-    min_env_steps: int = 500  # initial random collection before the first update
-    pretrain_updates: int = 50  # model steps before the SLAC schedule
+    env_steps: int = 4000  # local: budget, env steps over the run (a smoke run's size)
+    num_envs: int = 2  # local: E envs in the actor (2 cores), inference batched across them
+    min_env_steps: int = 500  # local: initial random collection before the first update
+    pretrain_updates: int = 50  # local: model steps before the SLAC schedule
     updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's rate limiter)
-    eval_every_steps: int = 1000
-    eval_episodes: int = 5
-    eval_workers: int = 2  # periodic and final evaluation: envs in worker processes
-    publish_every: int = 5  # iterations between weight publications
-    checkpoint_every: int = 100
-    chunk_steps: int = 16
-    outbox_capacity: int = 8  # chunks; small, so the actor stays close to the learner
+    eval_every_steps: int = 1000  # local: a few evaluations within the 4,000 steps
+    eval_episodes: int = ScheduleConfig.eval_episodes
+    eval_workers: int = ScheduleConfig.eval_workers  # evaluation envs in worker processes
+    publish_every: int = 5  # local: iterations between weight publications
+    checkpoint_every: int = 100  # local: iterations between checkpoints
+    chunk_steps: int = ActorConfig.chunk_steps
+    outbox_capacity: int = 8  # local: chunks; small, so the actor stays close to the learner
     replay_capacity: int | None = None  # steps; default min(env_steps, 100_000)
     run_root: str = "runs"
     run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
@@ -81,7 +87,7 @@ class LocalConfig:
     max_updates: int | None = None
     agent_overrides: dict = field(default_factory=dict)  # e.g. {"sac": {"batch_size": 16}}
     env_overrides: dict = field(default_factory=dict)  # sim env options (--env-set), all envs
-    env_workers: bool = True  # each actor env in a worker process (PyBullet holds the GIL)
+    env_workers: bool = ActorConfig.env_workers  # each actor env in a worker process (GIL)
     minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
     final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
     final_eval_seed: int = FINAL_EVAL_SEED
