@@ -138,6 +138,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     from services.replay.server import ReplayConfig, ReplayServer
     from services.transport import open_session
     from vtt.config import to_dict
+    from vtt.learning.evaluation import held_out_evaluation
 
     stop = stop or threading.Event()
     t0 = time.monotonic()
@@ -261,7 +262,14 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     summary["minutes"] = cfg.minutes
     print(_progress_line(t0, learner, actor, replay), file=out, flush=True)
     if cfg.final_eval_episodes > 0 and summary["completed"] and not stop.is_set():
-        final = final_evaluation(cfg, folder, summary, stop, out)
+        final = held_out_evaluation(
+            folder, cfg.task, cfg.final_eval_episodes, cfg.final_eval_seed, cfg.eval_workers,
+            stop, out, record={
+                "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset, "seed": cfg.seed,
+                "env_steps": summary["env_steps"], "updates": summary["updates"],
+                "minutes": cfg.minutes, "train_wall_s": summary["train_wall_s"],
+                "worst_model_loss_after_pretrain": summary["worst_model_loss_after_pretrain"],
+            })
         if final is not None:
             summary.update({k: final[k] for k in FINAL_KEYS})
             summary["final_eval"] = str(folder / "final_eval.json")
@@ -285,54 +293,3 @@ def _either(a: threading.Event, b: threading.Event) -> threading.Event:
 
     threading.Thread(target=watch, name="local-stop", daemon=True).start()
     return both
-
-
-def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict,
-                     stop: threading.Event, out=sys.stderr) -> dict | None:
-    """Evaluate the run's best checkpoint (latest.pt if it has none) over
-    `cfg.final_eval_episodes` held-out episodes beside the random policy on the same ones;
-    writes and returns final_eval.json (None when `stop` interrupts it)."""
-    from services.builder import write_json
-    from vtt.learning.evaluation import EvaluationStopped, evaluate_checkpoint
-
-    t0 = time.monotonic()
-    n = cfg.final_eval_episodes
-    print(f"final eval: the best checkpoint and the random policy over {n} episodes each "
-          f"(seeds {cfg.final_eval_seed}..{cfg.final_eval_seed + n - 1})", file=out, flush=True)
-    every = max(1, min(10, n // 10))
-
-    def progress(label: str, done: int, episodes: int, successes: int) -> None:
-        if done % every == 0 or done == episodes:
-            print(f"[{time.monotonic() - t0:6.0f}s] final eval {label:6s} {done:>4d}/{episodes} "
-                  f"episodes | success {successes / done:.2f}", file=out, flush=True)
-
-    try:
-        result = evaluate_checkpoint(folder, task=cfg.task, episodes=n, seed=cfg.final_eval_seed,
-                                     random=True, progress=progress, workers=cfg.eval_workers,
-                                     stop=stop)
-    except EvaluationStopped:
-        print("final eval interrupted: no final_eval.json", file=out, flush=True)
-        return None
-    final = {
-        "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset, "seed": cfg.seed,
-        "final_eval_success": result["success_rate"],
-        "random_success": result["random_success_rate"],
-        "final_eval_return": result["mean_return"],
-        "random_return": result["random_return"],
-        "final_eval_episodes": n, "final_eval_seed": cfg.final_eval_seed,
-        "final_eval_mean_length": result["mean_length"],
-        "env_steps": summary["env_steps"], "updates": summary["updates"],
-        "best_checkpoint": result["checkpoint"], "checkpoint_which": result["which"],
-        "best_eval": result["best_eval"],
-        "checkpoint_env_steps": result["env_steps"],
-        "minutes": cfg.minutes, "train_wall_s": summary["train_wall_s"],
-        "final_eval_s": round(time.monotonic() - t0, 1),
-        "worst_model_loss_after_pretrain": summary["worst_model_loss_after_pretrain"],
-        "run_dir": str(folder),
-    }
-    write_json(folder / "final_eval.json", final)
-    print(f"final eval: success {final['final_eval_success']:.2f} (random "
-          f"{final['random_success']:.2f}), return {final['final_eval_return']:.2f} (random "
-          f"{final['random_return']:.2f}) over {n} episodes in {final['final_eval_s']:.0f}s",
-          file=out, flush=True)
-    return final

@@ -24,14 +24,18 @@ Every evaluation takes an optional `stop` event, checked at each step: once it i
 evaluation raises `EvaluationStopped` (a stopping learner or `vtt local` does not wait for
 the rest of its episodes).
 
-`evaluate_checkpoint(path, ...)` is the whole of `vtt eval` and of `vtt local`'s final
-evaluation: load a checkpoint (a file, or a run folder's best.pt / latest.pt), evaluate it,
-and optionally the random policy on the same episodes.
+`evaluate_checkpoint(path, ...)` is the whole of `vtt eval`: load a checkpoint (a file, or a
+run folder's best.pt / latest.pt), evaluate it, and optionally the random policy on the same
+episodes. `held_out_evaluation(folder, ...)` is `vtt local`'s final evaluation: that, on
+held-out seeds, with progress lines and final_eval.json.
 """
 
 from __future__ import annotations
 
+import json
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -215,3 +219,51 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
         "env_steps": int(state.get("env_steps", 0)),
         "best_eval": None if best is None else dict(best),
     }
+
+
+def held_out_evaluation(folder, task: str, episodes: int, seed: int, workers: int = DEFAULT_WORKERS,
+                        stop=None, out=sys.stderr, record: dict | None = None) -> dict | None:
+    """The end of a timed run: its best checkpoint (best.pt; latest.pt if it has none) over
+    `episodes` held-out episodes from reset seed `seed` on, beside the random policy on the
+    same ones, with progress lines on `out`. Writes and returns `<folder>/final_eval.json`
+    (`record`'s fields, e.g. the run's task and budget, with the figures); None when `stop`
+    interrupts it."""
+    folder = Path(folder)
+    t0 = time.monotonic()
+    print(f"final eval: the best checkpoint and the random policy over {episodes} episodes each "
+          f"(seeds {seed}..{seed + episodes - 1})", file=out, flush=True)
+    every = max(1, min(10, episodes // 10))
+
+    def progress(label: str, done: int, total: int, successes: int) -> None:
+        if done % every == 0 or done == total:
+            print(f"[{time.monotonic() - t0:6.0f}s] final eval {label:6s} {done:>4d}/{total} "
+                  f"episodes | success {successes / done:.2f}", file=out, flush=True)
+
+    try:
+        result = evaluate_checkpoint(folder, task=task, episodes=episodes, seed=seed,
+                                     random=True, progress=progress, workers=workers, stop=stop)
+    except EvaluationStopped:
+        print("final eval interrupted: no final_eval.json", file=out, flush=True)
+        return None
+    final = {
+        **(record or {}),
+        "final_eval_success": result["success_rate"],
+        "random_success": result["random_success_rate"],
+        "final_eval_return": result["mean_return"],
+        "random_return": result["random_return"],
+        "final_eval_episodes": episodes, "final_eval_seed": seed,
+        "final_eval_mean_length": result["mean_length"],
+        "best_checkpoint": result["checkpoint"], "checkpoint_which": result["which"],
+        "best_eval": result["best_eval"],
+        "checkpoint_env_steps": result["env_steps"],
+        "final_eval_s": round(time.monotonic() - t0, 1),
+        "run_dir": str(folder),
+    }
+    tmp = folder / ".final_eval.json.tmp"
+    tmp.write_text(json.dumps(final, indent=2, sort_keys=True, default=str))
+    tmp.replace(folder / "final_eval.json")
+    print(f"final eval: success {final['final_eval_success']:.2f} (random "
+          f"{final['random_success']:.2f}), return {final['final_eval_return']:.2f} (random "
+          f"{final['random_return']:.2f}) over {episodes} episodes in {final['final_eval_s']:.0f}s",
+          file=out, flush=True)
+    return final
