@@ -138,7 +138,7 @@ class _Metrics(ActorObserver):
                                  ids).labels(**a)
         self.acks = Bound(m.counter("acks", "acks received, by status", ["actor_id", "status"],
                                     known={"actor_id": [actor_id], "status": ACK_STATUSES}), **a)
-        self.rejected = Bound(m.counter(
+        self.rejects = Bound(m.counter(
             "rejected", "chunks or messages refused, by reason", ["actor_id", "reason"],
             known={"actor_id": [actor_id], "reason": REASONS}), **a)
         self.blocked = m.counter("backpressure_seconds", "seconds stepping paused, outbox full",
@@ -351,7 +351,7 @@ class Actor:
 
     def _count_reject(self, reason: str) -> None:
         self.reject_counts[reason] = self.reject_counts.get(reason, 0) + 1
-        self.m.rejected.labels(reason=reason).inc()
+        self.m.rejects.labels(reason=reason).inc()
 
     def _resend_loop(self) -> None:
         period = min(0.5, self.cfg.resend_after_s / 4)

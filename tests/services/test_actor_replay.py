@@ -77,3 +77,35 @@ def test_actor_config_refuses_a_negative_seed_stream():
 
     with pytest.raises(ValueError, match="seed_stream"):
         ActorConfig(seed_stream=-1)
+
+
+def test_weights_that_do_not_fit_are_counted_as_rejected_and_the_actor_goes_on():
+    """The core reports misfit weights to the service's metrics (its observer): the actor
+    counts a `bad_shape` rejection and keeps stepping with what it has."""
+    import numpy as np
+
+    from vtt.agent import SlacAgent
+    from vtt.weights import to_numpy
+
+    session = open_session()
+    agent_cfg = agent_config("tiny", "vtt", "reach")
+    actor = Actor(session, ActorConfig(run="t3", actor_id="a3", task="reach", chunk_steps=4,
+                                       env_workers=False), agent_cfg)
+    try:
+        actor.start()
+        weights = to_numpy(SlacAgent(agent_cfg).actor_weights())
+        bad = dict(weights)
+        bad[next(iter(bad))] = np.zeros((1, 1), np.float32)
+        assert actor.core.offer(1, bad)
+        out = actor.run(max_steps=4)
+        assert out["rejected"] == {"bad_shape": 1} and out["policy_version"] == 0
+        assert out["env_steps"] == 4
+        from prometheus_client import generate_latest
+
+        lines = generate_latest(actor.metrics.registry).decode().splitlines()
+        bad_shape = [x for x in lines if "rejected" in x and 'reason="bad_shape"' in x
+                     and not x.startswith("#")]
+        assert bad_shape and bad_shape[0].endswith(" 1.0"), bad_shape
+    finally:
+        actor.close()
+        session.close()
