@@ -176,10 +176,10 @@ def latest_run_dir(task: str, fusion: str, root: str | Path = "runs") -> Path | 
 
 
 def write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
-    tmp.replace(path)
+    """`vtt.learning.checkpoint.write_json`: atomic, indented, keys sorted."""
+    from vtt.learning.checkpoint import write_json as write
+
+    write(path, data)
 
 
 def set_torch_threads(n: int) -> None:

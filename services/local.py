@@ -130,7 +130,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     """Train with all roles in this process; returns the summary (also in summary.json).
     `on_folder(folder)` runs once the run folder is chosen and writable (`vtt local` saves
     its command.toml there)."""
-    from services.actor import Actor, ActorConfig
+    from services.actor import Actor
     from services.builder import agent_config, replay_pacing, set_torch_threads, write_json
     from services.learner import Learner, LearnerConfig
     from services.local_folder import choose_folder

@@ -6,6 +6,8 @@ from __future__ import annotations
 import threading
 import time
 
+import pytest
+
 from proto.messages import StepChunk
 from services.actor import Actor, ActorConfig
 from services.builder import agent_config
@@ -73,8 +75,6 @@ def test_step_chunks_on_the_wire_match_the_contract():
 
 
 def test_actor_config_refuses_a_negative_seed_stream():
-    import pytest
-
     with pytest.raises(ValueError, match="seed_stream"):
         ActorConfig(seed_stream=-1)
 

@@ -15,6 +15,7 @@ to load (`which`: "best", "latest" or None = best when present, else latest).
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,16 @@ from typing import Any
 LATEST = "latest.pt"
 BEST = "best.pt"
 WHICH = ("best", "latest")
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    """`data` as `path` (indented, keys sorted), written beside it and moved into place, so a
+    reader never sees half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+    tmp.replace(path)
 
 
 def _atomic_save(state: dict[str, Any], path: Path) -> None:

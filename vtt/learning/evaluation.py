@@ -32,7 +32,6 @@ held-out seeds, with progress lines and final_eval.json.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -40,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from vtt.env_loop import EnvLoop
+from vtt.learning.checkpoint import write_json
 
 EVAL_OVERRIDES = {"door": {"curriculum": False}}
 DEFAULT_WORKERS = 2
@@ -259,9 +259,7 @@ def held_out_evaluation(folder, task: str, episodes: int, seed: int, workers: in
         "final_eval_s": round(time.monotonic() - t0, 1),
         "run_dir": str(folder),
     }
-    tmp = folder / ".final_eval.json.tmp"
-    tmp.write_text(json.dumps(final, indent=2, sort_keys=True, default=str))
-    tmp.replace(folder / "final_eval.json")
+    write_json(folder / "final_eval.json", final)
     print(f"final eval: success {final['final_eval_success']:.2f} (random "
           f"{final['random_success']:.2f}), return {final['final_eval_return']:.2f} (random "
           f"{final['random_return']:.2f}) over {episodes} episodes in {final['final_eval_s']:.0f}s",

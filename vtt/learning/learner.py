@@ -50,6 +50,7 @@ from vtt.learning.checkpoint import (
     load_checkpoint,
     save_best,
     save_checkpoint,
+    write_json,
 )
 from vtt.learning.curves import CurveLog
 from vtt.learning.train_log import TrainLog
@@ -429,9 +430,7 @@ class SlacLearner:
         result = self._evaluator.evaluate_random(stop=stop)
         saved = {**key, "policy": "uniform random",
                  "success_rate": result["success_rate"], "mean_return": result["mean_return"]}
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(saved, indent=1))
-        tmp.replace(path)
+        write_json(path, saved)
         return saved
 
     @property
