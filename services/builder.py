@@ -202,9 +202,9 @@ def add_zenoh_arguments(p: argparse.ArgumentParser, metrics: bool = True) -> Non
     if not metrics:
         return
     p.add_argument("--metrics-port", type=metrics_port, default=None,
-                   help="Prometheus /metrics port (default: the role's, 9102 for the learner "
-                        "and 9110 for an actor, or the next free one above it; 0: any free; "
-                        "-1: none)")
+                   help="Prometheus /metrics port (default: the role's, 9101 for the replay, "
+                        "9102 for the learner and 9110 for an actor, or the next free one "
+                        "above it; 0: any free; -1: none)")
     p.add_argument("--metrics-addr", default="127.0.0.1")
 
 
@@ -218,6 +218,7 @@ def zenoh_config(args: argparse.Namespace):
 
     return ZenohConfig(mode=zenoh_mode(args.mode, args.connect, args.listen),
                        listen=list(args.listen), connect=list(args.connect),
+                       scouting=bool(getattr(args, "scouting", False)),
                        config_file=args.zenoh_config)
 
 

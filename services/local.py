@@ -2,7 +2,8 @@
 
     summary = run_local(LocalConfig(task="reach", env_steps=3000))
 
-All three roles share one in-process Zenoh session (`open_session()` with the default config:
+The roles and their configs come from the run spec (`services/local_spec.py`: `LocalConfig`,
+`RunSpec.local`, `build`). All three share one in-process Zenoh session (`open_session()` with the default config:
 no sockets), so chunks, acks, batches and weights take exactly the paths they take between
 processes (encode, Zenoh, decode). Threads: the actor's env loop, the learner's schedule (the
 calling thread, so that SIGINT reaches it between updates), the replay's ingest and sample
@@ -36,83 +37,22 @@ batches; the rate limiter (`updates_per_step`) keeps the actor from outrunning t
 
 from __future__ import annotations
 
-import logging
 import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
-from services.actor.actor import ActorConfig
+from services.builder import agent_config, set_torch_threads, write_json
 from services.errors import writable_dir
+from services.local_folder import choose_folder
+from services.local_spec import LocalConfig, RunSpec, build
+from services.metrics import ServiceMetrics, serve_metrics
 from services.progress import Rate, learner_parts
-from vtt.learning.learner import ScheduleConfig
-
-log = logging.getLogger(__name__)
-
-FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
-
-
-@dataclass
-class LocalConfig:
-    """One `vtt local` run. The role fields take the roles' own defaults (ScheduleConfig,
-    ActorConfig) except where local mode's smaller default budget (4,000 env steps against
-    the learner's 20,000) wants its own, marked "local:" below."""
-
-    task: str = "reach"
-    fusion: str = "vtt"  # vtt | concat | poe | mult
-    preset: str = "cpu"
-    env_steps: int = 4000  # local: budget, env steps over the run (a smoke run's size)
-    num_envs: int = 2  # local: E envs in the actor (2 cores), inference batched across them
-    min_env_steps: int = 500  # local: initial random collection before the first update
-    pretrain_updates: int = 50  # local: model steps before the SLAC schedule
-    updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's rate limiter)
-    eval_every_steps: int = 1000  # local: a few evaluations within the 4,000 steps
-    eval_episodes: int = ScheduleConfig.eval_episodes
-    eval_workers: int = ScheduleConfig.eval_workers  # evaluation envs in worker processes
-    publish_every: int = 5  # local: iterations between weight publications
-    checkpoint_every: int = 100  # local: iterations between checkpoints
-    chunk_steps: int = ActorConfig.chunk_steps
-    outbox_capacity: int = 8  # local: chunks; small, so the actor stays close to the learner
-    replay_capacity: int | None = None  # steps; default min(env_steps, 100_000)
-    run_root: str = "runs"
-    run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
-    resume: bool = False  # continue the checkpoint in run_dir (or the newest matching run)
-    metrics_port: int | None = None  # None: 9100 or the next free port; -1: none; 0: any
-    threads: int = 2  # torch intra-op threads (one setting per process)
-    device: str = "cpu"
-    seed: int = 0
-    progress_every_s: float = 5.0
-    max_updates: int | None = None
-    agent_overrides: dict = field(default_factory=dict)  # e.g. {"sac": {"batch_size": 16}}
-    env_overrides: dict = field(default_factory=dict)  # sim env options (--env-set), all envs
-    env_workers: bool = ActorConfig.env_workers  # each actor env in a worker process (GIL)
-    minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
-    final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
-    final_eval_seed: int = FINAL_EVAL_SEED
-    persist_replay: bool = True  # the replay's chunks in <run_dir>/replay/, reloaded on resume
-
-    def __post_init__(self) -> None:
-        if self.minutes is not None and not self.minutes > 0:
-            raise ValueError(f"minutes must be > 0, got {self.minutes}")
-        if self.final_eval_episodes < 0:
-            raise ValueError(f"final_eval_episodes must be >= 0, got {self.final_eval_episodes}")
-        periodic = range(self.eval_seed, self.eval_seed + self.eval_episodes)
-        final = range(self.final_eval_seed, self.final_eval_seed + self.final_eval_episodes)
-        if final and periodic and max(periodic.start, final.start) < min(periodic.stop,
-                                                                        final.stop):
-            raise ValueError(
-                f"the final evaluation's seeds {final.start}..{final.stop - 1} overlap the "
-                f"periodic evaluation's {periodic.start}..{periodic.stop - 1}; they must be "
-                f"held out (choose another final_eval_seed)")
-
-    @property
-    def eval_seed(self) -> int:
-        """Reset seed of the periodic evaluation's first episode."""
-        from services.builder import eval_seed
-
-        return eval_seed(self.seed)
+from services.transport import open_session
+from vtt.config import to_dict
+from vtt.learning.evaluation import held_out_evaluation
 
 
 def _progress_line(t0: float, learner, actor, replay, rate: Rate | None = None) -> str:
@@ -130,16 +70,6 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     """Train with all roles in this process; returns the summary (also in summary.json).
     `on_folder(folder)` runs once the run folder is chosen and writable (`vtt local` saves
     its command.toml there)."""
-    from services.actor import Actor
-    from services.builder import agent_config, replay_pacing, set_torch_threads, write_json
-    from services.learner import Learner, LearnerConfig
-    from services.local_folder import choose_folder
-    from services.metrics import ServiceMetrics, serve_metrics
-    from services.replay.server import ReplayConfig, ReplayServer
-    from services.transport import open_session
-    from vtt.config import to_dict
-    from vtt.learning.evaluation import held_out_evaluation
-
     stop = stop or threading.Event()
     t0 = time.monotonic()
     set_torch_threads(cfg.threads)
@@ -149,37 +79,12 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     writable_dir(folder, "--run-dir" if cfg.run_dir else "run folder")
     if on_folder is not None:
         on_folder(folder)
-    run = "local"
     write_json(folder / "config.json", {"local": asdict(cfg), "agent": to_dict(agent_cfg)})
-
     registries = {name: ServiceMetrics(name) for name in ("replay", "learner", "actor")}
     http = serve_metrics(cfg.metrics_port, [m.registry for m in registries.values()], "local")
     session = open_session()  # in-process only: no sockets
-    capacity = cfg.replay_capacity or min(max(cfg.env_steps, 1000), 100_000)
-    pacing = replay_pacing(agent_cfg, cfg.updates_per_step, cfg.min_env_steps,
-                           cfg.chunk_steps * cfg.num_envs)
-    replay = ReplayServer(session, ReplayConfig(
-        run=run, capacity_steps=capacity, action_dim=agent_cfg.action_dim,
-        seq_len=agent_cfg.seq_len, **pacing,
-        data_dir=str(folder / "replay") if cfg.persist_replay else None,
-        seed=cfg.seed), registries["replay"])
-    learner = Learner(session, LearnerConfig(
-        run=run, task=cfg.task, run_dir=str(folder), min_env_steps=cfg.min_env_steps,
-        pretrain_updates=cfg.pretrain_updates, env_steps=cfg.env_steps,
-        max_updates=cfg.max_updates, publish_every=cfg.publish_every,
-        checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
-        eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume,
-        eval_workers=cfg.eval_workers,
-        env_overrides=dict(cfg.env_overrides)),
-        agent_cfg, registries["learner"])
-    if cfg.minutes is not None:  # the budget spans resumed segments
-        learner.deadline = t0 + 60.0 * cfg.minutes - learner.wall_before
-    actor = Actor(session, ActorConfig(
-        run=run, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
-        seed_stream=learner.env_steps if cfg.resume else 0, chunk_steps=cfg.chunk_steps,
-        outbox_capacity=cfg.outbox_capacity,
-        env_overrides=dict(cfg.env_overrides), env_workers=cfg.env_workers), agent_cfg,
-        metrics=registries["actor"])
+    roles = build(session, RunSpec.local(cfg, agent_cfg, folder), registries, t0)
+    replay, learner, actor = roles.replay, roles.learner, roles.actor
     print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
           f"env_steps={cfg.env_steps}"
           + (f" minutes={cfg.minutes:g}" if cfg.minutes is not None else "")
@@ -222,19 +127,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         for t in threads:
             t.start()
         result = learner.run(learner_stop)
-        summary = {
-            "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset,
-            "env_steps": result["env_steps"], "actor_steps": actor.steps,
-            "updates": result["updates"], "iterations": result["iterations"],
-            "weights_version": result["weights_version"],
-            "final_eval_success": result["eval_success"],
-            "final_eval_return": result["eval_return"],
-            "last_eval_success": result["eval_success"],
-            "last_eval_return": result["eval_return"],
-            "completed": result["phase"] == "done",
-            "best_eval": result["best_eval"],
-            "worst_model_loss_after_pretrain": result["worst_model_loss_after_pretrain"],
-        }
+        summary = _summary(cfg, result, actor.steps)
         if cfg.resume:
             summary["replay_reloaded_steps"] = reloaded_steps
     finally:
@@ -253,12 +146,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     summary["train_wall_s"] = round(learner.wall_before + summary["wall_s"], 1)
     if learner.wall_before:
         summary["resumed_wall_s"] = round(learner.wall_before, 1)
-    summary["run_dir"] = str(folder)
-    summary["checkpoint"] = str(folder / "checkpoints" / "latest.pt")
-    best = folder / "checkpoints" / "best.pt"
-    summary["best_checkpoint"] = str(best) if best.exists() else None
-    summary["eval_csv"] = str(folder / "eval.csv")
-    summary["plot"] = str(folder / "eval.png")
+    summary |= _paths(folder)
     summary["minutes"] = cfg.minutes
     print(_progress_line(t0, learner, actor, replay), file=out, flush=True)
     if cfg.final_eval_episodes > 0 and summary["completed"] and not stop.is_set():
@@ -276,6 +164,28 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     write_json(folder / "summary.json", summary)
     return summary
+
+
+def _summary(cfg: LocalConfig, result: dict, actor_steps: int) -> dict:
+    """The summary's training part: the learner's `result` and the actor's env steps."""
+    return {
+        "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset,
+        "env_steps": result["env_steps"], "actor_steps": actor_steps,
+        "updates": result["updates"], "iterations": result["iterations"],
+        "weights_version": result["weights_version"],
+        "final_eval_success": result["eval_success"], "final_eval_return": result["eval_return"],
+        "last_eval_success": result["eval_success"], "last_eval_return": result["eval_return"],
+        "completed": result["phase"] == "done", "best_eval": result["best_eval"],
+        "worst_model_loss_after_pretrain": result["worst_model_loss_after_pretrain"],
+    }
+
+
+def _paths(folder: Path) -> dict:
+    """Where the run's outputs are (best_checkpoint None before any evaluation)."""
+    best = folder / "checkpoints" / "best.pt"
+    return {"run_dir": str(folder), "checkpoint": str(folder / "checkpoints" / "latest.pt"),
+            "best_checkpoint": str(best) if best.exists() else None,
+            "eval_csv": str(folder / "eval.csv"), "plot": str(folder / "eval.png")}
 
 
 FINAL_KEYS = ("final_eval_success", "random_success", "final_eval_return", "random_return",

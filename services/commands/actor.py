@@ -66,28 +66,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import logging
     import sys
     import threading
     import time
 
     from services.actor import Actor, ActorConfig
-    from services.builder import (
-        agent_config,
-        install_stop_signals,
-        parse_overrides,
-        set_torch_threads,
-        zenoh_config,
-    )
-    from services.metrics import ServiceMetrics, serve_metrics
-    from services.progress import Rate, actor_line, start_progress
-    from services.transport import open_session
-
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    set_torch_threads(args.threads)
+    from services.builder import agent_config, parse_overrides, set_torch_threads, zenoh_config
+    from services.progress import Rate, actor_line
+    from services.role import RoleProcess
     from vtt.envs import parse_env_sets
 
+    set_torch_threads(args.threads)
     try:
         env_overrides = parse_env_sets(args.task, args.env_sets)
     except ValueError as exc:
@@ -114,30 +103,20 @@ def run(args: argparse.Namespace) -> int:
     )
     agent_cfg = agent_config(args.preset, args.fusion, args.task,
                              overrides=parse_overrides(args.overrides))
-    stop = install_stop_signals()
-    if args.duration is not None:
-        threading.Timer(args.duration, stop.set).start()
-    session = open_session(zenoh_config(args))
-    metrics = ServiceMetrics("actor")
-    http = None
-    done = threading.Event()  # ends the progress line
-    actor = Actor(session, cfg, agent_cfg, metrics=metrics)
-    try:
+    with RoleProcess("actor", zenoh_config(args)) as proc:
+        if args.duration is not None:
+            timer = threading.Timer(args.duration, proc.stop.set)
+            timer.daemon = True
+            timer.start()
+        actor = Actor(proc.session, cfg, agent_cfg, metrics=proc.metrics)
+        proc.closes(lambda: actor.close(drain_s=args.drain))
         actor.start()
-        http = serve_metrics(args.metrics_port, [metrics.registry], "actor",
-                             addr=args.metrics_addr)
-        print(f"actor ready run={cfg.run} id={cfg.actor_id} task={cfg.task} envs={cfg.num_envs}"
-              + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
         t0, rate = time.monotonic(), Rate()
-        start_progress(lambda: actor_line(t0, actor, rate), args.progress_every, done,
-                       name="actor-progress")
-        summary = actor.run(stop, max_steps=args.max_steps)
-    finally:
-        done.set()
-        actor.close(drain_s=args.drain)
-        if http is not None:
-            http.close()
-        session.close()
+        proc.serve(args.metrics_port, args.metrics_addr,
+                   f"actor ready run={cfg.run} id={cfg.actor_id} task={cfg.task} "
+                   f"envs={cfg.num_envs}",
+                   lambda: actor_line(t0, actor, rate), args.progress_every)
+        actor.run(proc.stop, max_steps=args.max_steps)
     summary = actor.summary()
     print(f"actor done: {summary}", file=sys.stderr, flush=True)
     if args.json:

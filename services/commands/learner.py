@@ -83,9 +83,7 @@ def resumable(folder: str, resume: bool, resume_if_any: bool) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    import logging
     import sys
-    import threading
     import time
     from dataclasses import asdict
 
@@ -93,7 +91,6 @@ def run(args: argparse.Namespace) -> int:
     from services.builder import (
         agent_config,
         eval_seed,
-        install_stop_signals,
         parse_overrides,
         run_dir,
         set_torch_threads,
@@ -102,21 +99,17 @@ def run(args: argparse.Namespace) -> int:
     )
     from services.errors import writable_dir
     from services.learner import Learner, LearnerConfig
-    from services.metrics import ServiceMetrics, serve_metrics
-    from services.progress import learner_line, start_progress
-    from services.transport import open_session
+    from services.progress import learner_line
+    from services.role import RoleProcess
     from vtt.config import to_dict
+    from vtt.envs import parse_env_sets
 
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if (args.resume or args.resume_if_any) and not args.run_dir:
         raise UserError("--resume needs --run-dir (the folder holding checkpoints/)")
     folder = args.run_dir or str(run_dir(args.task, args.fusion))
     resume = resumable(folder, args.resume, args.resume_if_any)
     writable_dir(folder, "--run-dir")
     set_torch_threads(args.threads)
-    from vtt.envs import parse_env_sets
-
     try:
         env_overrides = parse_env_sets(args.task, args.env_sets)
     except ValueError as exc:
@@ -134,32 +127,19 @@ def run(args: argparse.Namespace) -> int:
         eval_seed=eval_seed(args.seed), env_overrides=env_overrides,
         replay_silence_s=args.replay_silence,
     )
-    stop = install_stop_signals()
-    session = open_session(zenoh_config(args))
-    metrics = ServiceMetrics("learner")
-    learner = Learner(session, cfg, agent_cfg, metrics)
-    write_json(learner.run_dir / "config.json",
-               {"learner": asdict(cfg), "agent": to_dict(agent_cfg)})
-    command_file.save(args, learner.run_dir)
-    http = None
-    done = threading.Event()  # ends the progress line
-    try:
+    with RoleProcess("learner", zenoh_config(args)) as proc:
+        learner = Learner(proc.session, cfg, agent_cfg, proc.metrics)
+        proc.closes(learner.close)  # the final checkpoint
+        write_json(learner.run_dir / "config.json",
+                   {"learner": asdict(cfg), "agent": to_dict(agent_cfg)})
+        command_file.save(args, learner.run_dir)
         learner.start()
-        http = serve_metrics(args.metrics_port, [metrics.registry], "learner",
-                             addr=args.metrics_addr)
-        print(f"learner ready run={cfg.run} run_dir={folder} device={learner.agent.device} "
-              f"resume={resume} counters={learner.counters}"
-              + (f" metrics={http.url}" if http else ""), file=sys.stderr, flush=True)
         t0 = time.monotonic()
-        start_progress(lambda: learner_line(t0, learner), args.progress_every, done,
-                       name="learner-progress")
-        summary = learner.run(stop)
-    finally:
-        done.set()
-        learner.close()  # checkpoint
-        if http is not None:
-            http.close()
-        session.close()
+        proc.serve(args.metrics_port, args.metrics_addr,
+                   f"learner ready run={cfg.run} run_dir={folder} device={learner.agent.device} "
+                   f"resume={resume} counters={learner.counters}",
+                   lambda: learner_line(t0, learner), args.progress_every)
+        summary = learner.run(proc.stop)
     summary["run_dir"] = folder
     summary["counters"] = dict(learner.counters)
     print(f"learner done: {summary}", file=sys.stderr, flush=True)

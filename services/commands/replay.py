@@ -6,7 +6,6 @@ import argparse
 
 from services.builder import (
     identifier,
-    metrics_port,
     non_negative_float,
     non_negative_int,
     positive_float,
@@ -20,85 +19,35 @@ HELP = "run the replay service: ingest and ack chunks, persist them, serve batch
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--run", type=identifier, default="default",
-                   help="run id ([A-Za-z0-9_-], <= 64 chars)")
+    from services.builder import add_zenoh_arguments
+
+    add_zenoh_arguments(p)
     p.add_argument("--id", type=identifier, default="replay",
                    help="this replay's id (liveliness, status key)")
-    p.add_argument("--mode", default=None, choices=("peer", "client"),
-                   help="Zenoh mode (default: client when --connect is given, else peer)")
-    p.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    p.add_argument(
-        "--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)"
-    )
-    p.add_argument(
-        "--zenoh-config",
-        default=None,
-        help="a zenoh JSON5 config file (the flags above override it)",
-    )
-    p.add_argument(
-        "--scouting", action="store_true", help="enable multicast/gossip scouting (off by default)"
-    )
-    p.add_argument(
-        "--capacity-steps",
-        type=positive_int,
-        default=100_000,
-        help="steps kept in memory (FIFO eviction of whole episodes)",
-    )
-    p.add_argument(
-        "--task",
-        default=None,
-        help="the task whose chunks this replay stores (sets the action size; chunks of "
-        "another task are refused); this or --action-dim is required",
-    )
-    p.add_argument(
-        "--action-dim",
-        type=positive_int,
-        default=None,
-        help="action size of the chunks stored (any task); this or --task is required",
-    )
+    p.add_argument("--scouting", action="store_true",
+                   help="enable multicast/gossip scouting (off by default)")
+    p.add_argument("--capacity-steps", type=positive_int, default=100_000,
+                   help="steps kept in memory (FIFO eviction of whole episodes)")
+    p.add_argument("--task", default=None,
+                   help="the task whose chunks this replay stores (sets the action size; chunks "
+                        "of another task are refused); this or --action-dim is required")
+    p.add_argument("--action-dim", type=positive_int, default=None,
+                   help="action size of the chunks stored (any task); this or --task is required")
     p.add_argument("--seq-len", type=positive_int, default=8, help="S: windows hold S+1 frames")
-    p.add_argument(
-        "--data-dir",
-        default=None,
-        help="persist chunks in append-only segment files here; reload on start",
-    )
+    p.add_argument("--data-dir", default=None,
+                   help="persist chunks in append-only segment files here; reload on start")
     p.add_argument("--segment-mb", type=positive_float, default=64.0,
                    help="segment file size (MiB)")
-    p.add_argument(
-        "--max-disk-mb",
-        type=positive_float,
-        default=None,
-        help="disk bound of the segment log (MiB); default 2x capacity",
-    )
+    p.add_argument("--max-disk-mb", type=positive_float, default=None,
+                   help="disk bound of the segment log (MiB); default 2x capacity")
     p.add_argument("--no-fsync", action="store_true", help="ack after the write, without fsync")
-    p.add_argument(
-        "--min-size", type=non_negative_int, default=1,
-        help="steps inserted before any sample is served"
-    )
-    p.add_argument(
-        "--samples-per-insert",
-        type=non_negative_float,
-        default=0.0,
-        help="windows sampled per step inserted (0: no ratio limit)",
-    )
-    p.add_argument(
-        "--error-buffer", type=positive_float, default=None,
-        help="rate limiter tolerance, in windows"
-    )
+    p.add_argument("--min-size", type=non_negative_int, default=1,
+                   help="steps inserted before any sample is served")
+    p.add_argument("--samples-per-insert", type=non_negative_float, default=0.0,
+                   help="windows sampled per step inserted (0: no ratio limit)")
+    p.add_argument("--error-buffer", type=positive_float, default=None,
+                   help="rate limiter tolerance, in windows")
     p.add_argument("--sample-threads", type=positive_int, default=2)
-    p.add_argument(
-        "--metrics-port",
-        type=metrics_port,
-        default=None,
-        help="Prometheus /metrics port (default 9101, or the next free one above it; 0: any "
-             "free; -1: none)",
-    )
-    p.add_argument("--metrics-addr", default="127.0.0.1")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--progress-every", type=non_negative_float, default=10.0,
                    help="seconds between progress lines on stderr (0: none)")
@@ -111,77 +60,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import logging
-    import signal
-    import sys
-    import threading
     import time
 
-    from services.builder import zenoh_mode
-    from services.metrics import ServiceMetrics, serve_metrics
-    from services.progress import Rate, replay_line, start_progress
+    from services.builder import zenoh_config
+    from services.progress import Rate, replay_line
     from services.replay.server import MiB, ReplayConfig, ReplayServer
-    from services.transport import ZenohConfig, open_session
+    from services.role import RoleProcess
 
-    logging.basicConfig(
-        level=logging.INFO,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
     if args.task is None and args.action_dim is None:
         raise UserError("give --task or --action-dim (what the replay stores)")
     if args.data_dir:
         writable_dir(args.data_dir, "--data-dir")
     cfg = ReplayConfig(
-        run=args.run,
-        replay_id=args.id,
-        capacity_steps=args.capacity_steps,
-        task=args.task,
-        action_dim=args.action_dim,
-        seq_len=args.seq_len,
-        data_dir=args.data_dir,
+        run=args.run, replay_id=args.id, capacity_steps=args.capacity_steps, task=args.task,
+        action_dim=args.action_dim, seq_len=args.seq_len, data_dir=args.data_dir,
         segment_bytes=int(args.segment_mb * MiB),
         max_disk_bytes=None if args.max_disk_mb is None else int(args.max_disk_mb * MiB),
-        fsync=not args.no_fsync,
-        min_size=args.min_size,
-        samples_per_insert=args.samples_per_insert,
-        error_buffer=args.error_buffer,
-        sample_threads=args.sample_threads,
-        seed=args.seed,
+        fsync=not args.no_fsync, min_size=args.min_size,
+        samples_per_insert=args.samples_per_insert, error_buffer=args.error_buffer,
+        sample_threads=args.sample_threads, seed=args.seed,
     )
-    zcfg = ZenohConfig(
-        mode=zenoh_mode(args.mode, args.connect, args.listen),
-        listen=args.listen,
-        connect=args.connect,
-        scouting=args.scouting,
-        config_file=args.zenoh_config,
-    )
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    session = open_session(zcfg)
-    metrics = ServiceMetrics("replay")
-    server = ReplayServer(session, cfg, metrics)
-    http = None
-    done = threading.Event()  # ends the progress line
-    try:
+    with RoleProcess("replay", zenoh_config(args)) as proc:
+        server = ReplayServer(proc.session, cfg, proc.metrics)
+        proc.closes(server.close)
         server.start()
-        http = serve_metrics(args.metrics_port, [metrics.registry], "replay",
-                             addr=args.metrics_addr)
-        print(
-            f"replay ready run={cfg.run} id={cfg.replay_id} steps={server.status_fields()['steps']}"
-            + (f" metrics={http.url}" if http else ""),
-            file=sys.stderr,
-            flush=True,
-        )
         t0, rate = time.monotonic(), Rate()
-        start_progress(lambda: replay_line(t0, server, rate), args.progress_every, done,
-                       name="replay-progress")
-        stop.wait(args.duration)
-    finally:
-        done.set()
-        server.close()
-        if http is not None:
-            http.close()
-        session.close()
+        proc.serve(args.metrics_port, args.metrics_addr,
+                   f"replay ready run={cfg.run} id={cfg.replay_id} "
+                   f"steps={server.status_fields()['steps']}",
+                   lambda: replay_line(t0, server, rate), args.progress_every)
+        proc.stop.wait(args.duration)
     return 0

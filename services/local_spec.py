@@ -1,0 +1,144 @@
+"""`vtt local`'s run spec: the knobs of one run (`LocalConfig`), the three role configs derived
+from them once (`RunSpec.local`), and the roles built from those on one session (`build`).
+
+    spec = RunSpec.local(cfg, agent_cfg, folder)
+    roles = build(session, spec, registries)    # roles.replay, roles.learner, roles.actor
+
+What the roles share is derived here and nowhere else in local mode: the replay's pacing (min
+size, samples per insert, error buffer: `services.builder.replay_pacing`, the rule `vtt up`
+uses too), its capacity, the periodic evaluation's seed (`services.builder.eval_seed`), the
+run id and folder, the wall-clock deadline (which spans resumed segments) and a resumed
+actor's seed stream (the learner's env steps at its checkpoint, so that it sees new scenes).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from services.actor.actor import Actor, ActorConfig
+from services.builder import eval_seed, replay_pacing
+from services.learner import Learner, LearnerConfig
+from services.metrics import ServiceMetrics
+from services.replay.server import ReplayConfig, ReplayServer
+from vtt.learning.learner import ScheduleConfig
+
+RUN = "local"  # the run id of local mode's one in-process session
+
+FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
+
+
+@dataclass
+class LocalConfig:
+    """One `vtt local` run. The role fields take the roles' own defaults (ScheduleConfig,
+    ActorConfig) except where local mode's smaller default budget (4,000 env steps against
+    the learner's 20,000) wants its own, marked "local:" below."""
+
+    task: str = "reach"
+    fusion: str = "vtt"  # vtt | concat | poe | mult
+    preset: str = "cpu"
+    env_steps: int = 4000  # local: budget, env steps over the run (a smoke run's size)
+    num_envs: int = 2  # local: E envs in the actor (2 cores), inference batched across them
+    min_env_steps: int = 500  # local: initial random collection before the first update
+    pretrain_updates: int = 50  # local: model steps before the SLAC schedule
+    updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's rate limiter)
+    eval_every_steps: int = 1000  # local: a few evaluations within the 4,000 steps
+    eval_episodes: int = ScheduleConfig.eval_episodes
+    eval_workers: int = ScheduleConfig.eval_workers  # evaluation envs in worker processes
+    publish_every: int = 5  # local: iterations between weight publications
+    checkpoint_every: int = 100  # local: iterations between checkpoints
+    chunk_steps: int = ActorConfig.chunk_steps
+    outbox_capacity: int = 8  # local: chunks; small, so the actor stays close to the learner
+    replay_capacity: int | None = None  # steps; default min(env_steps, 100_000)
+    run_root: str = "runs"
+    run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
+    resume: bool = False  # continue the checkpoint in run_dir (or the newest matching run)
+    metrics_port: int | None = None  # None: 9100 or the next free port; -1: none; 0: any
+    threads: int = 2  # torch intra-op threads (one setting per process)
+    device: str = "cpu"
+    seed: int = 0
+    progress_every_s: float = 5.0
+    max_updates: int | None = None
+    agent_overrides: dict = field(default_factory=dict)  # e.g. {"sac": {"batch_size": 16}}
+    env_overrides: dict = field(default_factory=dict)  # sim env options (--env-set), all envs
+    env_workers: bool = ActorConfig.env_workers  # each actor env in a worker process (GIL)
+    minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
+    final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
+    final_eval_seed: int = FINAL_EVAL_SEED
+    persist_replay: bool = True  # the replay's chunks in <run_dir>/replay/, reloaded on resume
+
+    def __post_init__(self) -> None:
+        if self.minutes is not None and not self.minutes > 0:
+            raise ValueError(f"minutes must be > 0, got {self.minutes}")
+        if self.final_eval_episodes < 0:
+            raise ValueError(f"final_eval_episodes must be >= 0, got {self.final_eval_episodes}")
+        periodic = range(self.eval_seed, self.eval_seed + self.eval_episodes)
+        final = range(self.final_eval_seed, self.final_eval_seed + self.final_eval_episodes)
+        if final and periodic and max(periodic.start, final.start) < min(periodic.stop,
+                                                                        final.stop):
+            raise ValueError(
+                f"the final evaluation's seeds {final.start}..{final.stop - 1} overlap the "
+                f"periodic evaluation's {periodic.start}..{periodic.stop - 1}; they must be "
+                f"held out (choose another final_eval_seed)")
+
+    @property
+    def eval_seed(self) -> int:
+        """Reset seed of the periodic evaluation's first episode."""
+        return eval_seed(self.seed)
+
+
+
+@dataclass
+class RunSpec:
+    """Every role's config of one local run."""
+
+    agent: object  # vtt.config.AgentConfig
+    replay: ReplayConfig
+    learner: LearnerConfig
+    actor: ActorConfig
+    minutes: float | None = None  # wall-clock budget of the whole run, resumed segments included
+
+    @classmethod
+    def local(cls, cfg: LocalConfig, agent_cfg, folder: Path) -> RunSpec:
+        pacing = replay_pacing(agent_cfg, cfg.updates_per_step, cfg.min_env_steps,
+                               cfg.chunk_steps * cfg.num_envs)
+        replay = ReplayConfig(
+            run=RUN, capacity_steps=cfg.replay_capacity or min(max(cfg.env_steps, 1000), 100_000),
+            action_dim=agent_cfg.action_dim, seq_len=agent_cfg.seq_len, **pacing,
+            data_dir=str(folder / "replay") if cfg.persist_replay else None, seed=cfg.seed)
+        learner = LearnerConfig(
+            run=RUN, task=cfg.task, run_dir=str(folder), min_env_steps=cfg.min_env_steps,
+            pretrain_updates=cfg.pretrain_updates, env_steps=cfg.env_steps,
+            max_updates=cfg.max_updates, publish_every=cfg.publish_every,
+            checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
+            eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume,
+            eval_workers=cfg.eval_workers, env_overrides=dict(cfg.env_overrides))
+        actor = ActorConfig(
+            run=RUN, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
+            chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
+            env_overrides=dict(cfg.env_overrides), env_workers=cfg.env_workers)
+        return cls(agent_cfg, replay, learner, actor, cfg.minutes)
+
+
+@dataclass
+class Roles:
+    replay: ReplayServer
+    learner: Learner
+    actor: Actor
+
+
+def build(session, spec: RunSpec, registries: dict[str, ServiceMetrics],
+          t0: float | None = None) -> Roles:
+    """The three roles of `spec` on `session` (not started). A resumed learner has loaded its
+    checkpoint here: its deadline counts the run's earlier segments (`t0`: when this one
+    began), and the actor's envs take the learner's env steps as their seed stream."""
+    replay = ReplayServer(session, spec.replay, registries["replay"])
+    learner = Learner(session, spec.learner, spec.agent, registries["learner"])
+    if spec.minutes is not None:
+        start = time.monotonic() if t0 is None else t0
+        learner.deadline = start + 60.0 * spec.minutes - learner.wall_before
+    stream = learner.env_steps if spec.learner.resume else 0
+    actor = Actor(session, replace(spec.actor, seed_stream=stream), spec.agent,
+                  metrics=registries["actor"])
+    return Roles(replay, learner, actor)
