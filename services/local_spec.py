@@ -21,7 +21,8 @@ from services.actor.actor import Actor, ActorConfig
 from services.builder import eval_seed, replay_pacing
 from services.learner import Learner, LearnerConfig
 from services.metrics import ServiceMetrics
-from services.replay.server import ReplayConfig, ReplayServer
+from services.replay.config import ReplayConfig
+from services.replay.server import ReplayServer
 from vtt.learning.learner import ScheduleConfig
 
 RUN = "local"  # the run id of local mode's one in-process session

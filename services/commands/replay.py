@@ -64,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
 
     from services.builder import zenoh_config
     from services.progress import Rate, replay_line
-    from services.replay.server import MiB, ReplayConfig, ReplayServer
+    from services.replay.config import MiB, ReplayConfig
+    from services.replay.server import ReplayServer
     from services.role import RoleProcess
 
     if args.task is None and args.action_dim is None:

@@ -12,10 +12,11 @@ answer sample queries. A query waiting for the rate limiter holds no thread and 
 waits in a list that the workers re-check (a query the limiter can never allow, or one past
 its timeout, is answered "rate_limited" with the reason); the gather holds the store's lock.
 
-The batch path (see services/replay/payload.py): the windows are gathered straight into a
-pooled buffer laid out as the encoded Batch (`Batch.layout`: no separate encoding pass), that
+The batch path is services/replay/serving.py (`BatchServer`): the windows are gathered
+straight into a pooled buffer laid out as the encoded Batch (services/replay/payload.py), that
 buffer is copied once into Zenoh shared memory (a same-host learner maps it; others get the
-bytes over the link) and the buffer goes back to the pool for the next request.
+bytes over the link) and the buffer goes back to the pool for the next request. The
+configuration is services/replay/config.py.
 
 Chunk outcomes (see proto/README.md, docs/REPLAY.md): stored -> Ack "stored"; already
 stored -> Ack "duplicate" (nothing stored); either only once every record logged so far is
@@ -35,7 +36,6 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -44,132 +44,20 @@ import zenoh
 from proto import keys
 from proto.codec import unpack_views
 from proto.errors import REASONS, ProtocolError
-from proto.limits import DEFAULT_LIMITS, Limits
-from proto.messages import (
-    MAX_RETRY_AFTER_S,
-    SAMPLE_KINDS,
-    Ack,
-    Batch,
-    ErrorReply,
-    SampleRequest,
-    Status,
-    StepChunk,
-)
+from proto.messages import Ack, ErrorReply, Status, StepChunk
 from services.metrics import ServiceMetrics
 from services.progress import PeerLog
+from services.replay.config import ReplayConfig
 from services.replay.ingest_queue import IngestQueue
-from services.replay.payload import BufferPool, PayloadMaker
-from vtt.replay import (
-    NotEnoughData,
-    RateLimiter,
-    SegmentLog,
-    SequenceStore,
-    UnknownEpisode,
-    WindowSampler,
-)
+from services.replay.serving import BatchServer
+from vtt.replay import RateLimiter, SegmentLog, SequenceStore, UnknownEpisode, WindowSampler
 from vtt.replay.table import DUPLICATE, EARLY, REFUSE, ReplayTable
 
 log = logging.getLogger(__name__)
 
-MiB = 1 << 20
 STEP_BYTES = 3 * 84 * 84 + 64  # a rough encoded size of one step, for the default disk bound
-_SAMPLE_POLL_S = 0.02  # a worker re-checks the waiting requests at least this often
 _HELD_POLL_S = 0.05  # an insert held by the limiter looks for new arrivals this often
 _SKIP_NACK = ("malformed", "oversized", "unknown_schema", "wrong_message", "key_mismatch")
-
-
-@dataclass
-class ReplayConfig:
-    run: str = "default"
-    replay_id: str = "replay"
-    capacity_steps: int = 100_000  # memory bound: FIFO eviction of whole oldest episodes
-    # What the store holds comes from here, never from the first chunk to arrive: the task
-    # (its action size from vtt.envs.ACTION_DIMS; chunks of another task are refused) or an
-    # explicit action_dim (any task; both: they must agree). One of the two is required.
-    task: str | None = None
-    action_dim: int | None = None
-    seq_len: int = 8  # S: windows of S+1 frames
-    data_dir: str | None = None  # persistence (segment log) when set
-    segment_bytes: int = 64 * MiB
-    max_disk_bytes: int | None = None  # default: twice the bytes of capacity_steps steps
-    fsync: bool = True  # ack only after fsync (when persisting)
-    min_size: int = 1  # steps inserted before any sample is served
-    samples_per_insert: float = 0.0  # windows sampled per step inserted; 0 = no ratio limit
-    error_buffer: float | None = None  # default: large enough that neither side deadlocks
-    insert_wait_s: float = 0.25  # one bounded wait slice while inserts are rate limited
-    # while inserts are rate limited, the chunks waiting are acked "held" with this
-    # retry_after (seconds the actor waits before resending without further word), renewed
-    # every held_retry_s / 3
-    held_retry_s: float = 10.0
-    ingest_queue: int = 1024  # chunks received, not yet processed ...
-    ingest_queue_bytes: int = 256 * MiB  # ... and their bytes (at least the chunk byte limit)
-    ingest_put_wait_s: float = 1.0  # a full queue holds the Zenoh callback this long, then
-    # the chunk is dropped unacked and counted "busy" (the actor resends it)
-    ingest_group: int = 64  # chunks processed per fsync
-    sample_queue: int = 32  # sample queries waiting (then "busy")
-    sample_threads: int = 2
-    # Batches are sent from a shared-memory pool of this size when Zenoh allows it (a
-    # receiver on the same host then maps them instead of reading them off a socket;
-    # elsewhere Zenoh sends the bytes as usual). 0 turns it off.
-    shm_pool_bytes: int = 256 * MiB
-    seed: int = 0
-    limits: Limits = field(default_factory=lambda: DEFAULT_LIMITS)
-
-    def __post_init__(self) -> None:
-        keys.check_id(self.run, "run")
-        keys.check_id(self.replay_id, "replay_id")
-        for name in (
-            "capacity_steps",
-            "seq_len",
-            "min_size",
-            "ingest_queue",
-            "ingest_group",
-            "sample_queue",
-            "sample_threads",
-            "segment_bytes",
-        ):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"ReplayConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.task is not None:
-            from vtt.envs import ACTION_DIMS  # a dict: importing vtt.envs loads no env
-
-            keys.check_id(self.task, "task")
-            if self.task not in ACTION_DIMS:
-                raise ValueError(
-                    f"ReplayConfig.task {self.task!r} is not a known task ({sorted(ACTION_DIMS)});"
-                    " give action_dim instead"
-                )
-            if self.action_dim is not None and int(self.action_dim) != ACTION_DIMS[self.task]:
-                raise ValueError(
-                    f"ReplayConfig.action_dim {self.action_dim} differs from task "
-                    f"{self.task!r}'s {ACTION_DIMS[self.task]}"
-                )
-            self.action_dim = ACTION_DIMS[self.task]
-        if self.action_dim is None:
-            raise ValueError(
-                "ReplayConfig needs the task or the action_dim of what it stores "
-                "(it never takes them from the first chunk to arrive)"
-            )
-        if not 1 <= int(self.action_dim) <= self.limits.max_action_dim:
-            raise ValueError(
-                f"ReplayConfig.action_dim must be in 1..{self.limits.max_action_dim}, "
-                f"got {self.action_dim}"
-            )
-        self.action_dim = int(self.action_dim)
-        if not 0 < float(self.held_retry_s) <= MAX_RETRY_AFTER_S:
-            raise ValueError(
-                f"ReplayConfig.held_retry_s must be in (0, {MAX_RETRY_AFTER_S}], "
-                f"got {self.held_retry_s}"
-            )
-        if int(self.ingest_queue_bytes) < self.limits.max_chunk_bytes:
-            raise ValueError(
-                f"ReplayConfig.ingest_queue_bytes ({self.ingest_queue_bytes}) must be at least "
-                f"the chunk byte limit ({self.limits.max_chunk_bytes})"
-            )
-        if int(self.shm_pool_bytes) < 0:
-            raise ValueError(
-                f"ReplayConfig.shm_pool_bytes must be >= 0 (0: off), got {self.shm_pool_bytes}"
-            )
 
 
 class ReplayServer:
@@ -207,16 +95,9 @@ class ReplayServer:
             )
             self.segment_log = SegmentLog(config.data_dir, config.segment_bytes, max_disk)
         self._ingest_q = IngestQueue(config.ingest_queue, config.ingest_queue_bytes)
-        self._sample_q: queue.Queue = queue.Queue(maxsize=config.sample_queue)
-        self._waiting: list[tuple] = []  # (query, t0, request, deadline) waiting on the limiter
-        self._wait_lock = threading.Lock()
-        self._buffers = BufferPool(keep=config.sample_threads + 1)
-        self._payload = PayloadMaker(config.shm_pool_bytes)
-        # wall seconds per stage of serving batches (and thread CPU seconds), summed
-        self.stage_seconds = dict.fromkeys(
-            ("gather", "payload", "reply", "gather_cpu", "payload_cpu", "batches"), 0.0
-        )
         self._stop = threading.Event()
+        self.serving = BatchServer(config, self.store, self.sampler, self.limiter,
+                                   self.metrics, self.m_limiter_wait, self._reject, self._stop)
         self._threads: list[threading.Thread] = []
         self._entities: list[Any] = []
         self._ack_pubs: dict[str, zenoh.Publisher] = {}
@@ -243,9 +124,6 @@ class ReplayServer:
         )
         self.m_rejected = m.counter("rejected", "chunks or requests refused, by reason", ["reason"],
                                     known={"reason": REASONS})
-        self.m_samples = m.counter("samples_served", "batches served, by kind", ["kind"],
-                                   known={"kind": SAMPLE_KINDS})
-        self.m_windows = m.counter("windows_served", "windows served in batches")
         self.m_reloaded = m.counter(
             "chunks_reloaded", "chunks restored from the segment log at start"
         )
@@ -253,15 +131,6 @@ class ReplayServer:
             "limiter_wait", "seconds", "time spent waiting on the rate limiter", ["op"]
         )
         self.m_ingest = m.histogram("ingest_latency", "seconds", "chunk received -> ack published")
-        self.m_stage = m.histogram(
-            "sample_stage",
-            "seconds",
-            "one stage of serving a batch: gather (limiter wait excluded), payload, reply",
-            ["stage"],
-        )
-        self.m_sample = m.histogram(
-            "sample_latency", "seconds", "query received -> batch replied", ["kind"]
-        )
         m.gauge("size", "steps", "steps resident").set_function(
             lambda: self.store.num_steps if self.store else 0
         )
@@ -299,7 +168,7 @@ class ReplayServer:
             self._reload()
         s, run, rid = self.session, self.run, self.cfg.replay_id
         self._entities.append(s.declare_subscriber(keys.chunks_all(run), self._on_chunk))
-        self._entities.append(s.declare_queryable(keys.sample(run), self._on_sample_query))
+        self._entities.append(s.declare_queryable(keys.sample(run), self.serving.on_query))
         self._entities.append(
             s.declare_queryable(keys.status(run, "replay", rid), self._on_status_query)
         )
@@ -314,7 +183,7 @@ class ReplayServer:
         )
         for i in range(self.cfg.sample_threads):
             self._threads.append(
-                threading.Thread(target=self._sample_loop, name=f"replay-sample-{i}", daemon=True)
+                threading.Thread(target=self.serving.loop, name=f"replay-sample-{i}", daemon=True)
             )
         for t in self._threads:
             t.start()
@@ -337,19 +206,13 @@ class ReplayServer:
         for t in self._threads:
             t.join(timeout=5.0)
         self._threads.clear()
-        with self._wait_lock:
-            waiting, self._waiting[:] = list(self._waiting), []
-        for w in waiting:  # requests still waiting for the limiter: say so, then finalise
-            self._reply_err(w[0], "busy", "the replay is shutting down")
-            with contextlib.suppress(Exception):
-                w[0].drop()
         for p in self._ack_pubs.values():
             with contextlib.suppress(Exception):
                 p.undeclare()
         self._ack_pubs.clear()
         if self.segment_log is not None:
             self.segment_log.close()
-        self._payload.close()
+        self.serving.close()
         self.started = False
 
     def __enter__(self) -> ReplayServer:
@@ -370,17 +233,6 @@ class ReplayServer:
         queued = self._ingest_q.put(item, n, self.cfg.ingest_put_wait_s, self._stop)
         if not queued and not self._stop.is_set():
             self._reject("busy")
-
-    def _on_sample_query(self, query: zenoh.Query) -> None:
-        try:
-            if self._sample_q.qsize() + len(self._waiting) >= self.cfg.sample_queue:
-                raise queue.Full
-            self._sample_q.put_nowait((query, time.perf_counter()))
-        except queue.Full:
-            self._reject("busy")
-            self._reply_err(
-                query, "busy", f"{self.cfg.sample_queue} sample requests already queued"
-            )
 
     def _on_status_query(self, query: zenoh.Query) -> None:
         st = Status(self.run, "replay", self.cfg.replay_id, time.time(), self.status_fields())
@@ -413,13 +265,7 @@ class ReplayServer:
             "limiter_min_size": self.limiter.min_size,
             "limiter_samples_per_insert": self.limiter.samples_per_insert,
             "inserts_blocked": self._insert_held,
-            "batches_served": int(self.stage_seconds["batches"]),
-            "batches_shm": self._payload.counts["shm"],
-            "sample_gather_s": round(self.stage_seconds["gather"], 6),
-            "sample_payload_s": round(self.stage_seconds["payload"], 6),
-            "sample_reply_s": round(self.stage_seconds["reply"], 6),
-            "sample_gather_cpu_s": round(self.stage_seconds["gather_cpu"], 6),
-            "sample_payload_cpu_s": round(self.stage_seconds["payload_cpu"], 6),
+            **self.serving.status_fields(),
         }
 
     @property
@@ -677,163 +523,8 @@ class ReplayServer:
         if spi > 0 and lim.inserts > lim.min_size:
             lim.sample(int(spi * (lim.inserts - lim.min_size)))
 
-    # ------------------------------------------------------------------ sampling
-    # A request never holds anything another request needs while it waits for the rate
-    # limiter: waiting requests sit in `_waiting` (no thread, no lock held for them), and a
-    # worker serves the first one the limiter allows (`try_sample(n, 0)`: check and record
-    # in one step), polling the limiter in short slices while none can go. A request that
-    # can never be served (more windows than the limiter can ever allow at once) fails at
-    # once with "rate_limited" and says why; one that waits past its timeout too.
-    def _sample_loop(self) -> None:
-        while not self._stop.is_set():
-            self._take_queries(block=not self._waiting)
-            item = self._next_servable()
-            if item is None:
-                with self._wait_lock:
-                    smallest = min((w[2].batch_size for w in self._waiting), default=0)
-                if smallest:
-                    self.limiter.wait_can_sample(smallest, _SAMPLE_POLL_S)
-                continue
-            query = item[0]
-            try:
-                self._serve(*item)
-            except Exception:
-                log.exception("replay sample request failed")
-                self._reply_err(query, "store_error", "internal error while sampling")
-            finally:
-                query.drop()  # finalises the query (its last reply is sent)
-
-    def _take_queries(self, block: bool) -> None:
-        """Decode the queries received into `_waiting` (answering bad and hopeless ones)."""
-        while True:
-            try:
-                if block:
-                    query, t0 = self._sample_q.get(timeout=0.1)
-                    block = False
-                else:
-                    query, t0 = self._sample_q.get_nowait()
-            except queue.Empty:
-                return
-            try:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                req = SampleRequest.decode(payload, self.limits, run=self.run)
-            except ProtocolError as e:
-                self._reject(e.reason)
-                self._reply_err(query, e.reason, e.detail)
-                query.drop()
-                continue
-            most = self.limiter.max_sample
-            if req.batch_size > most:
-                self._reject("rate_limited")
-                self._reply_err(
-                    query,
-                    "rate_limited",
-                    f"{req.batch_size} windows can never be served at once: this replay's "
-                    f"rate limiter allows at most {most:g} per sample (2 x error_buffer)",
-                )
-                query.drop()
-                continue
-            with self._wait_lock:
-                self._waiting.append((query, t0, req, t0 + req.timeout))
-
-    def _next_servable(self) -> tuple | None:
-        """The oldest waiting request the limiter lets through now (recorded); expired ones
-        are answered "rate_limited"."""
-        now = time.perf_counter()
-        expired, chosen = [], None
-        with self._wait_lock:
-            keep = []
-            for w in self._waiting:
-                if chosen is None and self.limiter.try_sample(w[2].batch_size, 0.0):
-                    chosen = w
-                elif now >= w[3]:
-                    expired.append(w)
-                else:
-                    keep.append(w)
-            self._waiting[:] = keep
-        for query, t0, req, _ in expired:
-            self.m_limiter_wait.labels(op="sample").observe(now - t0)
-            self._reject("rate_limited")
-            self._reply_err(
-                query,
-                "rate_limited",
-                f"limiter did not allow {req.batch_size} samples in {req.timeout}s",
-            )
-            query.drop()
-        if chosen is not None:
-            self.m_limiter_wait.labels(op="sample").observe(now - chosen[1])
-        return chosen
-
-    def _reply_err(self, query: zenoh.Query, reason: str, detail: str) -> None:
-        with contextlib.suppress(Exception):  # the querier may be gone
-            query.reply_err(
-                ErrorReply(self.run, reason, detail[: self.limits.max_text_len]).encode()
-            )
-
-    def _serve(self, query: zenoh.Query, t0: float, req: SampleRequest, _deadline=None) -> None:
-        """Gather and send the batch of a request the limiter has let through (recorded)."""
-        timing: dict[str, float] = {}
-        holder: dict[str, Any] = {}
-
-        def into(shapes: dict) -> dict[str, np.ndarray]:
-            layout = Batch.layout(self.run, req.kind, req.request_id, shapes)
-            holder["buf"] = buf = self._buffers.take(layout.nbytes)
-            return layout.fill(buf)
-
-        got = self._gather(req.kind, req.batch_size, into, timing)
-        if isinstance(got, ErrorReply):
-            if "buf" in holder:
-                self._buffers.give(holder["buf"])
-            self._reject(got.reason)
-            self._reply_err(query, got.reason, got.detail)
-            return
-        buf = holder["buf"]
-        t2, c2 = time.perf_counter(), time.thread_time()
-        try:
-            zbytes = self._payload.zbytes(buf)  # copies buf: it can be reused at once
-        finally:
-            self._buffers.give(buf)
-        t3 = time.perf_counter()
-        self.stage_seconds["payload_cpu"] += time.thread_time() - c2
-        query.reply(keys.sample(self.run), zbytes)
-        t4 = time.perf_counter()
-        self.m_samples.labels(kind=req.kind).inc()
-        self.m_windows.inc(req.batch_size)
-        self.m_sample.labels(kind=req.kind).observe(t4 - t0)
-        for stage, dt in (("gather", timing["gather"]), ("payload", t3 - t2), ("reply", t4 - t3)):
-            self.m_stage.labels(stage=stage).observe(dt)
-            self.stage_seconds[stage] += dt
-        self.stage_seconds["batches"] += 1
-
     def sample_arrays(
         self, kind: str, batch_size: int, timeout: float
     ) -> dict[str, np.ndarray] | ErrorReply:
         """A batch honouring the rate limiter (fresh arrays), or an ErrorReply saying why not."""
-        if batch_size > self.limiter.max_sample:
-            return ErrorReply(self.run, "rate_limited", f"{batch_size} windows can never be served")
-        if not self.limiter.try_sample(batch_size, timeout):
-            return ErrorReply(
-                self.run, "rate_limited", f"limiter did not allow {batch_size} samples in {timeout}s"
-            )
-        return self._gather(kind, batch_size, None, {})
-
-    def _gather(self, kind, batch_size, into, timing: dict) -> dict[str, np.ndarray] | ErrorReply:
-        """Gather a batch the limiter has let through (`timing["gather"]`: seconds);
-        `into(shapes)` gives the arrays to fill (None: fresh arrays). When the store cannot
-        supply it, the recorded samples are taken back."""
-        t1, c1 = time.perf_counter(), time.thread_time()
-        try:
-            out = None if into is None else into(self.store.batch_shapes(batch_size))
-            if kind == "misaligned":
-                arrays = self.sampler.sample_misaligned(batch_size, out=out)
-            else:
-                arrays = self.sampler.sample(batch_size, out=out)
-        except NotEnoughData as e:
-            self.limiter.unsample(batch_size)
-            return ErrorReply(self.run, "insufficient_data", str(e))
-        except BaseException:
-            self.limiter.unsample(batch_size)
-            raise
-        timing["gather"] = time.perf_counter() - t1
-        self.stage_seconds["gather_cpu"] += time.thread_time() - c1
-        return arrays
+        return self.serving.sample_arrays(kind, batch_size, timeout)

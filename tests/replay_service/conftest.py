@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 from replay_probe import RUN, Probe
 
-from services.replay.server import ReplayConfig, ReplayServer
+from services.replay.config import ReplayConfig
+from services.replay.server import ReplayServer
 from services.transport import ZenohConfig, open_session
 
 

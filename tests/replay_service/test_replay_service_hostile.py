@@ -93,7 +93,7 @@ def test_prefetcher_survives_a_rogue_sample_reply(sessions):
 def test_replay_spec_comes_from_its_configuration():
     import pytest
 
-    from services.replay.server import ReplayConfig
+    from services.replay.config import ReplayConfig
 
     assert ReplayConfig(task="door").action_dim == 5
     assert ReplayConfig(action_dim=7).action_dim == 7
@@ -237,7 +237,8 @@ def test_duplicate_ack_waits_for_the_fsync_of_what_it_acknowledges(sessions, pro
     the log has been fsynced again: a duplicate ack promises the chunk is durable too."""
     import errno
 
-    from services.replay.server import ReplayConfig, ReplayServer
+    from services.replay.config import ReplayConfig
+    from services.replay.server import ReplayServer
     from vtt.replay import SegmentLog
 
     class FailingOnce(SegmentLog):

@@ -7,7 +7,8 @@ from __future__ import annotations
 from replay_probe import RUN
 
 from proto.messages import ErrorReply
-from services.replay.server import ReplayConfig, ReplayServer
+from services.replay.config import ReplayConfig
+from services.replay.server import ReplayServer
 from services.replay.synthetic import ChunkMaker
 
 # 40 steps in 4 episodes; the ratio 1 window per step past min_size 10, tolerance 8 windows

@@ -11,7 +11,8 @@ import torch
 
 from services.actor import Actor, ActorConfig
 from services.builder import agent_config
-from services.replay.server import ReplayConfig, ReplayServer
+from services.replay.config import ReplayConfig
+from services.replay.server import ReplayServer
 from services.transport import open_session
 from vtt.learning.checkpoint import load_checkpoint, save_checkpoint
 from vtt.learning.curves import CurveLog

@@ -132,7 +132,8 @@ def test_robot_actor_against_the_fake_robot_feeds_a_replay(tmp_path, port):
     import subprocess
     import sys
 
-    from services.replay.server import ReplayConfig, ReplayServer
+    from services.replay.config import ReplayConfig
+    from services.replay.server import ReplayServer
     from tests.conftest import free_port
 
     fake_port = free_port()
