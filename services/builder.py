@@ -16,6 +16,10 @@ what both wirings must agree on:
 - `set_torch_threads(n)`: PyTorch's intra-op thread count, one setting for the whole process
   (local mode: 2 on 2 cores, shared by the learner's updates and the actor's small batched
   inference; a separate `vtt actor` process defaults to 1).
+
+The command modules import this one when `vtt` starts (its argparse types), so torch, proto
+(numpy) and the envs are imported inside the functions that need them: `vtt --help` stays
+at ~40 ms instead of the ~0.3 s numpy alone takes.
 """
 
 from __future__ import annotations

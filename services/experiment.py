@@ -68,7 +68,14 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
+from services.builder import agent_config, parse_overrides, write_json
+from services.commands import local as local_command
 from services.lifeline import supervised_env
+from vtt.config import FUSIONS, PRESETS
+from vtt.envs import TASKS
+from vtt.learning.curves import CurveLog, plot_bands
 
 TOP_KEYS = {"name", "out", "description", "tasks", "fusions", "seeds", "preset", "budget",
             "ablations"}
@@ -184,9 +191,6 @@ def _number(where: str, value, minimum: float, integer: bool = False):
 
 def parse_spec(data: dict, path: Path | None = None) -> Spec:
     """Validate a spec's TOML tables; SpecError names the first bad key."""
-    from vtt.config import FUSIONS, PRESETS
-    from vtt.envs import TASKS
-
     _check_keys("", data, TOP_KEYS)
     for key in ("tasks", "fusions", "seeds", "budget"):
         if key not in data:
@@ -277,10 +281,8 @@ class _RaisingParser(argparse.ArgumentParser):
 
 def _check_local_args(spec: Spec) -> None:
     """Parse budget.args with `vtt local`'s own parser, so that a typo fails now."""
-    from services.commands import local
-
     parser = _RaisingParser(prog="vtt local", add_help=False, allow_abbrev=False)
-    local.add_arguments(parser)
+    local_command.add_arguments(parser)
     parser.parse_args(list(spec.args))
 
 
@@ -303,8 +305,7 @@ def ablation_sets(spec: Spec, fusion: str, task: str, switches: dict) -> list[st
 def matched_width(preset: str, fusion: str, task: str, sets: list[str]) -> int:
     """The CNN width of `fusion` whose encoder is closest in parameters to the VTT's under the
     same preset and overrides."""
-    from services.builder import agent_config, parse_overrides
-    from vtt.models import match_parameters
+    from vtt.models import match_parameters  # torch: seconds of the runner's start-up, only here
 
     over = parse_overrides(sets)
     vtt_cfg = agent_config(preset, "vtt", task, device="cpu", overrides=over).fusion
@@ -561,8 +562,6 @@ def steps_to(rows: list[dict], threshold: float) -> float | None:
 
 
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
-    import numpy as np
-
     if not values:
         return None, None
     a = np.asarray(values, dtype=float)
@@ -572,8 +571,6 @@ def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
 def mean_curve(curves: list[list[dict]]) -> dict:
     """Success against env steps, mean and std over seeds: each seed's periodic evaluations
     linearly interpolated onto the steps of all seeds within the range they all cover."""
-    import numpy as np
-
     curves = [sorted(c, key=lambda r: r["env_steps"]) for c in curves if c]
     if not curves:
         return {"env_steps": [], "mean": [], "std": [], "seeds": 0}
@@ -589,8 +586,6 @@ def mean_curve(curves: list[list[dict]]) -> dict:
 
 def collect(runs: list[Run]) -> list[dict]:
     """Per-run results of the finished runs: final_eval.json and the eval.csv rows."""
-    from vtt.learning.curves import CurveLog
-
     out = []
     for run in runs:
         if not run.finished:
@@ -683,9 +678,6 @@ def figure_baseline(results: list[dict], task: str) -> float | None:
 def report(spec: Spec, runs: list[Run], out=sys.stderr) -> dict:
     """Write table.md, table.json and the figure from the finished runs; returns the paths
     and the table."""
-    from services.builder import write_json
-    from vtt.learning.curves import plot_bands
-
     spec.out.mkdir(parents=True, exist_ok=True)
     results = collect(runs)
     rows = table(results, runs)

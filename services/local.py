@@ -49,20 +49,10 @@ from services.errors import writable_dir
 from services.local_folder import choose_folder
 from services.local_spec import LocalConfig, RunSpec, build
 from services.metrics import ServiceMetrics, serve_metrics
-from services.progress import Rate, learner_parts
+from services.progress import Rate, local_line
 from services.transport import open_session
 from vtt.config import to_dict
 from vtt.learning.evaluation import held_out_evaluation
-
-
-def _progress_line(t0: float, learner, actor, replay, rate: Rate | None = None) -> str:
-    """One status line of all three roles; `rate` makes the actor's rate cover the interval
-    since its last call (without it, the whole run)."""
-    rate = rate or Rate(start=t0)
-    parts = learner_parts(
-        learner, after_steps=(f"actor {actor.steps:>7d} ({rate(actor.steps):5.1f}/s)",),
-        after_version=(f"replay {replay.status_fields()['steps']}",))
-    return " | ".join([f"[{time.monotonic() - t0:6.0f}s] {learner.phase:8s}", *parts])
 
 
 def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
@@ -108,7 +98,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     def progress_main() -> None:
         rate = Rate()
         while not halt.wait(cfg.progress_every_s):
-            print(_progress_line(t0, learner, actor, replay, rate), file=out, flush=True)
+            print(local_line(t0, learner, actor, replay, rate), file=out, flush=True)
 
     threads = [threading.Thread(target=actor_main, name="local-actor", daemon=True),
                threading.Thread(target=progress_main, name="local-progress", daemon=True)]
@@ -148,7 +138,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         summary["resumed_wall_s"] = round(learner.wall_before, 1)
     summary |= _paths(folder)
     summary["minutes"] = cfg.minutes
-    print(_progress_line(t0, learner, actor, replay), file=out, flush=True)
+    print(local_line(t0, learner, actor, replay), file=out, flush=True)
     if cfg.final_eval_episodes > 0 and summary["completed"] and not stop.is_set():
         final = held_out_evaluation(
             folder, cfg.task, cfg.final_eval_episodes, cfg.final_eval_seed, cfg.eval_workers,

@@ -156,6 +156,17 @@ def replay_line(t0: float, server, rate: Rate) -> str:
                        *replay_parts(server, rate)])
 
 
+def local_line(t0: float, learner, actor, replay, rate: Rate | None = None) -> str:
+    """`vtt local`'s line: the learner's, with its actor's and replay's fields slotted in;
+    `rate` makes the actor's rate cover the interval since its last call (without it, the
+    whole run)."""
+    rate = rate or Rate(start=t0)
+    parts = learner_parts(
+        learner, after_steps=(f"actor {actor.steps:>7d} ({rate(actor.steps):5.1f}/s)",),
+        after_version=(f"replay {replay.status_fields()['steps']}",))
+    return " | ".join([f"{_stamp(t0)} {learner.phase:8s}", *parts])
+
+
 def start_progress(line: Callable[[], str], every_s: float, stop: threading.Event,
                    out=sys.stderr, name: str = "progress") -> threading.Thread | None:
     """Print `line()` every `every_s` seconds until `stop` (none when every_s <= 0)."""

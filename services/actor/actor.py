@@ -40,7 +40,9 @@ from proto.messages import ACK_STATUSES, Ack, Status, StepChunk, Weights, Weight
 from services.actor.outbox import Outbox
 from services.metrics import Bound, ServiceMetrics
 from services.progress import Silence, status_fields
+from vtt import envs as sim_envs
 from vtt.acting import ActorCore, ActorObserver, env_seeds, noise_seed
+from vtt.envs.worker import start_envs
 
 log = logging.getLogger(__name__)
 
@@ -94,17 +96,14 @@ def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
     if cfg.env == "robot":
         if cfg.num_envs != 1:
             raise ValueError("the robot env runs one env per actor (num_envs=1)")
-        from services.robot import load_robot_config, make_robot_env
+        from services.robot import load_robot_config, make_robot_env  # the robot link only here
 
         _, zenoh_section = load_robot_config(cfg.robot_config)
         return [make_robot_env(cfg.robot_config, session=None if zenoh_section else session)]
-    from vtt import envs
-    from vtt.envs.worker import start_envs
-
     seeds = env_seeds(cfg.seed, cfg.num_envs, cfg.seed_stream)
     if cfg.env_workers:
         return start_envs(cfg.task, seeds, **cfg.env_overrides)
-    return [envs.make(cfg.task, seed=s, **cfg.env_overrides) for s in seeds]
+    return [sim_envs.make(cfg.task, seed=s, **cfg.env_overrides) for s in seeds]
 
 
 class _Metrics(ActorObserver):

@@ -34,6 +34,7 @@ from proto.messages import Status
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
 from services.progress import PeerLog, Silence, status_fields
+from services.replay.client import Prefetcher, ReplayClient
 from vtt.config import iteration_batches
 from vtt.learning.learner import PHASES, UPDATE_KINDS, Observer, ScheduleConfig, SlacLearner
 
@@ -173,8 +174,6 @@ class Learner:
     def start(self) -> Learner:
         if self.started:
             return self
-        from services.replay.client import Prefetcher, ReplayClient
-
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.client = ReplayClient(self.session, self.cfg.run, slack_s=self.cfg.transfer_slack_s)
         # versions never repeat across restarts: the publisher starts above every version

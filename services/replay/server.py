@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import threading
 import time
@@ -52,10 +53,11 @@ from services.replay.ingest_queue import IngestQueue
 from services.replay.serving import BatchServer
 from vtt.replay import RateLimiter, SegmentLog, SequenceStore, UnknownEpisode, WindowSampler
 from vtt.replay.table import DUPLICATE, EARLY, REFUSE, ReplayTable
+from vtt.spec import IMAGE_SHAPE
 
 log = logging.getLogger(__name__)
 
-STEP_BYTES = 3 * 84 * 84 + 64  # a rough encoded size of one step, for the default disk bound
+STEP_BYTES = math.prod(IMAGE_SHAPE) + 64  # a rough encoded size of one step: the disk bound
 _HELD_POLL_S = 0.05  # an insert held by the limiter looks for new arrivals this often
 _SKIP_NACK = ("malformed", "oversized", "unknown_schema", "wrong_message", "key_mismatch")
 

@@ -38,8 +38,14 @@ from pathlib import Path
 
 import numpy as np
 
+from vtt import envs
+from vtt.agent import SlacAgent
+from vtt.config import from_dict
 from vtt.env_loop import EnvLoop
-from vtt.learning.checkpoint import write_json
+from vtt.envs import parse_env_sets
+from vtt.envs.worker import start_envs
+from vtt.learning.checkpoint import BEST, LATEST, load_checkpoint, resolve, write_json
+from vtt.policy import Policy
 
 EVAL_OVERRIDES = {"door": {"curriculum": False}}
 DEFAULT_WORKERS = 2
@@ -53,9 +59,6 @@ class Evaluator:
     def __init__(self, task: str, agent_cfg, episodes: int = 5, seed: int = 10_000,
                  max_steps: int | None = None, env_overrides: dict | None = None,
                  workers: int = DEFAULT_WORKERS):
-        from vtt import envs
-        from vtt.policy import Policy
-
         if episodes < 1:
             raise ValueError(f"eval episodes must be >= 1, got {episodes}")
         if workers < 1:
@@ -65,8 +68,6 @@ class Evaluator:
         if workers == 1:  # the one slot: an env in this process
             self.envs: list = [envs.make(task, seed=seed, **overrides)]
         else:  # no more slots than episodes
-            from vtt.envs.worker import start_envs
-
             self.envs = start_envs(task, [seed] * min(workers, episodes), **overrides)
         self.env = self.envs[0]
         try:
@@ -178,10 +179,6 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     "which", "seed", "workers", "learner_step", "weights_version", "env_steps", "best_eval"}
     and, with `random`, "random_success_rate", "random_return".
     """
-    from vtt.agent import SlacAgent
-    from vtt.config import from_dict
-    from vtt.learning.checkpoint import BEST, LATEST, load_checkpoint, resolve
-
     file = resolve(path, which)
     state = load_checkpoint(file)
     agent_cfg = from_dict(state["config"])
@@ -189,8 +186,6 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
     task = task or state.get("learner", {}).get("task")
     if not task:
         raise ValueError(f"checkpoint {file} names no task; pass one")
-    from vtt.envs import parse_env_sets
-
     env_overrides = {**state.get("learner", {}).get("env_overrides", {}),
                      **parse_env_sets(task, env_sets)}
     agent = SlacAgent(agent_cfg)

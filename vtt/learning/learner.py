@@ -43,7 +43,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from vtt.config import iteration_batches
+from vtt.agent import SlacAgent
+from vtt.config import iteration_batches, to_dict
 from vtt.learning.checkpoint import (
     better_eval,
     find_latest,
@@ -53,7 +54,9 @@ from vtt.learning.checkpoint import (
     write_json,
 )
 from vtt.learning.curves import CurveLog
+from vtt.learning.evaluation import EvaluationStopped, Evaluator
 from vtt.learning.train_log import TrainLog
+from vtt.weights import to_numpy
 
 log = logging.getLogger(__name__)
 
@@ -122,8 +125,6 @@ class SlacLearner:
                  batches: Callable[[str, threading.Event], dict | None] | None = None,
                  publisher=None, observer: Observer | None = None,
                  record: dict | None = None):
-        from vtt.agent import SlacAgent
-
         self.cfg = cfg
         self.agent_cfg = agent_cfg
         self.batches = batches
@@ -347,8 +348,6 @@ class SlacLearner:
     # ------------------------------------------------------------------ outputs
     def publish(self) -> int:
         """Publish the actor's weights as the next version; returns it."""
-        from vtt.weights import to_numpy
-
         version = max(self.counters["weights_version"], self.publisher.version) + 1
         self.publisher.publish(version, self.counters["learner_step"],
                                to_numpy(self.agent.actor_weights()))
@@ -357,8 +356,6 @@ class SlacLearner:
         return version
 
     def state(self) -> dict:
-        from vtt.config import to_dict
-
         state = {
             "agent": self.agent.state_dict(),
             "counters": dict(self.counters),
@@ -379,8 +376,6 @@ class SlacLearner:
     def evaluate(self, stop: threading.Event | None = None) -> dict | None:
         """Evaluate the current policy (a row of eval.csv, best.pt when it is the best);
         None, and no row, when `stop` (or this learner's close) interrupts it."""
-        from vtt.learning.evaluation import EvaluationStopped, Evaluator
-
         stop = _AnyEvent(stop, self.stopping)
         if stop.is_set():
             return None
