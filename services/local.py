@@ -3,9 +3,9 @@
     summary = run_local(LocalConfig(task="reach", env_steps=3000))
 
 The roles and their configs come from the run spec (`services/local_spec.py`: `LocalConfig`,
-`RunSpec.local`, `build`). All three share one in-process Zenoh session (`open_session()` with the default config:
-no sockets), so chunks, acks, batches and weights take exactly the paths they take between
-processes (encode, Zenoh, decode). Threads: the actor's env loop, the learner's schedule (the
+`RunSpec.local`, `build`). All three share one in-process Zenoh session (`open_session()`
+with the default config: no sockets), so chunks, acks, batches and weights take exactly the
+paths they take between processes (encode, Zenoh, decode). Threads: the actor's env loop, the learner's schedule (the
 calling thread, so that SIGINT reaches it between updates), the replay's ingest and sample
 threads, the learner's prefetchers, and a progress line on stderr every few seconds. One
 Prometheus endpoint serves the three registries. The run folder
