@@ -12,6 +12,10 @@ becomes `vtt group name` (or `vtt name`). Command modules keep their module-leve
 light (no torch, pybullet or zenoh at import time) so that `vtt --help` stays fast; heavy
 imports go inside `run`.
 
+A command module may also set `OMP_PASSIVE = True`: `main` then sets
+`OMP_WAIT_POLICY=PASSIVE` (unless the environment sets it) before the command runs, which is
+before torch loads and its OpenMP runtime reads the variable (nothing here imports torch).
+
 A command reports what the user can fix by raising `services.errors.UserError`: one line
 `vtt <command>: error: <message>`, exit status 2. `--debug` (before or after the command)
 shows its traceback instead.
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 from types import ModuleType
@@ -90,7 +95,8 @@ def build_parser(modules: list[ModuleType]) -> argparse.ArgumentParser:
                              metavar="FILE.toml",
                              help="flags from a TOML file (keys: the flags without dashes; "
                                   "the command line wins), e.g. a run folder's command.toml")
-        sub.set_defaults(_run=module.run, _prog=sub.prog, _parser=sub)
+        sub.set_defaults(_run=module.run, _prog=sub.prog, _parser=sub,
+                         _omp_passive=bool(getattr(module, "OMP_PASSIVE", False)))
     return parser
 
 
@@ -122,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     lifeline.follow_supervisor()  # a role of `vtt up` stops when the supervisor dies
     parser = build_parser(discover())
     args = parse(parser, argv)
+    if args._omp_passive:
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         code = args._run(args)
     except KeyboardInterrupt:

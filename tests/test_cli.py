@@ -1,5 +1,9 @@
 """The `vtt` entry point discovers its subcommands and parses them."""
 
+import os
+import subprocess
+import sys
+
 import pytest
 
 from services import cli
@@ -21,3 +25,41 @@ def test_unknown_command_fails():
     with pytest.raises(SystemExit) as exc:
         parser.parse_args(["no-such-command"])
     assert exc.value.code != 0
+
+
+# Runs `vtt <argv>` in a fresh interpreter that records OMP_WAIT_POLICY at the moment torch is
+# first imported: OpenMP reads it when torch loads, so a later setting does nothing.
+_OMP_PROBE = r"""
+import importlib.abc, os, sys
+seen = []
+class Watch(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name == "torch" and not seen:
+            seen.append(os.environ.get("OMP_WAIT_POLICY", "unset"))
+        return None
+sys.meta_path.insert(0, Watch())
+from services.cli import main
+code = main(sys.argv[1:])
+print("exit", code, "omp at torch import", seen[0] if seen else "no torch")
+"""
+
+
+@pytest.mark.parametrize("command", ["local", "eval"])
+def test_omp_passive_commands_set_it_before_torch_loads(command, tmp_path):
+    not_a_folder = tmp_path / "a-file"
+    not_a_folder.write_text("")
+    argv = {"local": ["local", "--steps", "100", "--run-dir", str(not_a_folder),
+                      "--metrics-port", "-1"],
+            "eval": ["eval", str(tmp_path / "missing.pt")]}[command]
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", _OMP_PROBE, *argv], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert "exit 2 omp at torch import PASSIVE" in out.stdout, out.stdout + out.stderr
+
+
+def test_command_modules_load_without_torch():
+    probe = ("import sys; from services import cli; cli.build_parser(cli.discover()); "
+             "print(sorted(m for m in ('torch', 'zenoh', 'pybullet') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

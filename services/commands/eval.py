@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
 from services.builder import positive_int
 from services.errors import UserError
 
 COMMAND = ("eval",)
+# OpenMP threads sleep at a barrier instead of spinning (services/cli.py sets it before torch
+# loads): a spinning team of 2 starves the in-process env (W=1) and the env workers on 2
+# cores; measured on reach, 20 episodes under load: 145 s -> 28 s with W=1
+OMP_PASSIVE = True
 HELP = "evaluate a learner checkpoint: deterministic episodes, success rate and return"
 
 
@@ -55,10 +58,6 @@ def run(args: argparse.Namespace) -> int:
 
     from vtt.learning.evaluation import evaluate_checkpoint
 
-    # OpenMP threads sleep at a barrier instead of spinning (read when torch loads, which is
-    # after this): a spinning team of 2 starves the in-process env (W=1) and the env workers
-    # on 2 cores; measured on reach, 20 episodes under load: 145 s -> 28 s with W=1
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         result = evaluate_checkpoint(
             args.checkpoint, which=args.which, task=args.task, episodes=args.episodes,

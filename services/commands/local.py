@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
 from services.builder import (
     bounded,
@@ -42,6 +41,9 @@ UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
                 "eval_every": 1000, "eval_episodes": 20}
 TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3"]}
+# OpenMP threads sleep at a barrier instead of spinning (services/cli.py sets it before torch
+# loads): the learner's team shares the cores with the actor and the env workers
+OMP_PASSIVE = True
 HELP = "train in one process: replay + learner + actor envs on an in-process Zenoh session"
 
 
@@ -121,9 +123,6 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    # OpenMP threads sleep at a barrier instead of spinning: the learner's team shares the
-    # cores with the actor and the env workers (read when torch loads, which is after this)
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     timed = args.minutes is not None
     if timed:
         for name, value in TIMED_RECIPE.items():
