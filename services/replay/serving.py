@@ -1,6 +1,6 @@
 """The replay's batch serving: sample queries in, batches (or the reason there is none) out.
 
-    serving = BatchServer(session_run, cfg, store, sampler, limiter, metrics, reject, stop)
+    serving = BatchServer(cfg, store, sampler, limiter, metrics, limiter_wait, reject, stop)
     serving.on_query(query)        # the Zenoh queryable's callback: only enqueues
     serving.loop()                 # each of cfg.sample_threads threads runs this
 
