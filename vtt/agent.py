@@ -372,27 +372,20 @@ class SlacAgent:
                 "alpha": self.alpha[0]}
 
     def update_sac(self, batch: Mapping[str, np.ndarray]) -> dict[str, float]:
-        """Critic, actor and temperature steps on one SAC batch, then the target update;
-        `sac.updates_per_batch` times on the batch's latent states, computed once (the losses
-        are the steps' mean). `steps["sac"]` counts batches."""
+        """Critic, actor and temperature steps on one SAC batch, then the target update."""
         b = self.to_device(batch)
         features, z, next_z = self._latent_states(b)
         x, next_x = actor_inputs_of_window(features, b["action"])
         action = b["action"][:, -1]
         reward = b["reward"][:, -1:]
         done = b["done"][:, -1:]
-        n = self.cfg.sac.updates_per_batch
-        total: dict[str, Tensor] = {}
-        for _ in range(n):
-            losses = self.update_critic(z, next_z, action, next_x, reward, done)
-            if self.cfg.sac.critic_grad_to_encoder:
-                self.latent.zero_grad(set_to_none=True)  # posterior grads are not the critic's
-            losses |= self.update_actor(z, x)
-            soft_update(self.critic_target, self.critic, self.cfg.sac.tau)
-            for k, v in losses.items():
-                total[k] = total[k] + v.detach() if k in total else v.detach()
+        losses = self.update_critic(z, next_z, action, next_x, reward, done)
+        if self.cfg.sac.critic_grad_to_encoder:
+            self.latent.zero_grad(set_to_none=True)  # posterior grads are not the critic's to use
+        losses |= self.update_actor(z, x)
+        soft_update(self.critic_target, self.critic, self.cfg.sac.tau)
         self.steps["sac"] += 1
-        return self._floats({k: v / n for k, v in total.items()})
+        return self._floats(losses)
 
     # -- the alignment step ----------------------------------------------------------------
 

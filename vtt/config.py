@@ -67,9 +67,6 @@ class SACConfig:
     batch_size: int = 256
     gamma: float = 0.99
     tau: float = 0.005
-    # critic, actor and temperature steps (each with its target update) on each SAC batch,
-    # whose latent states are computed once: the encode is most of a SAC step's time.
-    updates_per_batch: int = 1
     init_alpha: float = 0.1  # initial temperature (the reference starts at 1.0); learned
     # False (default, as the reference code): the SAC batch is encoded once under no_grad;
     # True (as the paper says): the critic loss also trains the fusion encoder.
@@ -196,12 +193,6 @@ def preset(name: str = "cpu", **overrides: Any) -> AgentConfig:
     _apply(cfg, overrides, "")
     if cfg.fusion.name not in FUSIONS:
         raise ValueError(f"unknown fusion {cfg.fusion.name!r}; choose one of {FUSIONS}")
-    if cfg.sac.updates_per_batch < 1:
-        raise ValueError("sac.updates_per_batch takes a whole number of steps >= 1, "
-                         f"got {cfg.sac.updates_per_batch}")
-    if cfg.sac.updates_per_batch > 1 and cfg.sac.critic_grad_to_encoder:
-        raise ValueError("sac.updates_per_batch > 1 reuses latent states computed without "
-                         "gradient; it cannot be combined with sac.critic_grad_to_encoder")
     return cfg
 
 

@@ -112,28 +112,3 @@ def test_chunked_encoding_computes_the_same(make_cfg, make_batch, fusion):
         # Adam's first step is ~lr * sign(grad): where a gradient is ~eps (1e-8) the summation
         # order can move an element by a few % of the lr (1e-3); a chunking bug moves many by ~lr
         torch.testing.assert_close(p, q, rtol=1e-5, atol=5e-5, msg=name)
-
-
-def test_sac_updates_per_batch_takes_that_many_steps_on_one_encode(make_cfg, make_batch,
-                                                                   monkeypatch):
-    cfg = make_cfg(sac={"updates_per_batch": 3})
-    agent = SlacAgent(cfg)
-    encodes = []
-    latent_states = agent._latent_states
-    monkeypatch.setattr(agent, "_latent_states", lambda b: encodes.append(1) or latent_states(b))
-    target = snapshot(agent.critic_target)
-    losses = agent.update_sac(make_batch(8, cfg.seq_len, cfg.action_dim))
-    assert len(encodes) == 1
-    for optim in (agent.optim_critic, agent.optim_actor, agent.optim_alpha):
-        steps = {int(s["step"]) for s in optim.state_dict()["state"].values()}
-        assert steps == {3}
-    assert agent.steps["sac"] == 1
-    assert not unchanged(agent.critic_target, target)
-    assert {"critic", "actor", "alpha_loss", "entropy", "alpha"} <= set(losses)
-
-
-@pytest.mark.parametrize("sac", [{"updates_per_batch": 0},
-                                 {"updates_per_batch": 2, "critic_grad_to_encoder": True}])
-def test_sac_updates_per_batch_refuses_what_it_cannot_do(make_cfg, sac):
-    with pytest.raises(ValueError, match="updates_per_batch"):
-        make_cfg(sac=sac)

@@ -29,12 +29,12 @@ def test_closers_run_last_first_each_despite_a_failure_then_the_error(port, keep
         ran.append("b")
         raise OSError("disk gone")
 
-    with pytest.raises(OSError, match="disk gone"):
-        with RoleProcess("replay", ZenohConfig.loopback_listener(port), out=out) as proc:
-            proc.closes(lambda: ran.append("a"))
-            proc.closes(failing)
-            proc.closes(lambda: ran.append("c"))
-            session = proc.session
+    with (pytest.raises(OSError, match="disk gone"),
+          RoleProcess("replay", ZenohConfig.loopback_listener(port), out=out) as proc):
+        proc.closes(lambda: ran.append("a"))
+        proc.closes(failing)
+        proc.closes(lambda: ran.append("c"))
+        session = proc.session
     assert ran == ["c", "b", "a"]
     assert session.is_closed()
 
@@ -43,10 +43,10 @@ def test_the_block_s_own_error_wins_over_a_closer_s(port, keep_signals):
     def failing():
         raise OSError("disk gone")
 
-    with pytest.raises(KeyError):
-        with RoleProcess("actor", ZenohConfig.loopback_listener(port), out=io.StringIO()) as proc:
-            proc.closes(failing)
-            raise KeyError("the run failed")
+    with (pytest.raises(KeyError),
+          RoleProcess("actor", ZenohConfig.loopback_listener(port), out=io.StringIO()) as proc):
+        proc.closes(failing)
+        raise KeyError("the run failed")
 
 
 def test_serve_prints_ready_with_the_endpoint_and_progress_lines_until_exit(port,
