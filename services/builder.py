@@ -179,13 +179,6 @@ def latest_run_dir(task: str, fusion: str, root: str | Path = "runs") -> Path | 
     return runs[-1] if runs else None
 
 
-def write_json(path: Path, data: dict) -> None:
-    """`vtt.learning.checkpoint.write_json`: atomic, indented, keys sorted."""
-    from vtt.learning.checkpoint import write_json as write
-
-    write(path, data)
-
-
 def set_torch_threads(n: int) -> None:
     import torch
 

@@ -70,11 +70,12 @@ from pathlib import Path
 
 import numpy as np
 
-from services.builder import agent_config, parse_overrides, write_json
+from services.builder import agent_config, parse_overrides
 from services.commands import local as local_command
 from services.lifeline import supervised_env
 from vtt.config import FUSIONS, PRESETS
 from vtt.envs import TASKS
+from vtt.learning.checkpoint import write_json
 from vtt.learning.curves import CurveLog, plot_bands
 
 TOP_KEYS = {"name", "out", "description", "tasks", "fusions", "seeds", "preset", "budget",

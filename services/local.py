@@ -5,9 +5,9 @@
 The roles and their configs come from the run spec (`services/local_spec.py`: `LocalConfig`,
 `RunSpec.local`, `build`). All three share one in-process Zenoh session (`open_session()`
 with the default config: no sockets), so chunks, acks, batches and weights take exactly the
-paths they take between processes (encode, Zenoh, decode). Threads: the actor's env loop, the learner's schedule (the
-calling thread, so that SIGINT reaches it between updates), the replay's ingest and sample
-threads, the learner's prefetchers, and a progress line on stderr every few seconds. One
+paths they take between processes (encode, Zenoh, decode). Threads: the actor's env loop,
+the learner's schedule (the calling thread, so that SIGINT reaches it between updates), the
+replay's ingest and sample threads, the learner's prefetchers, and a progress line on stderr every few seconds. One
 Prometheus endpoint serves the three registries. The run folder
 `runs/<task>-<fusion>-<timestamp>/` holds config.json, checkpoints/ (latest.pt, best.pt),
 eval.csv, eval.png, baseline.json and summary.json.
@@ -44,7 +44,7 @@ from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
-from services.builder import agent_config, set_torch_threads, write_json
+from services.builder import agent_config, set_torch_threads
 from services.errors import writable_dir
 from services.local_folder import choose_folder
 from services.local_spec import LocalConfig, RunSpec, build
@@ -52,6 +52,7 @@ from services.metrics import ServiceMetrics, serve_metrics
 from services.progress import Rate, local_line
 from services.transport import open_session
 from vtt.config import to_dict
+from vtt.learning.checkpoint import write_json
 from vtt.learning.evaluation import held_out_evaluation
 
 

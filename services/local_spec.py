@@ -89,7 +89,6 @@ class LocalConfig:
         return eval_seed(self.seed)
 
 
-
 @dataclass
 class RunSpec:
     """Every role's config of one local run."""

@@ -50,16 +50,12 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from services.builder import (
-    agent_config,
-    parse_overrides,
-    replay_pacing,
-    write_json,
-)
+from services.builder import agent_config, parse_overrides, replay_pacing
 from services.errors import UserError, writable_dir
 from services.lifeline import supervised_env
 from services.ports import free_port
 from services.progress import parse_line
+from vtt.learning.checkpoint import write_json
 
 log = logging.getLogger("vtt.up")
 

@@ -94,7 +94,6 @@ def run(args: argparse.Namespace) -> int:
         parse_overrides,
         run_dir,
         set_torch_threads,
-        write_json,
         zenoh_config,
     )
     from services.errors import writable_dir
@@ -103,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
     from services.role import RoleProcess
     from vtt.config import to_dict
     from vtt.envs import parse_env_sets
+    from vtt.learning.checkpoint import write_json
 
     if (args.resume or args.resume_if_any) and not args.run_dir:
         raise UserError("--resume needs --run-dir (the folder holding checkpoints/)")
