@@ -157,6 +157,9 @@ def replay_pacing(agent_cfg, updates_per_step: float, min_env_steps: int,
 
 
 EVAL_SEED_BASE = 10_000
+# K steps per StepChunk unless an actor is told otherwise: ActorConfig's and `vtt actor`'s
+# default, and the insert size `vtt up`'s replay pacing assumes of its actors
+CHUNK_STEPS = 16
 
 
 def eval_seed(seed: int) -> int:

@@ -3,14 +3,13 @@
     summary = run_local(LocalConfig(task="reach", env_steps=3000))
 
 The roles and their configs come from the run spec (`services/local_spec.py`: `LocalConfig`,
-`RunSpec.local`, `build`). All three share one in-process Zenoh session (`open_session()`
-with the default config: no sockets), so chunks, acks, batches and weights take exactly the
-paths they take between processes (encode, Zenoh, decode). Threads: the actor's env loop,
-the learner's schedule (the calling thread, so that SIGINT reaches it between updates), the
-replay's ingest and sample threads, the learner's prefetchers, and a progress line on stderr every few seconds. One
-Prometheus endpoint serves the three registries. The run folder
-`runs/<task>-<fusion>-<timestamp>/` holds config.json, checkpoints/ (latest.pt, best.pt),
-eval.csv, eval.png, baseline.json and summary.json.
+`RunSpec.local`, `build`), and `Roles.train` runs them: the actor's env loop in a thread, the
+learner's schedule in the calling thread, a progress line on stderr every few seconds. All
+three share one in-process Zenoh session (`open_session()` with the default config: no
+sockets), so chunks, acks, batches and weights take exactly the paths they take between
+processes (encode, Zenoh, decode). One Prometheus endpoint serves the three registries. The
+run folder `runs/<task>-<fusion>-<timestamp>/` holds config.json, checkpoints/ (latest.pt,
+best.pt), eval.csv, eval.png, baseline.json and summary.json.
 
 Wall-clock budget: with `minutes`, training ends once that many minutes have passed since
 `run_local` began (initial collection and pre-training included; the learner's `deadline`),
@@ -19,7 +18,7 @@ Final evaluation: with `final_eval_episodes` > 0 (the command's default with `--
 100), a completed run then evaluates its best checkpoint (best.pt; latest.pt if none) over
 that many deterministic episodes from reset seed `final_eval_seed` on (held out: they must
 not overlap the periodic evaluation's seeds), beside the random policy on the same episodes,
-and writes `final_eval.json`; its figures become the summary's `final_eval_*` keys (without
+and writes `final_eval.json` (each episode's record too: `vtt viz outcomes` draws them); its figures become the summary's `final_eval_*` keys (without
 it those are the last periodic evaluation's).
 
 Resume: the replay persists its chunks in `<run_dir>/replay/` (a segment log, acked only once
@@ -74,87 +73,60 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     registries = {name: ServiceMetrics(name) for name in ("replay", "learner", "actor")}
     http = serve_metrics(cfg.metrics_port, [m.registry for m in registries.values()], "local")
     session = open_session()  # in-process only: no sockets
-    roles = build(session, RunSpec.local(cfg, agent_cfg, folder), registries, t0)
-    replay, learner, actor = roles.replay, roles.learner, roles.actor
-    print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
-          f"env_steps={cfg.env_steps}"
-          + (f" minutes={cfg.minutes:g}" if cfg.minutes is not None else "")
-          + f" run_dir={folder}"
-          + (f" metrics={http.url}" if http else ""), file=out, flush=True)
-
-    actor_done = threading.Event()
-    actor_error: list[BaseException] = []
-    halt = threading.Event()  # ends the actor and the progress line; `stop` stays the caller's
-    failed = threading.Event()  # the actor failed: the learner stops too
-
-    def actor_main() -> None:
-        try:
-            actor.run(halt)
-        except BaseException as exc:  # surfaced below; the learner is stopped too
-            actor_error.append(exc)
-            failed.set()
-        finally:
-            actor_done.set()
-
-    def progress_main() -> None:
-        rate = Rate()
-        while not halt.wait(cfg.progress_every_s):
-            print(local_line(t0, learner, actor, replay, rate), file=out, flush=True)
-
-    threads = [threading.Thread(target=actor_main, name="local-actor", daemon=True),
-               threading.Thread(target=progress_main, name="local-progress", daemon=True)]
-    summary: dict = {}
-    learner_stop = _either(stop, failed)
     try:
-        replay.start()
-        reloaded_steps = replay.store.num_steps
-        if cfg.resume:
-            print(f"vtt local: resumed at learner step {learner.counters['learner_step']}, "
-                  f"env step {learner.env_steps}, {learner.wall_before:.0f}s of the run "
-                  f"trained; replay reloaded {reloaded_steps} steps; envs reseeded from "
-                  f"stream {actor.cfg.seed_stream}", file=out, flush=True)
-        learner.start()
-        actor.start()
-        for t in threads:
-            t.start()
-        result = learner.run(learner_stop)
-        summary = _summary(cfg, result, actor.steps)
-        if cfg.resume:
-            summary["replay_reloaded_steps"] = reloaded_steps
+        roles = build(session, RunSpec.local(cfg, agent_cfg, folder), registries, t0)
+        print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
+              f"env_steps={cfg.env_steps}"
+              + (f" minutes={cfg.minutes:g}" if cfg.minutes is not None else "")
+              + f" run_dir={folder}" + (f" metrics={http.url}" if http else ""),
+              file=out, flush=True)
+        learner, rate, reloaded = roles.learner, Rate(), []
+
+        def resumed() -> None:  # the replay has reloaded its segment log
+            reloaded.append(roles.replay.store.num_steps)
+            if cfg.resume:
+                print(f"vtt local: resumed at learner step {learner.counters['learner_step']}, "
+                      f"env step {learner.env_steps}, {learner.wall_before:.0f}s of the run "
+                      f"trained; replay reloaded {reloaded[0]} steps; envs reseeded from "
+                      f"stream {roles.actor.cfg.seed_stream}", file=out, flush=True)
+
+        result = roles.train(stop, lambda: local_line(t0, learner, roles.actor, roles.replay,
+                                                      rate),
+                             cfg.progress_every_s, out, replay_started=resumed)
     finally:
-        halt.set()
-        learner_stop.set()  # ends its watcher
-        actor_done.wait(timeout=30)
-        actor.close()
-        learner.close()  # the final checkpoint
-        replay.close()
         if http is not None:
             http.close()
         session.close()
-    if actor_error:
-        raise RuntimeError(f"the actor failed: {actor_error[0]!r}") from actor_error[0]
+    summary = _summary(cfg, result, roles.actor.steps)
+    if cfg.resume:
+        summary["replay_reloaded_steps"] = reloaded[0]
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     summary["train_wall_s"] = round(learner.wall_before + summary["wall_s"], 1)
     if learner.wall_before:
         summary["resumed_wall_s"] = round(learner.wall_before, 1)
-    summary |= _paths(folder)
-    summary["minutes"] = cfg.minutes
-    print(local_line(t0, learner, actor, replay), file=out, flush=True)
+    summary |= _paths(folder) | {"minutes": cfg.minutes}
+    print(local_line(t0, learner, roles.actor, roles.replay), file=out, flush=True)
     if cfg.final_eval_episodes > 0 and summary["completed"] and not stop.is_set():
-        final = held_out_evaluation(
-            folder, cfg.task, cfg.final_eval_episodes, cfg.final_eval_seed, cfg.eval_workers,
-            stop, out, record={
-                "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset, "seed": cfg.seed,
-                "env_steps": summary["env_steps"], "updates": summary["updates"],
-                "minutes": cfg.minutes, "train_wall_s": summary["train_wall_s"],
-                "worst_model_loss_after_pretrain": summary["worst_model_loss_after_pretrain"],
-            })
-        if final is not None:
-            summary.update({k: final[k] for k in FINAL_KEYS})
-            summary["final_eval"] = str(folder / "final_eval.json")
+        summary |= _final_evaluation(cfg, folder, summary, stop, out)
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     write_json(folder / "summary.json", summary)
     return summary
+
+
+def _final_evaluation(cfg: LocalConfig, folder: Path, summary: dict, stop, out) -> dict:
+    """The held-out evaluation of the best checkpoint: the summary's final_eval_* keys (none
+    when `stop` interrupted it)."""
+    final = held_out_evaluation(
+        folder, cfg.task, cfg.final_eval_episodes, cfg.final_eval_seed, cfg.eval_workers,
+        stop, out, record={
+            "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset, "seed": cfg.seed,
+            "env_steps": summary["env_steps"], "updates": summary["updates"],
+            "minutes": cfg.minutes, "train_wall_s": summary["train_wall_s"],
+            "worst_model_loss_after_pretrain": summary["worst_model_loss_after_pretrain"],
+        })
+    if final is None:
+        return {}
+    return {k: final[k] for k in FINAL_KEYS} | {"final_eval": str(folder / "final_eval.json")}
 
 
 def _summary(cfg: LocalConfig, result: dict, actor_steps: int) -> dict:
@@ -181,16 +153,3 @@ def _paths(folder: Path) -> dict:
 
 FINAL_KEYS = ("final_eval_success", "random_success", "final_eval_return", "random_return",
               "final_eval_episodes", "final_eval_seed", "best_checkpoint")
-
-
-def _either(a: threading.Event, b: threading.Event) -> threading.Event:
-    """An event set as soon as `a` or `b` is (checked by a small watcher thread)."""
-    both = threading.Event()
-
-    def watch() -> None:
-        while not both.is_set():
-            if a.wait(0.1) or b.is_set():
-                both.set()
-
-    threading.Thread(target=watch, name="local-stop", daemon=True).start()
-    return both

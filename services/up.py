@@ -50,7 +50,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from services.builder import agent_config, parse_overrides, replay_pacing
+from services.builder import CHUNK_STEPS, agent_config, parse_overrides, replay_pacing
 from services.errors import UserError, writable_dir
 from services.lifeline import supervised_env
 from services.ports import free_port
@@ -296,7 +296,7 @@ class Up:
         c, f = self.cfg, self.folder
         # a chunk from every env of every actor at once
         pacing = replay_pacing(self.agent_cfg, c.updates_per_step, c.min_steps,
-                               16 * c.num_envs * c.actors)
+                               CHUNK_STEPS * c.num_envs * c.actors)
         replay_argv = self._vtt(
             "replay", "--run", c.run, "--connect", self.endpoint, "--task", c.task,
             "--data-dir", str(f / "replay"), "--min-size", str(pacing["min_size"]),

@@ -38,6 +38,7 @@ from proto.errors import REASONS, ProtocolError
 from proto.limits import DEFAULT_LIMITS, Limits
 from proto.messages import ACK_STATUSES, Ack, Status, StepChunk, Weights, WeightsAnnounce
 from services.actor.outbox import Outbox
+from services.builder import CHUNK_STEPS
 from services.metrics import Bound, ServiceMetrics
 from services.progress import Silence, status_fields
 from vtt import envs as sim_envs
@@ -57,7 +58,7 @@ class ActorConfig:
     # 0 for a fresh run; a resumed run passes its env steps so far, so that its envs and its
     # exploration noise draw new random streams instead of replaying the first segment's scenes
     seed_stream: int = 0
-    chunk_steps: int = 16  # K steps per StepChunk
+    chunk_steps: int = CHUNK_STEPS  # K steps per StepChunk
     outbox_capacity: int = 64  # unacknowledged chunks held before stepping pauses
     resend_after_s: float = 3.0  # resend a chunk not acknowledged within this time
     ack_silence_s: float = 30.0  # warn when chunks wait this long with no ack from a replay

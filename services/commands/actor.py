@@ -6,6 +6,7 @@ import argparse
 import json
 
 from services.builder import (
+    CHUNK_STEPS,
     identifier,
     non_negative_float,
     non_negative_int,
@@ -40,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_agent_arguments(p)
     p.add_argument("--max-episode-steps", type=positive_int, default=None,
                    help="sim episode length (default: the task's, 200)")
-    p.add_argument("--chunk-steps", type=positive_int, default=16, help="K steps per StepChunk")
+    p.add_argument("--chunk-steps", type=positive_int, default=CHUNK_STEPS,
+                   help="K steps per StepChunk")
     p.add_argument("--outbox", type=positive_int, default=64,
                    help="unacked chunks before stepping pauses")
     p.add_argument("--resend-after", type=positive_float, default=3.0,

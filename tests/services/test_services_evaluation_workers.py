@@ -30,9 +30,13 @@ def _cfg():
     return preset("cpu", device="cpu", action_dim=3)  # reach: dx, dy, dz
 
 
-def _episodes(ev: Evaluator) -> list[tuple[float, float, int]]:
+def _episodes(ev: Evaluator) -> list[tuple]:
+    """Per episode: success, return, length, the block's start xy and the hand's end xyz."""
     e = ev.last_episodes
-    return list(zip(e["successes"], e["returns"], e["lengths"], strict=True))
+    for xy, hand in zip(e["object_xy"], e["final_hand"], strict=True):
+        assert len(xy) == 2 and len(hand) == 3
+    return list(zip(e["successes"], e["returns"], e["lengths"],
+                    map(tuple, e["object_xy"]), map(tuple, e["final_hand"]), strict=True))
 
 
 def _evaluator(episodes: int, workers: int, seed: int = 40, cfg=None) -> Evaluator:
@@ -97,8 +101,10 @@ def test_policy_over_two_envs_is_deterministic_and_ordered():
         single = _episodes(one)
     finally:
         one.close()
-    assert [(s, n) for s, _, n in single] == [(s, n) for s, _, n in once]
-    assert [r for _, r, _ in single] == pytest.approx([r for _, r, _ in once], abs=1e-3)
+    assert [(e[0], e[2], e[3]) for e in single] == [(e[0], e[2], e[3]) for e in once]
+    assert [e[1] for e in single] == pytest.approx([e[1] for e in once], abs=1e-3)
+    assert [v for e in single for v in e[4]] == pytest.approx([v for e in once for v in e[4]],
+                                                              abs=1e-3)  # the hands' ends
 
 
 def test_workers_must_be_positive():

@@ -86,6 +86,23 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
     assert {k: final[k] for k in ("final_eval_success", "random_success", "best_checkpoint")} \
         == {k: out[k] for k in ("final_eval_success", "random_success", "best_checkpoint")}
     assert final["final_eval_seed"] >= 10_000 + 1  # periodic: seed 10000 only (1 episode)
+    # one record per held-out episode, the policy's and the random policy's: where reach's
+    # block started and where the hand ended
+    records = final["episode_records"]
+    for label, rate in (("policy", final["final_eval_success"]),
+                        ("random", final["random_success"])):
+        rows = records[label]
+        assert [r["seed"] for r in rows] == [final["final_eval_seed"] + k for k in range(2)]
+        assert sum(r["success"] for r in rows) / 2 == rate
+        for r in rows:
+            assert 0.40 <= r["object_xy"][0] <= 0.65 and -0.20 <= r["object_xy"][1] <= 0.20
+            assert len(r["final_hand"]) == 3 and 1 <= r["length"] <= 50
+    assert records["policy"][0]["object_xy"] == records["random"][0]["object_xy"]  # same seed
+    assert main(["viz", "outcomes", str(run_dir), "--out", str(tmp_path / "o.png"),
+                 "--bins", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert (tmp_path / "o.png").stat().st_size > 0
+    assert "policy: success" in printed and "random: success" in printed
     assert json.loads((run_dir / "summary.json").read_text())["random_success"] \
         == out["random_success"]
     # best.pt holds the best row of eval.csv: success, then return, then the later one

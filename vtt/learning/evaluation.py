@@ -18,7 +18,10 @@ are the same on every call, and the random baseline (rng seeded seed + k per epi
 with W = 1) gives exactly the W = 1 figures. The policy's figures may differ from W = 1's in
 the last bits (a batch of W frames through the encoder instead of one).
 `last_episodes` holds the latest evaluation's per-episode returns, successes and lengths,
-in episode order.
+in episode order, with where each episode's object started (`object_xy`: the xy of the reset
+info's `block_pos` or `hole_pos`, None for a task without one) and where the hand ended
+(`final_hand`, xyz): `episode_records` turns them into one record per episode, which
+`vtt viz outcomes` draws over the table.
 
 Every evaluation takes an optional `stop` event, checked at each step: once it is set the
 evaluation raises `EvaluationStopped` (a stopping learner or `vtt local` does not wait for
@@ -49,6 +52,27 @@ from vtt.policy import Policy
 
 EVAL_OVERRIDES = {"door": {"curriculum": False}}
 DEFAULT_WORKERS = 2
+# reset-info keys naming the position of the object an episode is about, first match wins
+OBJECT_KEYS = ("block_pos", "hole_pos")
+
+
+def object_xy(info: dict) -> list[float] | None:
+    """The xy (m) of the episode's object in a reset info, None when the task names none."""
+    for key in OBJECT_KEYS:
+        if key in info:
+            pos = np.asarray(info[key], dtype=float)
+            return [round(float(pos[0]), 4), round(float(pos[1]), 4)]
+    return None
+
+
+def episode_records(last_episodes: dict, seed: int) -> list[dict]:
+    """One record per episode of an evaluation's `last_episodes`: its reset seed, success,
+    return, length, the object's start xy and the hand's final xyz."""
+    e = last_episodes
+    return [{"seed": seed + k, "success": bool(e["successes"][k]),
+             "return": round(float(e["returns"][k]), 4), "length": int(e["lengths"][k]),
+             "object_xy": e["object_xy"][k], "final_hand": e["final_hand"][k]}
+            for k in range(len(e["returns"]))]
 
 
 class EvaluationStopped(Exception):
@@ -110,6 +134,8 @@ class Evaluator:
         t0 = time.perf_counter()
         loop, n = self.loop, self.episodes
         returns, successes, lengths = [0.0] * n, [0.0] * n, [0] * n
+        objects: list = [None] * n
+        hands: list = [None] * n
         episode: list[int | None] = [None] * len(loop)  # the episode index each slot runs
         rngs: list = [None] * len(loop)
         next_k, done, succeeded = 0, 0, 0
@@ -121,7 +147,8 @@ class Evaluator:
                 loop.idle(slot)
                 return
             k, next_k = next_k, next_k + 1
-            loop.reset(slot, seed=self.seed + k)
+            _, info = loop.reset(slot, seed=self.seed + k)
+            objects[k] = object_xy(info)
             rngs[slot] = np.random.default_rng(self.seed + k)
             if reset_policy:
                 self.policy.reset(slot)
@@ -139,16 +166,18 @@ class Evaluator:
                 k = episode[t.slot]
                 returns[k], successes[k], lengths[k] = (t.episode_return, float(t.success),
                                                         t.episode_steps)
+                if "ee_pos" in t.info:
+                    hands[k] = [round(float(v), 4) for v in t.info["ee_pos"]]
                 done += 1
                 succeeded += int(t.success)
                 if progress is not None:
                     progress(done, n, succeeded)
                 start(t.slot)
+        self.last_episodes = {"returns": returns, "successes": successes, "lengths": lengths,
+                              "object_xy": objects, "final_hand": hands}
         return self._result(returns, successes, lengths, t0)
 
     def _result(self, returns, successes, lengths, t0) -> dict:
-        self.last_episodes = {"returns": list(returns), "successes": list(successes),
-                              "lengths": list(lengths)}
         return {
             "success_rate": float(np.mean(successes)),
             "mean_return": float(np.mean(returns)),
@@ -175,9 +204,10 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
 
     `progress(label, done, episodes, successes)` is called after every episode (label
     "policy" or "random"); `stop` (an event) ends it with `EvaluationStopped`. Returns
-    {"success_rate", "mean_return", "mean_length", "episodes", "eval_s", "task", "checkpoint",
-    "which", "seed", "workers", "learner_step", "weights_version", "env_steps", "best_eval"}
-    and, with `random`, "random_success_rate", "random_return".
+    {"success_rate", "mean_return", "mean_length", "episodes", "eval_s", "episode_records"
+    (`episode_records`), "task", "checkpoint", "which", "seed", "workers", "learner_step",
+    "weights_version", "env_steps", "best_eval"} and, with `random`, "random_success_rate",
+    "random_return", "random_episode_records".
     """
     file = resolve(path, which)
     state = load_checkpoint(file)
@@ -198,10 +228,12 @@ def evaluate_checkpoint(path, which: str | None = None, task: str | None = None,
                    workers=workers)
     try:
         result = ev.evaluate(agent.actor_weights(), progress=report("policy"), stop=stop)
+        result["episode_records"] = episode_records(ev.last_episodes, seed)
         if random:
             base = ev.evaluate_random(progress=report("random"), stop=stop)
             result |= {"random_success_rate": base["success_rate"],
-                       "random_return": base["mean_return"]}
+                       "random_return": base["mean_return"],
+                       "random_episode_records": episode_records(ev.last_episodes, seed)}
     finally:
         ev.close()
     best = state.get("best")
@@ -253,6 +285,8 @@ def held_out_evaluation(folder, task: str, episodes: int, seed: int, workers: in
         "checkpoint_env_steps": result["env_steps"],
         "final_eval_s": round(time.monotonic() - t0, 1),
         "run_dir": str(folder),
+        "episode_records": {"policy": result["episode_records"],
+                            "random": result["random_episode_records"]},
     }
     write_json(folder / "final_eval.json", final)
     print(f"final eval: success {final['final_eval_success']:.2f} (random "
