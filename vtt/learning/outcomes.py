@@ -76,8 +76,12 @@ def plot_outcomes(panels: dict[str, list[dict]], path: str | Path, title: str = 
 
     if not panels:
         raise ValueError("plot_outcomes needs at least one panel")
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.2), squeeze=False,
-                             sharex=True, sharey=True)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), squeeze=False)
+    points = [p for records in panels.values() for r in placed(records)
+              for p in (r["object_xy"], (r.get("final_hand") or r["object_xy"])[:2])]
+    if not points:
+        raise ValueError("no episode records an object position (object_xy)")
+    lo, hi = np.min(points, axis=0) - 0.03, np.max(points, axis=0) + 0.03
     for ax, (label, records) in zip(axes[0], panels.items(), strict=True):
         rows = placed(records)
         for r in rows:
@@ -98,12 +102,15 @@ def plot_outcomes(panels: dict[str, list[dict]], path: str | Path, title: str = 
         # seen from above with the robot at the bottom: y (its left) to the left
         ax.set(xlabel="object y (m; + is the robot's left)",
                ylabel="object x (m; + is away from the robot)")
-        ax.invert_xaxis()
-        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlim(hi[1], lo[1])  # y decreasing to the right: the robot's left on the left
+        ax.set_ylim(lo[0], hi[0])
+        ax.set_aspect("equal")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(loc="best", fontsize=8, title="grey: where failures' hands ended",
-                      title_fontsize=7)
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=3, fontsize=8, frameon=False,
+               title="grey lines: from a failure's object to where its hand ended",
+               title_fontsize=8)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     save_figure(fig, path, dpi=90)
