@@ -37,10 +37,13 @@ UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 # chance, and the step costs ~30% of an iteration. Reach's SAC lr is 1e-3 (the cpu preset's
 # 3e-4 elsewhere): ~1,400 SAC updates in 30 minutes, and every reach run with 1e-3 (five, two
 # seeds, three arms) ended above the 3e-4 run of its seed (0.61-0.75 against 0.49 on seed 0,
-# 0.78-0.89 against 0.76 on seed 1).
+# 0.78-0.89 against 0.76 on seed 1). Reach's model batch is 16 windows (the cpu preset's 32
+# elsewhere): a SLAC iteration takes ~0.6 s instead of ~1.0, 1.5x the iterations in 30
+# minutes; the three seeds ended at 0.87 / 0.62 / 0.85 against 0.72 / 0.89 / 0.73 (the same
+# mean, two seeds at 0.8 instead of one; docs/RESULTS.md).
 TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
                 "eval_every": 1000, "eval_episodes": 20}
-TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3"]}
+TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
 # OpenMP threads sleep at a barrier instead of spinning (services/cli.py sets it before torch
 # loads): the learner's team shares the cores with the actor and the env workers
 OMP_PASSIVE = True

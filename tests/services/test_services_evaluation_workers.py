@@ -63,13 +63,13 @@ def test_random_baseline_matches_one_env_in_order_and_workers_are_closed(episode
         r2 = two.evaluate_random(progress=lambda *a: calls.append(a))
         assert _episodes(two) == want
         assert len(want) == episodes
-        assert len({ret for _, ret, _ in want}) == episodes  # the episodes do differ
+        assert len({e[1] for e in want}) == episodes  # the episodes do differ
         if episodes == 5:  # lengths 12, 2, 12, 3, 12: episode 1 ends first, episode 4 last
-            assert [n for _, _, n in want] == [12, 2, 12, 3, 12]
+            assert [e[2] for e in want] == [12, 2, 12, 3, 12]
         for key in ("success_rate", "mean_return", "mean_length", "episodes"):
             assert r2[key] == r1[key]
         assert [c[:2] for c in calls] == [(k, episodes) for k in range(1, episodes + 1)]
-        assert calls[-1][2] == sum(s for s, _, _ in want)
+        assert calls[-1][2] == sum(e[0] for e in want)
     finally:
         two.close()
     assert not any(_alive(p) for p in pids)

@@ -82,6 +82,7 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
     # --minutes on reach: the timed recipe's agent overrides reach the run's agent
     agent = json.loads((run_dir / "config.json").read_text())["agent"]
     assert agent["sac"]["lr"] == 1e-3 and agent["alignment_loss"] is False
+    assert agent["latent"]["batch_size"] == 16
     final = json.loads((run_dir / "final_eval.json").read_text())
     assert {k: final[k] for k in ("final_eval_success", "random_success", "best_checkpoint")} \
         == {k: out[k] for k in ("final_eval_success", "random_success", "best_checkpoint")}
