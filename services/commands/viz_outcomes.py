@@ -38,8 +38,12 @@ def load_panels(source: str) -> dict[str, list[dict]]:
     if path.is_dir():
         path = path / "final_eval.json"
     try:
-        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
-        data = json.loads(lines[-1]) if lines else {}
+        text = path.read_text()
+        try:
+            data = json.loads(text)  # final_eval.json
+        except ValueError:  # a saved `vtt eval --json` output: its JSON is the last line
+            lines = [ln for ln in text.splitlines() if ln.strip()]
+            data = json.loads(lines[-1]) if lines else {}
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot read {path}: {exc}") from exc
     records = data.get("episode_records") if isinstance(data, dict) else None

@@ -39,7 +39,7 @@ def test_edges_refuses_records_without_positions():
 def test_load_panels_reads_final_eval_and_vtt_eval_json(tmp_path):
     final = {"episode_records": {"policy": [_record(0.5, 0.0, True)],
                                  "random": [_record(0.5, 0.0, False)]}}
-    (tmp_path / "final_eval.json").write_text(json.dumps(final))
+    (tmp_path / "final_eval.json").write_text(json.dumps(final, indent=2))  # as written
     assert set(load_panels(str(tmp_path))) == {"policy", "random"}  # a run folder
     line = {"episode_records": [_record(0.5, 0.1, True)],
             "random_episode_records": [_record(0.5, 0.1, False)]}
