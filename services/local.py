@@ -2,7 +2,7 @@
 
     summary = run_local(LocalConfig(task="reach", env_steps=3000))
 
-The roles and their configs come from the run spec (`services/local_spec.py`: `LocalConfig`,
+The roles and their configs come from the run spec (`services/run_spec.py`: `LocalConfig`,
 `RunSpec.local`, `build`), and `Roles.train` runs them: the actor's env loop in a thread, the
 learner's schedule in the calling thread, a progress line on stderr every few seconds. All
 three share one in-process Zenoh session (`open_session()` with the default config: no
@@ -18,8 +18,10 @@ Final evaluation: with `final_eval_episodes` > 0 (the command's default with `--
 100), a completed run then evaluates its best checkpoint (best.pt; latest.pt if none) over
 that many deterministic episodes from reset seed `final_eval_seed` on (held out: they must
 not overlap the periodic evaluation's seeds), beside the random policy on the same episodes,
-and writes `final_eval.json` (each episode's record too: `vtt viz outcomes` draws them); its figures become the summary's `final_eval_*` keys (without
-it those are the last periodic evaluation's).
+and writes `final_eval.json` (each episode's record too: `vtt viz outcomes` draws them);
+its figures become the summary's `final_eval_*` keys (without it those are the last periodic
+evaluation's). What the summary holds, and the final evaluation, are
+`services/local_summary.py`'s.
 
 Resume: the replay persists its chunks in `<run_dir>/replay/` (a segment log, acked only once
 fsynced), so a run stopped by SIGTERM or killed outright continues with `--resume`: the
@@ -46,13 +48,13 @@ from pathlib import Path
 from services.builder import agent_config, set_torch_threads
 from services.errors import writable_dir
 from services.local_folder import choose_folder
-from services.local_spec import LocalConfig, RunSpec, build
+from services.local_summary import final_evaluation, output_paths, training_summary
 from services.metrics import ServiceMetrics, serve_metrics
 from services.progress import Rate, local_line
+from services.run_spec import LocalConfig, RunSpec, build
 from services.transport import open_session
 from vtt.config import to_dict
 from vtt.learning.checkpoint import write_json
-from vtt.learning.evaluation import held_out_evaluation
 
 
 def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
@@ -97,59 +99,17 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         if http is not None:
             http.close()
         session.close()
-    summary = _summary(cfg, result, roles.actor.steps)
+    summary = training_summary(cfg, result, roles.actor.steps)
     if cfg.resume:
         summary["replay_reloaded_steps"] = reloaded[0]
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     summary["train_wall_s"] = round(learner.wall_before + summary["wall_s"], 1)
     if learner.wall_before:
         summary["resumed_wall_s"] = round(learner.wall_before, 1)
-    summary |= _paths(folder) | {"minutes": cfg.minutes}
+    summary |= output_paths(folder) | {"minutes": cfg.minutes}
     print(local_line(t0, learner, roles.actor, roles.replay), file=out, flush=True)
     if cfg.final_eval_episodes > 0 and summary["completed"] and not stop.is_set():
-        summary |= _final_evaluation(cfg, folder, summary, stop, out)
+        summary |= final_evaluation(cfg, folder, summary, stop, out)
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     write_json(folder / "summary.json", summary)
     return summary
-
-
-def _final_evaluation(cfg: LocalConfig, folder: Path, summary: dict, stop, out) -> dict:
-    """The held-out evaluation of the best checkpoint: the summary's final_eval_* keys (none
-    when `stop` interrupted it)."""
-    final = held_out_evaluation(
-        folder, cfg.task, cfg.final_eval_episodes, cfg.final_eval_seed, cfg.eval_workers,
-        stop, out, record={
-            "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset, "seed": cfg.seed,
-            "env_steps": summary["env_steps"], "updates": summary["updates"],
-            "minutes": cfg.minutes, "train_wall_s": summary["train_wall_s"],
-            "worst_model_loss_after_pretrain": summary["worst_model_loss_after_pretrain"],
-        })
-    if final is None:
-        return {}
-    return {k: final[k] for k in FINAL_KEYS} | {"final_eval": str(folder / "final_eval.json")}
-
-
-def _summary(cfg: LocalConfig, result: dict, actor_steps: int) -> dict:
-    """The summary's training part: the learner's `result` and the actor's env steps."""
-    return {
-        "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset,
-        "env_steps": result["env_steps"], "actor_steps": actor_steps,
-        "updates": result["updates"], "iterations": result["iterations"],
-        "weights_version": result["weights_version"],
-        "final_eval_success": result["eval_success"], "final_eval_return": result["eval_return"],
-        "last_eval_success": result["eval_success"], "last_eval_return": result["eval_return"],
-        "completed": result["phase"] == "done", "best_eval": result["best_eval"],
-        "worst_model_loss_after_pretrain": result["worst_model_loss_after_pretrain"],
-    }
-
-
-def _paths(folder: Path) -> dict:
-    """Where the run's outputs are (best_checkpoint None before any evaluation)."""
-    best = folder / "checkpoints" / "best.pt"
-    return {"run_dir": str(folder), "checkpoint": str(folder / "checkpoints" / "latest.pt"),
-            "best_checkpoint": str(best) if best.exists() else None,
-            "eval_csv": str(folder / "eval.csv"), "plot": str(folder / "eval.png")}
-
-
-FINAL_KEYS = ("final_eval_success", "random_success", "final_eval_return", "random_return",
-              "final_eval_episodes", "final_eval_seed", "best_checkpoint")

@@ -1,6 +1,6 @@
 """The run folder of `vtt local`: which one a run writes to, and whether it may resume there.
 
-    folder = choose_folder(cfg, agent_cfg)     # cfg: a services.local_spec.LocalConfig
+    folder = choose_folder(cfg, agent_cfg)     # cfg: a services.run_spec.LocalConfig
 
 `--run-dir` names it, `--resume` without one takes the newest `runs/<task>-<fusion>-*`, and
 otherwise a new `runs/<task>-<fusion>-<timestamp>/` is made (`services.builder.run_dir`). A

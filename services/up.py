@@ -47,14 +47,18 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from services.builder import CHUNK_STEPS, agent_config, parse_overrides, replay_pacing
+from services.builder import agent_config, parse_overrides
+from services.commands import actor as actor_command
+from services.commands import learner as learner_command
+from services.commands import replay as replay_command
 from services.errors import UserError, writable_dir
 from services.lifeline import supervised_env
 from services.ports import free_port
 from services.progress import parse_line
+from services.run_spec import RunSpec
 from vtt.learning.checkpoint import write_json
 
 log = logging.getLogger("vtt.up")
@@ -287,51 +291,36 @@ class Up:
     def _vtt(self, *args: str) -> list[str]:
         return [sys.executable, "-m", "services.cli", *args]
 
-    def _common(self) -> list[str]:
-        sets = [a for s in self.cfg.overrides for a in ("--set", s)]
-        return ["--run", self.cfg.run, "--connect", self.endpoint, "--task", self.cfg.task,
-                *sets]
+    def _agent_flags(self) -> list[str]:
+        """What the learner and every actor build the same AgentConfig from."""
+        c = self.cfg
+        return ["--fusion", c.fusion, "--preset", c.preset,
+                *[a for s in c.overrides for a in ("--set", s)]]
 
     def _children(self) -> list[Child]:
         c, f = self.cfg, self.folder
-        # a chunk from every env of every actor at once
-        pacing = replay_pacing(self.agent_cfg, c.updates_per_step, c.min_steps,
-                               CHUNK_STEPS * c.num_envs * c.actors)
-        replay_argv = self._vtt(
-            "replay", "--run", c.run, "--connect", self.endpoint, "--task", c.task,
-            "--data-dir", str(f / "replay"), "--min-size", str(pacing["min_size"]),
-            "--samples-per-insert", str(pacing["samples_per_insert"]),
-            "--progress-every", str(c.progress_every_s), "--seed", str(c.seed),
-            *(["--error-buffer", str(pacing["error_buffer"])]
-              if pacing["error_buffer"] is not None else []))
-        model = ["--fusion", c.fusion, "--preset", c.preset]
-        learner_argv = self._vtt(
-            "learner", *self._common(), *model, "--run-dir", str(f / "learner"), "--min-steps",
-            str(c.min_steps), "--pretrain", str(c.pretrain), "--steps", str(10**9),
-            "--eval-every", str(c.eval_every), "--eval-episodes", str(c.eval_episodes),
-            "--threads", str(c.threads), "--seed", str(c.seed), "--progress-every",
-            str(c.progress_every_s), "--json", *(["--resume-if-any"] if c.resume else []))
+        stream = int(time.time()) if c.resume else 0  # a resumed run sees new scenes
+        self.spec = RunSpec.distributed(c, self.agent_cfg, f, self.random_steps_each(), stream)
+        connect = [self.endpoint]
         children = [
             Child("router", "router", self._vtt("router", "--listen", self.endpoint,
                                                 "--log", "error"), f / "router.log"),
-            Child("replay", "replay", replay_argv, f / "replay.log"),
-            Child("learner", "learner", learner_argv, f / "learner.log"),
+            Child("replay", "replay", self._vtt(*replay_command.argv(
+                self.spec.replay, connect, c.progress_every_s)), f / "replay.log"),
+            Child("learner", "learner", self._vtt(*learner_command.argv(
+                self.spec.learner, self._agent_flags(), c.seed, connect, c.threads,
+                c.progress_every_s, summary_json=True)), f / "learner.log"),
         ]
-        for i in range(c.actors):
-            name = f"a{i}"
-            stream = int(time.time()) if c.resume else 0  # a resumed run sees new scenes
-            children.append(Child(name, "actor", self._actor_argv(name, i, stream),
-                                  f / f"actor-{name}.log"))
+        for i, actor in enumerate(self.spec.actors):
+            children.append(Child(actor.actor_id, "actor", self._actor_argv(i, stream),
+                                  f / f"actor-{actor.actor_id}.log"))
         return children
 
-    def _actor_argv(self, name: str, index: int, seed_stream: int) -> list[str]:
-        c = self.cfg
-        return self._vtt(
-            "actor", *self._common(), "--fusion", c.fusion, "--preset", c.preset,
-            "--actor-id", name, "--num-envs", str(c.num_envs), "--seed",
-            str(c.seed * 100 + index), "--seed-stream", str(seed_stream),
-            "--random-steps", str(self.random_steps_each()), "--threads",
-            str(c.threads), "--progress-every", str(c.progress_every_s), "--json")
+    def _actor_argv(self, index: int, seed_stream: int) -> list[str]:
+        actor = replace(self.spec.actors[index], seed_stream=seed_stream)
+        return self._vtt(*actor_command.argv(actor, self._agent_flags(), [self.endpoint],
+                                             self.cfg.threads, self.cfg.progress_every_s,
+                                             summary_json=True))
 
     def random_steps_each(self) -> int:
         """Each actor's share of the random steps the run still owes."""
@@ -377,7 +366,7 @@ class Up:
                 if now >= due:
                     del self._next_start[ch.name]
                     index = int(ch.name[1:])
-                    ch.start(self._actor_argv(ch.name, index, int(time.time())))
+                    ch.start(self._actor_argv(index, int(time.time())))
                     self.say(f"{ch.name} restarted (pid {ch.pid}; restart "
                              f"{self.restarts[ch.name]})")
                 continue

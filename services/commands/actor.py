@@ -67,42 +67,72 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_env_set_argument(p)
 
 
+def config(args: argparse.Namespace):
+    """The ActorConfig these arguments describe (`argv` gives them back)."""
+    from services.actor import ActorConfig
+    from vtt.envs import parse_env_sets
+
+    try:
+        env_overrides = parse_env_sets(args.task, args.env_sets)
+        if args.max_episode_steps is not None:
+            env_overrides["max_episode_steps"] = args.max_episode_steps
+        if args.env == "robot":
+            from services.robot import load_robot_config
+
+            if not args.robot_config:
+                raise UserError("--env robot needs --robot-config FILE.json (topics, "
+                                "namespace, limits; e.g. deploy/robot/franka_pushing.json)")
+            load_robot_config(args.robot_config)
+        return ActorConfig(
+            run=args.run, actor_id=args.actor_id, task=args.task, num_envs=args.num_envs,
+            seed=args.seed, seed_stream=args.seed_stream, chunk_steps=args.chunk_steps,
+            outbox_capacity=args.outbox, resend_after_s=args.resend_after,
+            ack_silence_s=args.ack_silence, random_steps=args.random_steps,
+            explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
+            env_overrides=env_overrides, env_workers=args.env_workers)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def argv(cfg, agent: list[str], connect: list[str], threads: int = 1,
+         progress_every_s: float = 10.0, summary_json: bool = False) -> list[str]:
+    """`vtt actor`'s arguments for `cfg` (an ActorConfig) with the agent flags `agent`
+    (--fusion, --preset, --set: the learner's): the inverse of `config` for the fields this
+    command exposes."""
+    from vtt.envs import format_env_sets
+
+    out = ["actor", "--run", cfg.run, *[a for e in connect for a in ("--connect", e)],
+           "--task", cfg.task, *agent, "--actor-id", cfg.actor_id,
+           "--num-envs", str(cfg.num_envs), "--seed", str(cfg.seed),
+           "--seed-stream", str(cfg.seed_stream), "--chunk-steps", str(cfg.chunk_steps),
+           "--outbox", str(cfg.outbox_capacity),
+           "--resend-after", repr(float(cfg.resend_after_s)),
+           "--ack-silence", repr(float(cfg.ack_silence_s)),
+           "--random-steps", str(cfg.random_steps), "--env", cfg.env,
+           "--env-workers" if cfg.env_workers else "--no-env-workers",
+           "--threads", str(threads), "--progress-every", repr(float(progress_every_s)),
+           *[a for item in format_env_sets(cfg.env_overrides) for a in ("--env-set", item)]]
+    if cfg.robot_config:
+        out += ["--robot-config", cfg.robot_config]
+    if not cfg.explore:
+        out.append("--deterministic")
+    if summary_json:
+        out.append("--json")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
     import threading
     import time
 
-    from services.actor import Actor, ActorConfig
+    from services.actor import Actor
     from services.builder import agent_config, parse_overrides, set_torch_threads, zenoh_config
     from services.progress import Rate, actor_line
     from services.role import RoleProcess
-    from vtt.envs import parse_env_sets
 
     set_torch_threads(args.threads)
-    try:
-        env_overrides = parse_env_sets(args.task, args.env_sets)
-    except ValueError as exc:
-        raise UserError(str(exc)) from exc
-    if args.max_episode_steps is not None:
-        env_overrides["max_episode_steps"] = args.max_episode_steps
-    if args.env == "robot":
-        from services.robot import load_robot_config
-
-        if not args.robot_config:
-            raise UserError("--env robot needs --robot-config FILE.json (topics, namespace, "
-                            "limits; e.g. deploy/robot/franka_pushing.json)")
-        try:
-            load_robot_config(args.robot_config)
-        except ValueError as exc:
-            raise UserError(str(exc)) from exc
-    cfg = ActorConfig(
-        run=args.run, actor_id=args.actor_id, task=args.task, num_envs=args.num_envs,
-        seed=args.seed, seed_stream=args.seed_stream, chunk_steps=args.chunk_steps,
-        outbox_capacity=args.outbox, resend_after_s=args.resend_after,
-        ack_silence_s=args.ack_silence, random_steps=args.random_steps,
-        explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
-        env_overrides=env_overrides, env_workers=args.env_workers,
-    )
+    cfg = config(args)
     agent_cfg = agent_config(args.preset, args.fusion, args.task,
                              overrides=parse_overrides(args.overrides))
     with RoleProcess("actor", zenoh_config(args)) as proc:

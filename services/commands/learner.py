@@ -82,6 +82,59 @@ def resumable(folder: str, resume: bool, resume_if_any: bool) -> bool:
     return held
 
 
+def config(args: argparse.Namespace, folder: str, resume: bool):
+    """The LearnerConfig these arguments describe for the run folder `folder` (`resume`: it
+    continues the checkpoint there); `argv` gives the arguments back."""
+    from services.builder import eval_seed
+    from services.learner import LearnerConfig
+    from vtt.envs import parse_env_sets
+
+    try:
+        return LearnerConfig(
+            run=args.run, task=args.task, run_dir=folder, replay_id=args.replay_id,
+            min_env_steps=args.min_steps, pretrain_updates=args.pretrain,
+            env_steps=args.steps, max_updates=args.max_updates,
+            publish_every=args.publish_every, checkpoint_every=args.checkpoint_every,
+            eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes,
+            eval_workers=args.eval_workers, prefetch_depth=args.prefetch, resume=resume,
+            eval_seed=eval_seed(args.seed),
+            env_overrides=parse_env_sets(args.task, args.env_sets),
+            replay_silence_s=args.replay_silence)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def argv(cfg, agent: list[str], seed: int, connect: list[str], threads: int = 2,
+         progress_every_s: float = 10.0, summary_json: bool = False) -> list[str]:
+    """`vtt learner`'s arguments for `cfg` (a LearnerConfig) with the agent flags `agent`
+    (--fusion, --preset, --set: what the actors take too) and the run seed `seed`: the inverse
+    of `config` for the fields this command exposes. `cfg.resume` asks for `--resume-if-any`
+    (a learner restarted before its first checkpoint starts afresh)."""
+    from services.builder import eval_seed
+    from vtt.envs import format_env_sets
+
+    if cfg.eval_seed != eval_seed(seed):
+        raise ValueError(f"the learner's eval_seed {cfg.eval_seed} is not run seed {seed}'s "
+                         f"({eval_seed(seed)}): `vtt learner` derives it from --seed")
+    out = ["learner", "--run", cfg.run, *[a for e in connect for a in ("--connect", e)],
+           "--task", cfg.task, *agent, "--run-dir", cfg.run_dir, "--replay-id", cfg.replay_id,
+           "--min-steps", str(cfg.min_env_steps), "--pretrain", str(cfg.pretrain_updates),
+           "--steps", str(cfg.env_steps), "--publish-every", str(cfg.publish_every),
+           "--checkpoint-every", str(cfg.checkpoint_every),
+           "--eval-every", str(cfg.eval_every_steps), "--eval-episodes", str(cfg.eval_episodes),
+           "--eval-workers", str(cfg.eval_workers), "--prefetch", str(cfg.prefetch_depth),
+           "--replay-silence", repr(float(cfg.replay_silence_s)), "--seed", str(seed),
+           "--threads", str(threads), "--progress-every", repr(float(progress_every_s)),
+           *[a for item in format_env_sets(cfg.env_overrides) for a in ("--env-set", item)]]
+    if cfg.max_updates is not None:
+        out += ["--max-updates", str(cfg.max_updates)]
+    if cfg.resume:
+        out.append("--resume-if-any")
+    if summary_json:
+        out.append("--json")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
     import time
@@ -90,18 +143,16 @@ def run(args: argparse.Namespace) -> int:
     from services import command_file
     from services.builder import (
         agent_config,
-        eval_seed,
         parse_overrides,
         run_dir,
         set_torch_threads,
         zenoh_config,
     )
     from services.errors import writable_dir
-    from services.learner import Learner, LearnerConfig
+    from services.learner import Learner
     from services.progress import learner_line
     from services.role import RoleProcess
     from vtt.config import to_dict
-    from vtt.envs import parse_env_sets
     from vtt.learning.checkpoint import write_json
 
     if (args.resume or args.resume_if_any) and not args.run_dir:
@@ -110,23 +161,10 @@ def run(args: argparse.Namespace) -> int:
     resume = resumable(folder, args.resume, args.resume_if_any)
     writable_dir(folder, "--run-dir")
     set_torch_threads(args.threads)
-    try:
-        env_overrides = parse_env_sets(args.task, args.env_sets)
-    except ValueError as exc:
-        raise UserError(str(exc)) from exc
+    cfg = config(args, folder, resume)
     agent_cfg = agent_config(args.preset, args.fusion, args.task, device=args.device,
                              seed=args.seed, bf16=args.bf16,
                              overrides=parse_overrides(args.overrides))
-    cfg = LearnerConfig(
-        run=args.run, task=args.task, run_dir=folder, replay_id=args.replay_id,
-        min_env_steps=args.min_steps, pretrain_updates=args.pretrain, env_steps=args.steps,
-        max_updates=args.max_updates, publish_every=args.publish_every,
-        checkpoint_every=args.checkpoint_every, eval_every_steps=args.eval_every,
-        eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
-        prefetch_depth=args.prefetch, resume=resume,
-        eval_seed=eval_seed(args.seed), env_overrides=env_overrides,
-        replay_silence_s=args.replay_silence,
-    )
     with RoleProcess("learner", zenoh_config(args)) as proc:
         learner = Learner(proc.session, cfg, agent_cfg, proc.metrics)
         proc.closes(learner.close)  # the final checkpoint

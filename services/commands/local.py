@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from services import command_file
     from services.builder import install_stop_signals, parse_overrides
     from services.local import run_local
-    from services.local_spec import LocalConfig
+    from services.run_spec import LocalConfig
     from vtt.envs import parse_env_sets
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,

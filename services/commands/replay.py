@@ -59,28 +59,61 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def config(args: argparse.Namespace):
+    """The ReplayConfig these arguments describe (`argv` gives them back)."""
+    from services.replay.config import MiB, ReplayConfig
+
+    if args.task is None and args.action_dim is None:
+        raise UserError("give --task or --action-dim (what the replay stores)")
+    try:
+        return ReplayConfig(
+            run=args.run, replay_id=args.id, capacity_steps=args.capacity_steps,
+            task=args.task, action_dim=args.action_dim,
+            seq_len=args.seq_len, data_dir=args.data_dir,
+            segment_bytes=int(args.segment_mb * MiB),
+            max_disk_bytes=None if args.max_disk_mb is None else int(args.max_disk_mb * MiB),
+            fsync=not args.no_fsync, min_size=args.min_size,
+            samples_per_insert=args.samples_per_insert, error_buffer=args.error_buffer,
+            sample_threads=args.sample_threads, seed=args.seed)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def argv(cfg, connect: list[str], progress_every_s: float = 10.0) -> list[str]:
+    """`vtt replay`'s arguments for `cfg` (a ReplayConfig), connecting to `connect`: the inverse
+    of `config`, for the fields this command exposes (tests/services/test_run_spec.py)."""
+    from services.replay.config import MiB
+
+    out = ["replay", "--run", cfg.run, "--id", cfg.replay_id,
+           *[a for e in connect for a in ("--connect", e)],
+           "--capacity-steps", str(cfg.capacity_steps), "--seq-len", str(cfg.seq_len),
+           "--segment-mb", repr(cfg.segment_bytes / MiB), "--min-size", str(cfg.min_size),
+           "--samples-per-insert", repr(float(cfg.samples_per_insert)),
+           "--sample-threads", str(cfg.sample_threads), "--seed", str(cfg.seed),
+           "--progress-every", repr(float(progress_every_s))]
+    out += ["--task", cfg.task] if cfg.task else ["--action-dim", str(cfg.action_dim)]
+    if cfg.data_dir:
+        out += ["--data-dir", cfg.data_dir]
+    if cfg.max_disk_bytes is not None:
+        out += ["--max-disk-mb", repr(cfg.max_disk_bytes / MiB)]
+    if not cfg.fsync:
+        out.append("--no-fsync")
+    if cfg.error_buffer is not None:
+        out += ["--error-buffer", repr(float(cfg.error_buffer))]
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import time
 
     from services.builder import zenoh_config
     from services.progress import Rate, replay_line
-    from services.replay.config import MiB, ReplayConfig
     from services.replay.server import ReplayServer
     from services.role import RoleProcess
 
-    if args.task is None and args.action_dim is None:
-        raise UserError("give --task or --action-dim (what the replay stores)")
+    cfg = config(args)
     if args.data_dir:
         writable_dir(args.data_dir, "--data-dir")
-    cfg = ReplayConfig(
-        run=args.run, replay_id=args.id, capacity_steps=args.capacity_steps, task=args.task,
-        action_dim=args.action_dim, seq_len=args.seq_len, data_dir=args.data_dir,
-        segment_bytes=int(args.segment_mb * MiB),
-        max_disk_bytes=None if args.max_disk_mb is None else int(args.max_disk_mb * MiB),
-        fsync=not args.no_fsync, min_size=args.min_size,
-        samples_per_insert=args.samples_per_insert, error_buffer=args.error_buffer,
-        sample_threads=args.sample_threads, seed=args.seed,
-    )
     with RoleProcess("replay", zenoh_config(args)) as proc:
         server = ReplayServer(proc.session, cfg, proc.metrics)
         proc.closes(server.close)

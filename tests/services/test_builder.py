@@ -32,7 +32,7 @@ def test_agent_config_and_overrides():
 
 
 def test_replay_pacing_is_one_rule_for_local_mode_and_vtt_up(tmp_path):
-    from services.local_spec import LocalConfig
+    from services.run_spec import LocalConfig
     from services.up import Up, UpConfig
 
     cfg = agent_config("tiny", "vtt", "reach")

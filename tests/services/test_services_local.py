@@ -127,7 +127,7 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
 def test_final_eval_seeds_must_be_held_out():
     import pytest
 
-    from services.local_spec import LocalConfig
+    from services.run_spec import LocalConfig
 
     cfg = LocalConfig(seed=1, eval_episodes=20, final_eval_episodes=100)
     assert cfg.final_eval_seed >= cfg.eval_seed + cfg.eval_episodes

@@ -95,6 +95,20 @@ def parse_env_sets(task: str, items: list[str] | None) -> dict[str, Any]:
     return out
 
 
+def format_env_sets(overrides: dict[str, Any]) -> list[str]:
+    """`make()` overrides as the `--env-set KEY=VALUE` strings `parse_env_sets` reads back."""
+    def text(value: Any) -> str:
+        if value is None or isinstance(value, bool):
+            return str(value).lower() if value is not None else "none"
+        if isinstance(value, (tuple, list)):
+            return ",".join(repr(v) for v in value)
+        if isinstance(value, dict):
+            return json.dumps(value)
+        return repr(value) if isinstance(value, float) else str(value)
+
+    return [f"{key}={text(value)}" for key, value in overrides.items()]
+
+
 def add_env_set_argument(parser) -> None:
     """The `--env-set KEY=VALUE` option (repeatable) of every command that makes sim envs."""
     parser.add_argument("--env-set", dest="env_sets", action="append", default=[],
@@ -104,4 +118,5 @@ def add_env_set_argument(parser) -> None:
                              "config, see docs/ENVS.md)")
 
 
-__all__ = ["ACTION_DIMS", "TASKS", "add_env_set_argument", "env_class", "make", "parse_env_sets"]
+__all__ = ["ACTION_DIMS", "TASKS", "add_env_set_argument", "env_class", "format_env_sets", "make",
+           "parse_env_sets"]

@@ -1,16 +1,25 @@
-"""`vtt local`'s run spec: the knobs of one run (`LocalConfig`), the three role configs derived
-from them once (`RunSpec.local`), the roles built from those on one session (`build`), and
-their run side by side in this process (`Roles.train`).
+"""The run spec: every role's config of one run, derived once from the run's knobs, for both
+modes.
+
+Local mode (`vtt local`): the knobs of one run (`LocalConfig`), the three role configs derived
+from them (`RunSpec.local`), the roles built from those on one session (`build`), and their
+run side by side in this process (`Roles.train`):
 
     spec = RunSpec.local(cfg, agent_cfg, folder)
     roles = build(session, spec, registries)    # roles.replay, roles.learner, roles.actor
     result = roles.train(stop, progress_line, every_s=5.0)   # the learner's result
 
-What the roles share is derived here and nowhere else in local mode: the replay's pacing (min
-size, samples per insert, error buffer: `services.builder.replay_pacing`, the rule `vtt up`
-uses too), its capacity, the periodic evaluation's seed (`services.builder.eval_seed`), the
-run id and folder, the wall-clock deadline (which spans resumed segments) and a resumed
-actor's seed stream (the learner's env steps at its checkpoint, so that it sees new scenes).
+The distributed mode (`vtt up`): `RunSpec.distributed(up_cfg, ...)` derives the same configs
+for the replay, the learner and each actor process; each process command turns its config
+into its arguments (`services.commands.<role>.argv`) and back (`.config`), so the process
+builds the very config the spec holds (tests/services/test_run_spec.py).
+
+What the roles share is derived here and nowhere else: the replay's pacing (min size,
+samples per insert, error buffer: `services.builder.replay_pacing`), its window length (the
+agent's), the periodic evaluation's seed (`services.builder.eval_seed`), the run id and
+folders, each actor's seeds; in local mode also the replay's capacity, the wall-clock
+deadline (which spans resumed segments) and a resumed actor's seed stream (the learner's env
+steps at its checkpoint, so that it sees new scenes).
 """
 
 from __future__ import annotations
@@ -21,14 +30,18 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from services.actor.actor import Actor, ActorConfig
-from services.builder import eval_seed, replay_pacing
+from services.builder import CHUNK_STEPS, eval_seed, replay_pacing
 from services.learner import Learner, LearnerConfig
 from services.metrics import ServiceMetrics
 from services.replay.config import ReplayConfig
 from services.replay.server import ReplayServer
 from vtt.learning.learner import ScheduleConfig
+
+if TYPE_CHECKING:
+    from services.up import UpConfig
 
 RUN = "local"  # the run id of local mode's one in-process session
 
@@ -96,13 +109,18 @@ class LocalConfig:
 
 @dataclass
 class RunSpec:
-    """Every role's config of one local run."""
+    """Every role's config of one run: local mode's three roles, or `vtt up`'s processes."""
 
     agent: object  # vtt.config.AgentConfig
     replay: ReplayConfig
     learner: LearnerConfig
-    actor: ActorConfig
+    actors: list[ActorConfig]
     minutes: float | None = None  # wall-clock budget of the whole run, resumed segments included
+
+    @property
+    def actor(self) -> ActorConfig:
+        """Local mode's one actor."""
+        return self.actors[0]
 
     @classmethod
     def local(cls, cfg: LocalConfig, agent_cfg, folder: Path) -> RunSpec:
@@ -123,7 +141,35 @@ class RunSpec:
             run=RUN, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
             chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
             env_overrides=dict(cfg.env_overrides), env_workers=cfg.env_workers)
-        return cls(agent_cfg, replay, learner, actor, cfg.minutes)
+        return cls(agent_cfg, replay, learner, [actor], cfg.minutes)
+
+    @classmethod
+    def distributed(cls, cfg: UpConfig, agent_cfg, folder: Path, random_steps_each: int,
+                    seed_stream: int = 0) -> RunSpec:
+        """`vtt up`'s processes in `folder`: a replay paced for a chunk from every env of
+        every actor at once, a learner in `folder/learner`, and `cfg.actors` actors (actor i
+        seeded `seed * 100 + i`, from `seed_stream`, each owing `random_steps_each` random
+        steps)."""
+        pacing = replay_pacing(agent_cfg, cfg.updates_per_step, cfg.min_steps,
+                               CHUNK_STEPS * cfg.num_envs * cfg.actors)
+        replay = ReplayConfig(run=cfg.run, task=cfg.task, seq_len=agent_cfg.seq_len,
+                              data_dir=str(folder / "replay"), seed=cfg.seed, **pacing)
+        learner = LearnerConfig(
+            run=cfg.run, task=cfg.task, run_dir=str(folder / "learner"),
+            min_env_steps=cfg.min_steps, pretrain_updates=cfg.pretrain, env_steps=10**9,
+            eval_every_steps=cfg.eval_every, eval_episodes=cfg.eval_episodes,
+            eval_seed=eval_seed(cfg.seed), resume=cfg.resume)
+        actors = [ActorConfig(run=cfg.run, actor_id=up_actor_id(i), task=cfg.task,
+                              num_envs=cfg.num_envs, seed=cfg.seed * 100 + i,
+                              seed_stream=seed_stream, chunk_steps=CHUNK_STEPS,
+                              random_steps=random_steps_each)
+                  for i in range(cfg.actors)]
+        return cls(agent_cfg, replay, learner, actors, cfg.minutes)
+
+
+def up_actor_id(index: int) -> str:
+    """The id (and process name) of `vtt up`'s actor `index`."""
+    return f"a{index}"
 
 
 @dataclass
