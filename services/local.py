@@ -2,8 +2,9 @@
 
     summary = run_local(LocalConfig(task="reach", env_steps=3000))
 
-The roles and their configs come from the run spec (`services/run_spec.py`: `LocalConfig`,
-`RunSpec.local`, `build`), and `Roles.train` runs them: the actor's env loop in a thread, the
+The roles' configs come from the run spec (`services/run_spec.py`: `LocalConfig`,
+`RunSpec.local`); `services/local_roles.py` builds the roles (`build`) and `Roles.train` runs
+them: the actor's env loop in a thread, the
 learner's schedule in the calling thread, a progress line on stderr every few seconds. All
 three share one in-process Zenoh session (`open_session()` with the default config: no
 sockets), so chunks, acks, batches and weights take exactly the paths they take between
@@ -48,10 +49,11 @@ from pathlib import Path
 from services.builder import agent_config, set_torch_threads
 from services.errors import writable_dir
 from services.local_folder import choose_folder
+from services.local_roles import build
 from services.local_summary import final_evaluation, output_paths, training_summary
 from services.metrics import ServiceMetrics, serve_metrics
 from services.progress import Rate, local_line
-from services.run_spec import LocalConfig, RunSpec, build
+from services.run_spec import LocalConfig, RunSpec
 from services.transport import open_session
 from vtt.config import to_dict
 from vtt.learning.checkpoint import write_json

@@ -1,7 +1,3 @@
-"""The actor service: the library's actor core over Zenoh, a weight puller and an outbox of
-chunks."""
-
-from services.actor.actor import Actor, ActorConfig, make_envs
-from services.actor.outbox import Outbox
-
-__all__ = ["Actor", "ActorConfig", "Outbox", "make_envs"]
+"""The actor service: `config` (ActorConfig, light), `actor` (Actor: the library's actor core
+over Zenoh, a weight puller; `make_envs`) and `outbox` (the bounded outbox of chunks). The
+package imports none of them, so that `services.actor.config` loads without torch or Zenoh."""

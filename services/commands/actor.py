@@ -69,7 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config(args: argparse.Namespace):
     """The ActorConfig these arguments describe (`argv` gives them back)."""
-    from services.actor import ActorConfig
+    from services.actor.config import ActorConfig
     from vtt.envs import parse_env_sets
 
     try:
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from services.actor import Actor
+    from services.actor.actor import Actor
     from services.builder import agent_config, parse_overrides, set_torch_threads, zenoh_config
     from services.progress import Rate, actor_line
     from services.role import RoleProcess

@@ -86,7 +86,7 @@ def config(args: argparse.Namespace, folder: str, resume: bool):
     """The LearnerConfig these arguments describe for the run folder `folder` (`resume`: it
     continues the checkpoint there); `argv` gives the arguments back."""
     from services.builder import eval_seed
-    from services.learner import LearnerConfig
+    from services.learner.config import LearnerConfig
     from vtt.envs import parse_env_sets
 
     try:
@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
         zenoh_config,
     )
     from services.errors import writable_dir
-    from services.learner import Learner
+    from services.learner.learner import Learner
     from services.progress import learner_line
     from services.role import RoleProcess
     from vtt.config import to_dict

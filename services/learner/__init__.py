@@ -1,6 +1,3 @@
-"""The learner service: the library's SLAC learner fed from the replay, its weights published."""
-
-from services.learner.learner import Learner, LearnerConfig
-from services.learner.weights_pub import WeightsPublisher
-
-__all__ = ["Learner", "LearnerConfig", "WeightsPublisher"]
+"""The learner service: `config` (LearnerConfig, light), `learner` (Learner: the library's
+SLAC learner fed from the replay) and `weights_pub` (WeightsPublisher). The package imports
+none of them, so that `services.learner.config` loads without torch or Zenoh."""

@@ -25,47 +25,23 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict
 
 import zenoh
 
 from proto import keys
 from proto.messages import Status
+from services.learner.config import LearnerConfig
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
 from services.progress import PeerLog, Silence, status_fields
 from services.replay.client import Prefetcher, ReplayClient
 from vtt.config import iteration_batches
-from vtt.learning.learner import PHASES, UPDATE_KINDS, Observer, ScheduleConfig, SlacLearner
+from vtt.learning.learner import PHASES, UPDATE_KINDS, Observer, SlacLearner
 
 log = logging.getLogger(__name__)
 
 UPDATE_BUCKETS = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
-
-
-@dataclass
-class LearnerConfig(ScheduleConfig):
-    """The library learner's schedule (`ScheduleConfig`) and this service's transport."""
-
-    run: str = "default"
-    replay_id: str = "replay"
-    prefetch_depth: int = 2  # sample requests in flight per batch kind
-    sample_timeout_s: float = 2.0  # the replay may hold a request this long (rate limiter)
-    transfer_slack_s: float = 5.0  # on top of that, for the batch's transfer
-    status_every_s: float = 1.0  # how often the replay's step count is read
-    replay_silence_s: float = 30.0  # warn when the replay has not answered for this long
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        keys.check_id(self.run, "run")
-        if int(self.prefetch_depth) < 1:
-            raise ValueError(f"LearnerConfig.prefetch_depth must be >= 1, got "
-                             f"{self.prefetch_depth}")
-
-    def schedule(self) -> ScheduleConfig:
-        """The library learner's part of this config (everything but the transport)."""
-        names = {f.name for f in fields(ScheduleConfig)}
-        return ScheduleConfig(**{k: v for k, v in asdict(self).items() if k in names})
 
 
 class _Metrics(Observer):

@@ -9,7 +9,8 @@ import time
 
 from replay_probe import RUN
 
-from services.actor import Actor, ActorConfig
+from services.actor.actor import Actor
+from services.actor.config import ActorConfig
 from services.builder import agent_config
 from services.replay.synthetic import ChunkMaker
 

@@ -10,7 +10,8 @@ from replay_probe import RUN
 
 from proto import WeightsAnnounce, keys
 from services.builder import agent_config
-from services.learner import Learner, LearnerConfig
+from services.learner.config import LearnerConfig
+from services.learner.learner import Learner
 from services.replay.synthetic import ChunkMaker
 
 
@@ -98,7 +99,7 @@ def test_version_record_is_written_before_the_announce_and_read_strictly(session
     import numpy as np
     import pytest
 
-    from services.learner import WeightsPublisher
+    from services.learner.weights_pub import WeightsPublisher
 
     path = tmp_path / "weights_version.json"
     heard = Announces(sessions[1])

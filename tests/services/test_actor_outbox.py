@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from services.actor import Outbox
+from services.actor.outbox import Outbox
 
 
 def test_outbox_backpressure_ack_and_resend():

@@ -9,7 +9,8 @@ import time
 import pytest
 
 from proto.messages import StepChunk
-from services.actor import Actor, ActorConfig
+from services.actor.actor import Actor
+from services.actor.config import ActorConfig
 from services.builder import agent_config
 from services.replay.config import ReplayConfig
 from services.replay.server import ReplayServer

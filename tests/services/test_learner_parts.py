@@ -9,7 +9,8 @@ import time
 import pytest
 import torch
 
-from services.actor import Actor, ActorConfig
+from services.actor.actor import Actor
+from services.actor.config import ActorConfig
 from services.builder import agent_config
 from services.replay.config import ReplayConfig
 from services.replay.server import ReplayServer
@@ -49,7 +50,8 @@ def test_learner_reports_a_replay_min_size_below_its_min_steps(tmp_path, caplog)
     must say so, naming both numbers, and raise its collect_blocked gauge."""
     import logging
 
-    from services.learner import Learner, LearnerConfig
+    from services.learner.config import LearnerConfig
+    from services.learner.learner import Learner
 
     session = open_session()
     agent_cfg = agent_config("tiny", "vtt", "reach", overrides={"alignment_loss": False})

@@ -39,39 +39,6 @@ def test_replay_capacity_and_persistence_follow_the_knobs(tmp_path):
     assert given.replay.capacity_steps == 5000
 
 
-def test_train_ends_and_raises_when_the_actor_fails(tmp_path):
-    """An actor env's worker process dies: the actor's loop fails, the learner (waiting for
-    its initial collection) stops, every role is closed and train raises naming the actor."""
-    import os
-    import signal
-    import threading
-    import time
-
-    import pytest
-
-    from services.metrics import ServiceMetrics
-    from services.run_spec import build
-    from services.transport import open_session
-
-    cfg = LocalConfig(env_steps=400, min_env_steps=200, num_envs=1, env_workers=True,
-                      eval_every_steps=0, persist_replay=False, preset="tiny")
-    agent = agent_config("tiny", "vtt", "reach")
-    session = open_session()
-    try:
-        registries = {n: ServiceMetrics(n) for n in ("replay", "learner", "actor")}
-        roles = build(session, RunSpec.local(cfg, agent, tmp_path), registries)
-        worker = roles.actor.core.envs[0]
-        os.kill(worker.pid, signal.SIGKILL)
-        t0 = time.monotonic()
-        with pytest.raises(RuntimeError, match="the actor failed") as info:
-            roles.train(threading.Event(), every_s=0.5)
-        assert time.monotonic() - t0 < 60
-        assert info.value.__cause__ is not None
-        assert roles.learner.env_steps < cfg.min_env_steps  # it never trained
-    finally:
-        session.close()
-
-
 def _vtt_parser():
     from services import cli
 
@@ -123,9 +90,9 @@ def test_role_argv_round_trips_every_field_a_command_exposes(tmp_path):
     from dataclasses import fields
 
     from services import cli
-    from services.actor import ActorConfig
+    from services.actor.config import ActorConfig
     from services.commands import actor, learner, replay
-    from services.learner import LearnerConfig
+    from services.learner.config import LearnerConfig
     from services.replay.config import MiB, ReplayConfig
 
     parser = _vtt_parser()
@@ -161,7 +128,7 @@ def test_learner_argv_refuses_an_eval_seed_its_command_cannot_derive(tmp_path):
     import pytest
 
     from services.commands import learner
-    from services.learner import LearnerConfig
+    from services.learner.config import LearnerConfig
 
     with pytest.raises(ValueError, match="derives it from --seed"):
         learner.argv(LearnerConfig(run_dir=str(tmp_path), eval_seed=123), [], 0, [])

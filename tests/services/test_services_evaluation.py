@@ -91,7 +91,8 @@ def test_learner_keeps_the_best_evaluation_and_vtt_eval_reproduces_it(tmp_path, 
 
     from services.builder import agent_config
     from services.cli import main
-    from services.learner import Learner, LearnerConfig
+    from services.learner.config import LearnerConfig
+    from services.learner.learner import Learner
 
     cfg = agent_config("tiny", "vtt", "reach")
     learner = Learner(None, LearnerConfig(run="t", task="reach", run_dir=str(tmp_path),
