@@ -33,8 +33,11 @@ def _cfg():
 def _episodes(ev: Evaluator) -> list[tuple]:
     """Per episode: success, return, length, the block's start xy and the hand's end xyz."""
     e = ev.last_episodes
-    for xy, hand in zip(e["object_xy"], e["final_hand"], strict=True):
+    for xy, hand, path, length in zip(e["object_xy"], e["final_hand"], e["hand_path"],
+                                      e["lengths"], strict=True):
         assert len(xy) == 2 and len(hand) == 3
+        assert len(path) == length + 1  # after the reset and after each step
+        assert max(abs(p - h) for p, h in zip(path[-1], hand[:2], strict=True)) < 1e-3
     return list(zip(e["successes"], e["returns"], e["lengths"],
                     map(tuple, e["object_xy"]), map(tuple, e["final_hand"]), strict=True))
 

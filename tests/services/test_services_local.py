@@ -98,6 +98,10 @@ def test_vtt_local_minutes_budget_evaluates_the_best_checkpoint_on_held_out_seed
         for r in rows:
             assert 0.40 <= r["object_xy"][0] <= 0.65 and -0.20 <= r["object_xy"][1] <= 0.20
             assert len(r["final_hand"]) == 3 and 1 <= r["length"] <= 50
+            # the hand's xy after the reset and after each step, ending where the hand did
+            assert len(r["hand_path"]) == r["length"] + 1
+            assert max(abs(p - h) for p, h in zip(r["hand_path"][-1], r["final_hand"][:2],
+                                                  strict=True)) < 1e-3
     assert records["policy"][0]["object_xy"] == records["random"][0]["object_xy"]  # same seed
     assert main(["viz", "outcomes", str(run_dir), "--out", str(tmp_path / "o.png"),
                  "--bins", "2"]) == 0

@@ -12,9 +12,9 @@ from services.commands.viz_outcomes import load_panels
 from vtt.learning.outcomes import edges, grid_lines, success_grid
 
 
-def _record(x, y, success, hand=(0.5, 0.0, 0.01)):
+def _record(x, y, success, hand=(0.5, 0.0, 0.01), path=None):
     return {"seed": 0, "success": success, "return": 0.0, "length": 5, "object_xy": [x, y],
-            "final_hand": list(hand)}
+            "final_hand": list(hand), "hand_path": path}
 
 
 def test_success_grid_counts_each_episode_in_its_cell_edges_included():
@@ -55,8 +55,10 @@ def test_load_panels_reads_final_eval_and_vtt_eval_json(tmp_path):
 
 def test_command_writes_the_figure_and_reports_bad_sources(tmp_path, capsys):
     rng = np.random.default_rng(0)
-    records = [_record(float(x), float(y), bool(x > 0.5))
-               for x, y in rng.uniform((0.4, -0.2), (0.65, 0.2), (30, 2))]
+    path = [[0.5, 0.0], [0.47, -0.03], [0.45, -0.05]]  # odd records: saved without a path
+    records = [_record(float(x), float(y), bool(x > 0.5), hand=(0.45, -0.05, 0.005),
+                       path=path if i % 2 == 0 else None)
+               for i, (x, y) in enumerate(rng.uniform((0.4, -0.2), (0.65, 0.2), (30, 2)))]
     (tmp_path / "final_eval.json").write_text(json.dumps(
         {"episode_records": {"policy": records, "random": records[:10]}}))
     out = tmp_path / "fig" / "outcomes.png"

@@ -19,9 +19,10 @@ with W = 1) gives exactly the W = 1 figures. The policy's figures may differ fro
 the last bits (a batch of W frames through the encoder instead of one).
 `last_episodes` holds the latest evaluation's per-episode returns, successes and lengths,
 in episode order, with where each episode's object started (`object_xy`: the xy of the reset
-info's `block_pos` or `hole_pos`, None for a task without one) and where the hand ended
-(`final_hand`, xyz): `episode_records` turns them into one record per episode, which
-`vtt viz outcomes` draws over the table.
+info's `block_pos` or `hole_pos`, None for a task without one), where the hand ended
+(`final_hand`, xyz) and the way it went (`hand_path`: its xy after the reset and after each
+step): `episode_records` turns them into one record per episode, which `vtt viz outcomes`
+draws over the table.
 
 Every evaluation takes an optional `stop` event, checked at each step: once it is set the
 evaluation raises `EvaluationStopped` (a stopping learner or `vtt local` does not wait for
@@ -65,13 +66,21 @@ def object_xy(info: dict) -> list[float] | None:
     return None
 
 
+def hand_xy(ee_pos) -> list[float]:
+    """The hand's xy (m) as a path point: millimetres are enough to draw it."""
+    return [round(float(ee_pos[0]), 3), round(float(ee_pos[1]), 3)]
+
+
 def episode_records(last_episodes: dict, seed: int) -> list[dict]:
     """One record per episode of an evaluation's `last_episodes`: its reset seed, success,
-    return, length, the object's start xy and the hand's final xyz."""
+    return, length, the object's start xy, the hand's final xyz and its xy path (after the
+    reset and after every step; None where the env reports no hand position)."""
     e = last_episodes
+    paths = e.get("hand_path") or [None] * len(e["returns"])
     return [{"seed": seed + k, "success": bool(e["successes"][k]),
              "return": round(float(e["returns"][k]), 4), "length": int(e["lengths"][k]),
-             "object_xy": e["object_xy"][k], "final_hand": e["final_hand"][k]}
+             "object_xy": e["object_xy"][k], "final_hand": e["final_hand"][k],
+             "hand_path": paths[k]}
             for k in range(len(e["returns"]))]
 
 
@@ -136,6 +145,7 @@ class Evaluator:
         returns, successes, lengths = [0.0] * n, [0.0] * n, [0] * n
         objects: list = [None] * n
         hands: list = [None] * n
+        paths: list[list] = [[] for _ in range(n)]  # the hand's xy after reset and each step
         episode: list[int | None] = [None] * len(loop)  # the episode index each slot runs
         rngs: list = [None] * len(loop)
         next_k, done, succeeded = 0, 0, 0
@@ -149,6 +159,8 @@ class Evaluator:
             k, next_k = next_k, next_k + 1
             _, info = loop.reset(slot, seed=self.seed + k)
             objects[k] = object_xy(info)
+            if "ee_pos" in info:
+                paths[k].append(hand_xy(info["ee_pos"]))
             rngs[slot] = np.random.default_rng(self.seed + k)
             if reset_policy:
                 self.policy.reset(slot)
@@ -160,10 +172,12 @@ class Evaluator:
             if stop is not None and stop.is_set():
                 raise EvaluationStopped(f"stopped after {done} of {n} episodes")
             for t in loop.step(act_all(loop.obs, rngs)):
+                k = episode[t.slot]
+                if k is not None and "ee_pos" in t.info:
+                    paths[k].append(hand_xy(t.info["ee_pos"]))
                 if not t.ended:
                     continue
                 # slot order: which slot runs which episode is deterministic
-                k = episode[t.slot]
                 returns[k], successes[k], lengths[k] = (t.episode_return, float(t.success),
                                                         t.episode_steps)
                 if "ee_pos" in t.info:
@@ -174,7 +188,8 @@ class Evaluator:
                     progress(done, n, succeeded)
                 start(t.slot)
         self.last_episodes = {"returns": returns, "successes": successes, "lengths": lengths,
-                              "object_xy": objects, "final_hand": hands}
+                              "object_xy": objects, "final_hand": hands,
+                              "hand_path": [path or None for path in paths]}
         return self._result(returns, successes, lengths, t0)
 
     def _result(self, returns, successes, lengths, t0) -> dict:

@@ -9,8 +9,10 @@ random policy's under "episode_records") are grouped two ways:
 
 The figure has one panel per policy, seen from above (x away from the robot's base, y to its
 left): each episode's object start is a circle, filled green on success and open red on
-failure, and a thin grey line runs from each failed episode's object to where the hand ended,
-so that one place all failures go to stands out.
+failure; each failed episode's hand path is drawn in grey from its start to where it ended
+(a dot), with a dotted line from there to its object, so that one place all failures go to,
+or a hand that stops short, stands out. Records without a path (saved before evaluations kept
+one) get only the dotted line.
 """
 
 from __future__ import annotations
@@ -78,7 +80,8 @@ def plot_outcomes(panels: dict[str, list[dict]], path: str | Path, title: str = 
         raise ValueError("plot_outcomes needs at least one panel")
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), squeeze=False)
     points = [p for records in panels.values() for r in placed(records)
-              for p in (r["object_xy"], (r.get("final_hand") or r["object_xy"])[:2])]
+              for p in (r["object_xy"], (r.get("final_hand") or r["object_xy"])[:2],
+                        *(r.get("hand_path") or []))]
     if not points:
         raise ValueError("no episode records an object position (object_xy)")
     lo, hi = np.min(points, axis=0) - 0.03, np.max(points, axis=0) + 0.03
@@ -87,8 +90,11 @@ def plot_outcomes(panels: dict[str, list[dict]], path: str | Path, title: str = 
         for r in rows:
             if not r["success"] and r.get("final_hand") is not None:
                 (x0, y0), (x1, y1) = r["object_xy"], r["final_hand"][:2]
-                ax.plot([y0, y1], [x0, x1], color="0.6", lw=0.7, zorder=1)
-                ax.plot(y1, x1, ".", color="0.4", ms=3, zorder=2)
+                ax.plot([y0, y1], [x0, x1], color="0.7", lw=0.6, ls=":", zorder=1)
+                if r.get("hand_path"):
+                    trail = np.asarray(r["hand_path"], dtype=float)
+                    ax.plot(trail[:, 1], trail[:, 0], color="0.45", lw=0.7, zorder=1)
+                ax.plot(y1, x1, ".", color="0.3", ms=3, zorder=2)
         won = [r["object_xy"] for r in rows if r["success"]]
         lost = [r["object_xy"] for r in rows if not r["success"]]
         if won:
@@ -108,7 +114,7 @@ def plot_outcomes(panels: dict[str, list[dict]], path: str | Path, title: str = 
         ax.grid(alpha=0.3)
     handles, names = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, names, loc="lower center", ncol=3, fontsize=8, frameon=False,
-               title="grey lines: from a failure's object to where its hand ended",
+               title="grey: each failure's hand path, dotted to its object",
                title_fontsize=8)
     if title:
         fig.suptitle(title)
