@@ -116,6 +116,11 @@ positive_float = bounded(float, 0, strict=True)
 non_negative_float = bounded(float, 0, strict=False)
 
 
+def repeated(flag: str, values) -> list[str]:
+    """`flag` before each of `values`: ["--connect", "a", "--connect", "b"]."""
+    return [a for v in values for a in (flag, v)]
+
+
 def add_agent_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
     p.add_argument("--preset", default="cpu", choices=tuple(PRESETS))

@@ -154,14 +154,10 @@ class RunSpec:
             min_env_steps=cfg.min_steps, pretrain_updates=cfg.pretrain, env_steps=10**9,
             eval_every_steps=cfg.eval_every, eval_episodes=cfg.eval_episodes,
             eval_seed=eval_seed(cfg.seed), resume=cfg.resume)
-        actors = [ActorConfig(run=cfg.run, actor_id=up_actor_id(i), task=cfg.task,
+        actors = [ActorConfig(run=cfg.run, actor_id=f"a{i}", task=cfg.task,
                               num_envs=cfg.num_envs, seed=cfg.seed * 100 + i,
                               seed_stream=seed_stream, chunk_steps=CHUNK_STEPS,
                               random_steps=random_steps_each)
                   for i in range(cfg.actors)]
         return cls(agent_cfg, replay, learner, actors, cfg.minutes)
 
-
-def up_actor_id(index: int) -> str:
-    """The id (and process name) of `vtt up`'s actor `index`."""
-    return f"a{index}"

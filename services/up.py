@@ -50,7 +50,7 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from services.builder import agent_config, parse_overrides
+from services.builder import agent_config, parse_overrides, repeated
 from services.commands import actor as actor_command
 from services.commands import learner as learner_command
 from services.commands import replay as replay_command
@@ -276,6 +276,9 @@ class Up:
         if cfg.router_port and self.router_port != cfg.router_port:
             raise UserError(f"--router-port {cfg.router_port}: in use")
         self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        stream = int(time.time()) if cfg.resume else 0  # a resumed run sees new scenes
+        self.spec = RunSpec.distributed(cfg, self.agent_cfg, self.folder, self.random_steps_each(),
+                                        stream)
         self.children = self._children()
         earlier_actors = last.get("actors", {})
         for ch in self.actors:
@@ -295,12 +298,10 @@ class Up:
         """What the learner and every actor build the same AgentConfig from."""
         c = self.cfg
         return ["--fusion", c.fusion, "--preset", c.preset,
-                *[a for s in c.overrides for a in ("--set", s)]]
+                *repeated("--set", c.overrides)]
 
     def _children(self) -> list[Child]:
         c, f = self.cfg, self.folder
-        stream = int(time.time()) if c.resume else 0  # a resumed run sees new scenes
-        self.spec = RunSpec.distributed(c, self.agent_cfg, f, self.random_steps_each(), stream)
         connect = [self.endpoint]
         children = [
             Child("router", "router", self._vtt("router", "--listen", self.endpoint,
@@ -312,7 +313,7 @@ class Up:
                 c.progress_every_s, summary_json=True)), f / "learner.log"),
         ]
         for i, actor in enumerate(self.spec.actors):
-            children.append(Child(actor.actor_id, "actor", self._actor_argv(i, stream),
+            children.append(Child(actor.actor_id, "actor", self._actor_argv(i, actor.seed_stream),
                                   f / f"actor-{actor.actor_id}.log"))
         return children
 

@@ -99,9 +99,10 @@ def argv(cfg, agent: list[str], connect: list[str], threads: int = 1,
     """`vtt actor`'s arguments for `cfg` (an ActorConfig) with the agent flags `agent`
     (--fusion, --preset, --set: the learner's): the inverse of `config` for the fields this
     command exposes."""
+    from services.builder import repeated
     from vtt.envs import format_env_sets
 
-    out = ["actor", "--run", cfg.run, *[a for e in connect for a in ("--connect", e)],
+    out = ["actor", "--run", cfg.run, *repeated("--connect", connect),
            "--task", cfg.task, *agent, "--actor-id", cfg.actor_id,
            "--num-envs", str(cfg.num_envs), "--seed", str(cfg.seed),
            "--seed-stream", str(cfg.seed_stream), "--chunk-steps", str(cfg.chunk_steps),
@@ -111,7 +112,7 @@ def argv(cfg, agent: list[str], connect: list[str], threads: int = 1,
            "--random-steps", str(cfg.random_steps), "--env", cfg.env,
            "--env-workers" if cfg.env_workers else "--no-env-workers",
            "--threads", str(threads), "--progress-every", repr(float(progress_every_s)),
-           *[a for item in format_env_sets(cfg.env_overrides) for a in ("--env-set", item)]]
+           *repeated("--env-set", format_env_sets(cfg.env_overrides))]
     if cfg.robot_config:
         out += ["--robot-config", cfg.robot_config]
     if not cfg.explore:

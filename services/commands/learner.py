@@ -110,13 +110,13 @@ def argv(cfg, agent: list[str], seed: int, connect: list[str], threads: int = 2,
     (--fusion, --preset, --set: what the actors take too) and the run seed `seed`: the inverse
     of `config` for the fields this command exposes. `cfg.resume` asks for `--resume-if-any`
     (a learner restarted before its first checkpoint starts afresh)."""
-    from services.builder import eval_seed
+    from services.builder import eval_seed, repeated
     from vtt.envs import format_env_sets
 
     if cfg.eval_seed != eval_seed(seed):
         raise ValueError(f"the learner's eval_seed {cfg.eval_seed} is not run seed {seed}'s "
                          f"({eval_seed(seed)}): `vtt learner` derives it from --seed")
-    out = ["learner", "--run", cfg.run, *[a for e in connect for a in ("--connect", e)],
+    out = ["learner", "--run", cfg.run, *repeated("--connect", connect),
            "--task", cfg.task, *agent, "--run-dir", cfg.run_dir, "--replay-id", cfg.replay_id,
            "--min-steps", str(cfg.min_env_steps), "--pretrain", str(cfg.pretrain_updates),
            "--steps", str(cfg.env_steps), "--publish-every", str(cfg.publish_every),
@@ -125,7 +125,7 @@ def argv(cfg, agent: list[str], seed: int, connect: list[str], threads: int = 2,
            "--eval-workers", str(cfg.eval_workers), "--prefetch", str(cfg.prefetch_depth),
            "--replay-silence", repr(float(cfg.replay_silence_s)), "--seed", str(seed),
            "--threads", str(threads), "--progress-every", repr(float(progress_every_s)),
-           *[a for item in format_env_sets(cfg.env_overrides) for a in ("--env-set", item)]]
+           *repeated("--env-set", format_env_sets(cfg.env_overrides))]
     if cfg.max_updates is not None:
         out += ["--max-updates", str(cfg.max_updates)]
     if cfg.resume:

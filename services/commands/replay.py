@@ -82,10 +82,11 @@ def config(args: argparse.Namespace):
 def argv(cfg, connect: list[str], progress_every_s: float = 10.0) -> list[str]:
     """`vtt replay`'s arguments for `cfg` (a ReplayConfig), connecting to `connect`: the inverse
     of `config`, for the fields this command exposes (tests/services/test_run_spec.py)."""
+    from services.builder import repeated
     from services.replay.config import MiB
 
     out = ["replay", "--run", cfg.run, "--id", cfg.replay_id,
-           *[a for e in connect for a in ("--connect", e)],
+           *repeated("--connect", connect),
            "--capacity-steps", str(cfg.capacity_steps), "--seq-len", str(cfg.seq_len),
            "--segment-mb", repr(cfg.segment_bytes / MiB), "--min-size", str(cfg.min_size),
            "--samples-per-insert", repr(float(cfg.samples_per_insert)),

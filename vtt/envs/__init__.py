@@ -98,8 +98,10 @@ def parse_env_sets(task: str, items: list[str] | None) -> dict[str, Any]:
 def format_env_sets(overrides: dict[str, Any]) -> list[str]:
     """`make()` overrides as the `--env-set KEY=VALUE` strings `parse_env_sets` reads back."""
     def text(value: Any) -> str:
-        if value is None or isinstance(value, bool):
-            return str(value).lower() if value is not None else "none"
+        if value is None:
+            return "none"
+        if isinstance(value, bool):
+            return "true" if value else "false"
         if isinstance(value, (tuple, list)):
             return ",".join(repr(v) for v in value)
         if isinstance(value, dict):
