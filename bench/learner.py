@@ -10,9 +10,10 @@ The roofline (on unless `--no-roofline`; after the timed iterations, which it do
 - FLOPs: one more call of each step under torch's FLOP counter (forward, backward and the
   optimiser; `bench/_roofline.py`): `<step>_gflop`, `<step>_gflop_by_class` (matmul, conv,
   attention, other), and the achieved `<step>_gflop_per_s` = FLOPs / the timed median;
-- the ceiling: `peak_gflop_per_s` {fp32, bf16}, the best of large square matmuls on this
-  device at `--threads` (`vtt bench matmul`, or its saved JSON with `--peak-json`), and
-  `<step>_fraction_of_peak` against the peak of the step's precision (bf16 with `--bf16`);
+- the ceiling: `peak_gflop_per_s` {precision: GFLOP/s}, the best of large square matmuls on
+  this device at `--threads` in the step's precision only (fp32, or bf16 with `--bf16`: a
+  bf16 square on a CPU without bf16 units takes minutes), or every dtype of the saved JSON of
+  `vtt bench matmul --json` with `--peak-json`; `<step>_fraction_of_peak` against it;
 - the same shapes: the step's largest matmul shapes (dtype and transposed operands as run) are
   timed alone: `<step>_matmul_bound_s` is what its matmuls take at that speed, and
   `<step>_matmul_bound_share` that time over the step's;
@@ -31,8 +32,11 @@ import sys
 COMMAND = ("bench", "learner")
 HELP = "time a SLAC iteration (model + SAC + alignment) of a preset on random batches"
 
-# The reference code (yich7045/Visuo-Tactile-Transformers-for-Manipulation) at paper size on the
-# project's 2-core machine, 2 threads, seconds per part.
+# The reference code (yich7045/Visuo-Tactile-Transformers-for-Manipulation) at paper size, 2
+# threads, seconds per part, measured on 2026-12-13 on that session's 2-core machine. The
+# machine kind changes between sessions (1x-2x in speed), so these are printed beside this
+# run's figures as the peer's, never divided into them: a ratio needs both timed on one machine.
+REFERENCE_MEASURED = "2026-12-13, on another session's 2-core machine"
 REFERENCE_S = {
     "vtt": {"model": 5.17, "sac": 13.64, "alignment": 3.28, "iteration": 22.1},
     "concat": {"model": 1.07, "sac": 1.06, "alignment": 0.22, "iteration": 2.35},
@@ -138,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     ref = REFERENCE_S.get(args.fusion) if args.preset == "paper" else None
     if ref is not None:
         result["reference_s"] = ref
-        result["speedup"] = ref["iteration"] / result["iteration_s"]
+        result["reference_measured"] = REFERENCE_MEASURED
 
     print(f"{'part':<10} {'wall (s)':>10} {'cpu (s)':>10} {'reference (s)':>14}")
     for name in [*parts, "iteration"]:
@@ -146,8 +150,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"{name:<10} {result[f'{name}_s']:>10.3f} {result[f'{name}_cpu_s']:>10.3f} "
               f"{ref_text:>14}")
     if ref is not None:
-        print(f"speed-up vs reference: {result['speedup']:.2f}x (reference: the VTT code, "
-              "2 threads, same machine type)")
+        print(f"reference: the VTT code, 2 threads, measured {REFERENCE_MEASURED}: not this "
+              f"machine, so no ratio is given (time both here to compare)")
     if args.roofline:
         result |= roofline(args, parts, batches, result, device)
     if args.json:
@@ -164,6 +168,7 @@ def roofline(args: argparse.Namespace, parts: dict, batches: dict, timings: dict
     names = list(parts)
     out: dict = {}
     counts = {}
+    precision = "bf16" if args.bf16 else "fp32"
     for name in names:
         counts[name] = rl.count_step(parts[name], batches[name])
         print(f"counted {name}: {counts[name]['gflop']:.1f} GFLOP", file=sys.stderr, flush=True)
@@ -174,10 +179,12 @@ def roofline(args: argparse.Namespace, parts: dict, batches: dict, timings: dict
         out["peak_threads"] = saved.get("threads")
     else:
         square = (4096, 8192) if device.type == "cuda" else (1024, 2048)
-        peak = measure(str(device), ("fp32", "bf16"), square, None, 0.2)["peak_gflop_per_s"]
+        peak = measure(str(device), (precision,), square, None, 0.2)["peak_gflop_per_s"]
         out["peak_source"] = f"measured: square {square}"
+    if precision not in peak:
+        raise SystemExit(f"bench learner: {args.peak_json} holds no {precision} peak "
+                         f"(it has {sorted(peak)})")
     out["peak_gflop_per_s"] = peak
-    precision = "bf16" if args.bf16 else "fp32"
     out["peak_precision"] = precision
 
     # Time the largest shapes of every step, each once.
@@ -218,8 +225,9 @@ def roofline(args: argparse.Namespace, parts: dict, batches: dict, timings: dict
     out["iteration_matmul_bound_s"] = total_bound
     out["iteration_matmul_bound_share"] = total_bound / it
 
-    print(f"\nroofline ({precision}; peak fp32 {peak['fp32']:.0f}, bf16 {peak['bf16']:.0f} "
-          f"GFLOP/s on {device}, {args.threads} thread(s))")
+    peaks = ", ".join(f"{dt} {v:.0f}" for dt, v in sorted(peak.items()))
+    print(f"\nroofline ({precision}; peak {peaks} GFLOP/s on {device}, "
+          f"{args.threads} thread(s))")
     print(f"{'part':<10} {'GFLOP':>9} {'matmul':>7} {'conv':>6} {'attn':>6} {'GFLOP/s':>9} "
           f"{'of peak':>8} {'mm bound s':>11} {'mm share':>9}")
     for name in [*names, "iteration"]:

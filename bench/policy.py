@@ -4,8 +4,10 @@ Builds the `Policy` of a preset for E envs on `--device` (the CPU, where actors 
 with `--threads` torch threads (1, as the target: one core), feeds random observations, and
 times `act` after warm-up (on CUDA each step includes the host-to-device copy of the
 observation and the copy of the actions back, as an actor would see it). Also times the
-reference's way for comparison: re-encoding all S frames of the history every step. The last
-line of stdout is one JSON object.
+reference's way for comparison: re-encoding all S frames of the history every step. With an
+alignment head it also times what the vision-touch guard adds to a step (`guard_ms`: reading
+the act's logits and updating the smoothed score and the rule, `vtt.guard.Guard`; no second
+encoder forward). The last line of stdout is one JSON object.
 """
 
 from __future__ import annotations
@@ -18,7 +20,11 @@ import sys
 COMMAND = ("bench", "policy")
 HELP = "time the actor-side policy step (cached per-frame features) of a preset"
 
-REFERENCE_MS = 38.0  # the VTT reference code at paper size, one env, re-encoding 8 frames
+# The VTT reference code at paper size, one env, re-encoding 8 frames each step: measured on
+# 2026-12-13 on that session's 2-core machine. Machines differ 1x-2x between sessions, so it is
+# printed as the peer's figure with where it was measured, never divided into this run's.
+REFERENCE_MS = 38.0
+REFERENCE_MEASURED = "2026-12-13, on another session's 2-core machine"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,6 +83,19 @@ def run(args: argparse.Namespace) -> int:
         policy.act(obs[i % len(obs)], explore=args.explore)
         times.append((time.perf_counter() - start) * 1e3)
 
+    guard_ms = None
+    if policy.heads() is not None:
+        from vtt.guard import Guard, GuardConfig
+
+        guard = Guard(GuardConfig(threshold=0.5), e)
+        spent = []
+        for _ in range(args.steps):
+            start = time.perf_counter()
+            heads = policy.heads()
+            guard.update(heads[0], heads[1], np.zeros(e))
+            spent.append((time.perf_counter() - start) * 1e3)
+        guard_ms = statistics.median(spent)
+
     # The reference's way: every step re-encodes the S frames of the history.
     s = cfg.seq_len
     rgb = torch.from_numpy(np.concatenate([o["rgb"] for o in obs])[: s * e]).to(device)
@@ -99,14 +118,17 @@ def run(args: argparse.Namespace) -> int:
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "step_ms": step_ms, "step_ms_per_env": step_ms / e,
         "step_ms_p90": float(np.percentile(times, 90)),
+        "guard_ms": guard_ms,
         "reencode_step_ms": statistics.median(full),
         "reference_ms": REFERENCE_MS if args.preset == "paper" and args.fusion == "vtt" else None,
+        "reference_measured": REFERENCE_MEASURED,
     }
     print(f"policy step on {device}, {e} env(s), {args.threads} thread(s): {step_ms:.2f} ms "
           f"({step_ms / e:.2f} ms/env); re-encoding all {s} frames: "
           f"{result['reencode_step_ms']:.2f} ms", file=sys.stderr)
     if result["reference_ms"]:
-        print(f"reference code: {REFERENCE_MS:.0f} ms per step (one env)", file=sys.stderr)
+        print(f"reference code: {REFERENCE_MS:.0f} ms per step (one env), measured "
+              f"{REFERENCE_MEASURED}: not this machine, so no ratio is given", file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     return 0

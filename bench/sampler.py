@@ -3,7 +3,8 @@
 Fills a store with random 84x84 frames (interleaved 200-step episodes from a few actors, in
 chunks, as the replay service receives them), then times `WindowSampler.sample` and
 `sample_misaligned` for the requested batch size and for 32 (the model batch). The reference
-code's sampler took 86 ms for a 256-window batch on the project's 2-core machine.
+code's sampler took 86 ms for a 256-window batch on an earlier session's 2-core machine (printed
+beside this run's figures as the peer's; no ratio: the machine kind changes between sessions).
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ import time
 from services.errors import UserError
 
 COMMAND = ("bench", "sampler")
-HELP = "time replay window sampling (ms per batch), beside the reference's 86 ms"
+HELP = "time replay window sampling (ms per batch), beside the reference's figure"
 
+# The reference's 256-window batch, measured on 2026-12-13 on that session's machine: printed
+# as the peer's figure with where it was measured, never divided into this run's.
 REFERENCE_MS_256 = 86.0
+REFERENCE_MEASURED = "2026-12-13, on another session's 2-core machine"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -95,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         "fill_s": round(fill_s, 3),
         "fill_steps_per_s": round(store.steps_inserted / fill_s, 1),
         "reference_ms_per_batch_256": REFERENCE_MS_256,
+        "reference_measured": REFERENCE_MEASURED,
     }
     for b in sorted({args.batch, 32}, reverse=True):
         ms = _time_ms(sampler.sample, b, args.iters)
@@ -109,9 +114,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"batch {b}: {ms:.2f} ms fresh arrays, "
               f"{result[f'ms_per_batch_{b}_reused_buffers']:.2f} ms into reused buffers, "
               f"misaligned {result[f'ms_per_batch_{b}_misaligned']:.2f} ms")
-    if args.batch == 256:
-        result["speedup_vs_reference_256"] = round(REFERENCE_MS_256 / result["ms_per_batch_256"], 2)
-    print(f"reference sampler: {REFERENCE_MS_256} ms per 256-window batch")
+    result["reference_ms_per_batch_256"] = REFERENCE_MS_256
+    print(f"reference sampler: {REFERENCE_MS_256} ms per 256-window batch, measured on another "
+          f"session's machine: the peer's figure, not a ratio")
     if args.json:
         print(json.dumps(result))
     return 0

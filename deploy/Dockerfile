@@ -45,7 +45,7 @@ COPY --from=build /opt/vtt /opt/vtt
 COPY deploy/docker/vtt-actor /usr/local/bin/vtt-actor
 COPY deploy /app/deploy
 RUN useradd --uid 10001 --create-home vtt \
- && mkdir -p /data /runs && chown vtt:vtt /data /runs
+ && mkdir -p /data /runs /keys && chown vtt:vtt /data /runs /keys
 ENV PATH=/opt/vtt/bin:$PATH PYTHONUNBUFFERED=1 OMP_NUM_THREADS=1 VTT_VARIANT=${VARIANT}
 ENV NVIDIA_VISIBLE_DEVICES=all NVIDIA_DRIVER_CAPABILITIES=compute,utility
 WORKDIR /app

@@ -12,7 +12,10 @@
 # VTT_TASK, VTT_IMAGE, VTT_VARIANT (cuda builds the CUDA image; give the learner the GPU with
 # VTT_LEARNER_DEVICE=cuda and a `gpus: all` override). The replay's --min-size equals the
 # learner's --min-steps, and --samples-per-insert is 0.05 iterations per env step x 128
-# windows per iteration (docs/OPERATIONS.md).
+# windows per iteration (docs/OPERATIONS.md). The learner signs its weights with the key the
+# weights-key service makes on first start (on the weights-key volume, kept across `down`)
+# and every actor acts only on weights that verify (docs/OPERATIONS.md, "Who may send
+# weights"); a robot actor outside compose needs a copy of it (`docker compose cp`).
 name: vtt-slac
 
 x-vtt: &vtt
@@ -58,6 +61,12 @@ services:
       router: { condition: service_healthy }
     healthcheck: *metrics-health
 
+  weights-key:             # once, before the learner and the actors: the run's weights key
+    <<: *vtt
+    restart: "no"
+    command: ["weights-key", "new", "--if-missing", "/keys/weights.key"]
+    volumes: ["weights-key:/keys"]
+
   learner:
     <<: *vtt
     restart: on-failure    # a learner that reached --steps exits 0 and stays down
@@ -65,10 +74,12 @@ services:
               "--task", "${VTT_TASK:-reach}", "--run-dir", "/runs/${VTT_RUN:-r1}", "--resume-if-any",
               "--device", "${VTT_LEARNER_DEVICE:-cpu}", "--threads", "2",
               "--min-steps", "1000", "--pretrain", "100", "--steps", "1000000",
+              "--weights-key", "/keys/weights.key",
               "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
-    volumes: ["learner-runs:/runs"]
+    volumes: ["learner-runs:/runs", "weights-key:/keys:ro"]
     depends_on:
       router: { condition: service_healthy }
+      weights-key: { condition: service_completed_successfully }
     healthcheck: *metrics-health
 
   actor:                   # docker compose ... up --scale actor=N
@@ -76,9 +87,12 @@ services:
     entrypoint: ["vtt-actor"]   # vtt actor with the container's hostname as id, its own seed
     command: ["--run", "${VTT_RUN:-r1}", "--connect", "tcp/router:7447",
               "--task", "${VTT_TASK:-reach}", "--num-envs", "2",
+              "--weights-key", "/keys/weights.key",
               "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
+    volumes: ["weights-key:/keys:ro"]
     depends_on:
       router: { condition: service_healthy }
+      weights-key: { condition: service_completed_successfully }
     healthcheck: *metrics-health
 
   prometheus:
@@ -107,5 +121,6 @@ services:
 volumes:
   replay-data: {}
   learner-runs: {}
+  weights-key: {}
   prometheus-data: {}
   grafana-data: {}

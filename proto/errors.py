@@ -26,6 +26,7 @@ REASONS: tuple[str, ...] = (
     "wrong_run",  # a message of another run
     "key_mismatch",  # the key expression disagrees with the message (actor id in key vs body)
     "bad_digest",  # weights whose digest does not match their tensors
+    "bad_signature",  # weights unsigned, or whose tag fails the actor's key (proto/signing.py)
     # service level: a valid message the replay cannot take
     "out_of_order",  # chunk whose first_step is beyond the episode's stored length (resend)
     "overlap",  # chunk whose first_step is before the episode's stored length (not a dup)

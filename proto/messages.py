@@ -37,6 +37,7 @@ from proto.codec import (
 from proto.errors import REASONS, ProtocolError
 from proto.keys import ROLES
 from proto.limits import DEFAULT_LIMITS, Limits
+from proto.signing import tag_matches, weights_tag
 
 SAMPLE_KINDS = ("model", "sac", "misaligned")
 ACK_STATUSES = ("stored", "duplicate", "rejected", "held")
@@ -46,6 +47,7 @@ _BATCH_DTYPES = {"rgb": "uint8", **{k: "float32" for k in BATCH_KEYS[1:]}}
 _I63 = (1 << 63) - 1
 _TENSOR_NAME = re.compile(r"[A-Za-z0-9_.:/-]{1,256}")
 _FIELD_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+_SHA256_HEX = re.compile(r"[0-9a-f]{64}")  # a digest or an HMAC-SHA256 tag
 
 
 class Message:
@@ -318,6 +320,11 @@ class WeightsAnnounce(Message):
     version: int
     learner_step: int
     digest: str  # sha256 hex of the tensors (weights_digest)
+    signature: str | None = None  # the tag of the Weights it announces (proto/signing.py)
+
+    def verify(self, key: bytes) -> None:
+        """Raise `bad_signature` unless the tag verifies under `key`."""
+        _verify(key, self)
 
     @classmethod
     def _read(cls, r: Reader) -> WeightsAnnounce:
@@ -326,12 +333,26 @@ class WeightsAnnounce(Message):
             version=r.integer("version", 0, _I63),
             learner_step=r.integer("learner_step", 0, _I63),
             digest=_digest_field(r),
+            signature=_signature_field(r),
         )
+
+
+def _signature_field(r: Reader) -> str | None:
+    s = r.raw("signature", optional=True)
+    if s is not None and not (isinstance(s, str) and _SHA256_HEX.fullmatch(s)):
+        raise ProtocolError("bad_value", "signature must be 64 lowercase hex characters")
+    return s
+
+
+def _verify(key: bytes, m: Weights | WeightsAnnounce) -> None:
+    if not tag_matches(key, m.signature, m.run, m.version, m.learner_step, m.digest):
+        raise ProtocolError("bad_signature", "unsigned weights" if not m.signature
+                            else f"weights v{m.version}: the tag fails this key")
 
 
 def _digest_field(r: Reader) -> str:
     d = r.text("digest", 64)
-    if not re.fullmatch(r"[0-9a-f]{64}", d):
+    if not _SHA256_HEX.fullmatch(d):
         raise ProtocolError("bad_value", "digest must be 64 lowercase hex characters (sha256)")
     return d
 
@@ -360,6 +381,18 @@ class Weights(Message):
     dtypes: list[str]
     shapes: list[list[int]]
     tensors: list[bytes]  # raw little-endian C-order bytes of each tensor
+    # HMAC-SHA256 of run, version, learner step and digest under the run's weights key
+    # (proto/signing.py), lowercase hex; absent when the learner has no key
+    signature: str | None = None
+
+    def signed(self, key: bytes) -> Weights:
+        """This message with its tag under `key`."""
+        self.signature = weights_tag(key, self.run, self.version, self.learner_step, self.digest)
+        return self
+
+    def verify(self, key: bytes) -> None:
+        """Raise `bad_signature` unless the tag verifies under `key`."""
+        _verify(key, self)
 
     @classmethod
     def from_arrays(
@@ -386,7 +419,8 @@ class Weights(Message):
         }
 
     def announce(self) -> WeightsAnnounce:
-        return WeightsAnnounce(self.run, self.version, self.learner_step, self.digest)
+        return WeightsAnnounce(self.run, self.version, self.learner_step, self.digest,
+                               self.signature)
 
     @classmethod
     def _read(cls, r: Reader) -> Weights:
@@ -429,9 +463,8 @@ class Weights(Message):
             raise ProtocolError("bad_value", "tensor names must be unique")
         if weights_digest(lists["names"], lists["dtypes"], shapes, lists["tensors"]) != digest:
             raise ProtocolError("bad_digest", "digest does not match the tensors")
-        return cls(
-            run, version, step, digest, lists["names"], lists["dtypes"], shapes, lists["tensors"]
-        )
+        return cls(run, version, step, digest, lists["names"], lists["dtypes"], shapes,
+                   lists["tensors"], _signature_field(r))
 
 
 @dataclass

@@ -129,6 +129,16 @@ def add_agent_arguments(p: argparse.ArgumentParser) -> None:
                         "network shapes must match between learner and actors")
 
 
+def add_watch_arguments(p: argparse.ArgumentParser) -> None:
+    """What a learning run leaves to watch it by: TensorBoard events and evaluation videos."""
+    p.add_argument("--tensorboard", choices=("on", "off"), default="on",
+                   help="TensorBoard events in the run folder (default on): losses, speed, "
+                        "replay size, evaluations, a reconstruction, the eval videos")
+    p.add_argument("--video-episodes", type=non_negative_int, default=2, metavar="K",
+                   help="the first K episodes of every evaluation as mp4 in the run folder's "
+                        "videos/ (default 2; 0: none)")
+
+
 def windows_per_iteration(agent_cfg) -> int:
     """Windows one SLAC iteration samples (`vtt.config.iteration_batches`)."""
     return sum(iteration_batches(agent_cfg).values())

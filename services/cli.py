@@ -19,6 +19,9 @@ before torch loads and its OpenMP runtime reads the variable (nothing here impor
 A command reports what the user can fix by raising `services.errors.UserError`: one line
 `vtt <command>: error: <message>`, exit status 2. `--debug` (before or after the command)
 shows its traceback instead.
+
+Run as the process's own command line, the process has `exit_watchdog.EXIT_GRACE_S` to end
+once the command has returned (`services.exit_watchdog`).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import pkgutil
 import sys
 from types import ModuleType
 
-from services import command_file, lifeline
+from services import command_file, exit_watchdog, lifeline
 from services.errors import EXIT_USER_ERROR, UserError
 
 COMMAND_PACKAGES = ("services.commands", "bench")
@@ -125,6 +128,8 @@ def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.N
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # the process's own command line: its teardown may not outlive it
+        exit_watchdog.enable()
     lifeline.follow_supervisor()  # a role of `vtt up` stops when the supervisor dies
     parser = build_parser(discover())
     args = parse(parser, argv)
@@ -140,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"{args._prog}: error: {exc}", file=sys.stderr, flush=True)
         return EXIT_USER_ERROR
+    finally:
+        exit_watchdog.arm()  # the command returned: what is left is teardown
     return int(code or 0)
 
 

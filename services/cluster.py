@@ -9,6 +9,7 @@ and scrapes their /metrics endpoints.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -80,7 +81,12 @@ class Cluster:
     def kill(self, name: str, sig: int | None = None) -> int:
         proc = self.procs.pop(name)
         proc.send_signal(signal.SIGKILL if sig is None else sig)
-        return proc.wait(timeout=60)
+        try:
+            return proc.wait(timeout=60)
+        except subprocess.TimeoutExpired as exc:
+            raise TimeoutError(f"{name} (pid {proc.pid}) still runs 60 s after the signal\n"
+                               f"{self.log_tail(name)}\n--- its stacks\n"
+                               f"{process_stacks(proc.pid)}") from exc
 
     def alive(self, name: str) -> bool:
         proc = self.procs.get(name)
@@ -116,19 +122,7 @@ class Cluster:
     def scrape(self, name: str, timeout: float = 2.0) -> dict[str, float]:
         """{'metric{label="v",...}': value} from a process's /metrics; {} if unreachable."""
         port = self.metrics_ports.get(name)
-        if port is None:
-            return {}
-        try:
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=timeout) as r:
-                text = r.read().decode()
-        except OSError:
-            return {}
-        out: dict[str, float] = {}
-        for fam in text_string_to_metric_families(text):
-            for s in fam.samples:
-                labels = ",".join(f'{k}="{v}"' for k, v in sorted(s.labels.items()))
-                out[f"{s.name}{{{labels}}}" if labels else s.name] = float(s.value)
-        return out
+        return {} if port is None else scrape_port(port, timeout)
 
     @staticmethod
     def total(metrics: dict[str, float], name: str) -> float:
@@ -152,4 +146,58 @@ class Cluster:
                                    + "\n".join(f"--- {n}\n{self.log_tail(n)}" for n in dead))
             time.sleep(every)
         raise TimeoutError(f"timed out after {timeout}s waiting for {what}\n" + "\n".join(
-            f"--- {n}\n{self.log_tail(n, 1500)}" for n in self.logs))
+            f"--- {n}\n{self.log_tail(n, 1500)}" for n in self.logs) + "".join(
+            f"\n--- {n}'s stacks\n{process_stacks(p.pid)}" for n, p in self.procs.items()
+            if p.poll() is None))
+
+
+def process_stacks(pid: int) -> str:
+    """Every thread's Python and native stack of a running process (py-spy, a dev
+    dependency), for the message of a test that waited on it in vain; one line saying why
+    not where py-spy is missing or may not attach."""
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    if not Path(spy).exists():
+        text = "(no py-spy on PATH: no Python stacks)"
+    else:
+        try:
+            r = subprocess.run([spy, "dump", "--native", "--pid", str(pid)],
+                               capture_output=True, text=True, timeout=60)
+            text = (r.stdout + r.stderr).strip()
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            text = f"(py-spy failed: {exc})"
+    return text + "\n" + kernel_threads(pid)
+
+
+def kernel_threads(pid: int) -> str:
+    """Each thread's name, state and where it waits in the kernel (/proc; the kernel stack
+    where readable): what a process that no longer runs Python code is stuck on."""
+    lines = []
+    for task in sorted(Path(f"/proc/{pid}/task").glob("*"), key=lambda p: int(p.name)):
+        def read(name: str, task=task) -> str:
+            try:
+                return (task / name).read_text().strip()
+            except OSError as exc:
+                return f"({exc.strerror})"
+        stat = read("stat")
+        state = stat.rsplit(")", 1)[-1].split()[0] if ")" in stat else "?"
+        lines.append(f"thread {task.name} {read('comm')!r} state {state} wchan {read('wchan')}")
+        stack = read("stack")
+        if stack and not stack.startswith("("):
+            lines += ["    " + line for line in stack.splitlines()[:12]]
+    return "\n".join(lines) or f"(no /proc/{pid}/task: the process has ended)"
+
+
+def scrape_port(port: int, timeout: float = 2.0) -> dict[str, float]:
+    """{'metric{label="v",...}': value} from the /metrics on 127.0.0.1:`port`; {} if
+    unreachable."""
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=timeout) as r:
+            text = r.read().decode()
+    except OSError:
+        return {}
+    out: dict[str, float] = {}
+    for fam in text_string_to_metric_families(text):
+        for s in fam.samples:
+            labels = ",".join(f'{k}="{v}"' for k, v in sorted(s.labels.items()))
+            out[f"{s.name}{{{labels}}}" if labels else s.name] = float(s.value)
+    return out

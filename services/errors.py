@@ -25,6 +25,11 @@ class UserError(Exception):
     """Input or surroundings the user can fix; printed as one line, no traceback."""
 
 
+class DemoError(ValueError):
+    """A demonstration folder that is missing, unfinished, corrupt or does not fit the run
+    (services/demos.py, and the LeRobot datasets read as one: services/lerobot_format.py)."""
+
+
 def zenoh_message(exc: BaseException) -> str:
     """A Zenoh error's text without its Rust source locations (and a JSON5 error's message
     without the Rust structure around it)."""

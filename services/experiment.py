@@ -1,4 +1,4 @@
-"""Experiment grids: tasks x fusions x ablations x seeds as `vtt local --minutes` processes.
+"""Experiment grids: tasks x fusions x ablations x seeds as `vtt local` processes at one budget.
 
     spec = load_spec("experiments/reach_vtt.toml")       # SpecError names a bad key
     runs = plan(spec)                                    # one Run per grid cell and seed
@@ -16,7 +16,9 @@ A spec is a TOML file (read with `tomllib`):
     preset = "cpu"                     # optional: cpu
 
     [budget]
-    minutes = 150                      # the wall-clock budget of every run (`--minutes`)
+    steps = 6000                       # the env-step budget of every run (`--steps`), or
+    # minutes = 150                    # a wall-clock budget (`--minutes`): one of the two
+    marks = 2000                       # optional: 2000, the table's env-step columns
     final_eval_episodes = 100          # optional: 100 (`--final-eval-episodes`)
     args = ["--min-steps", "1000"]     # optional: more `vtt local` arguments for every run
     set = ["sac.batch_size=64"]        # optional: `--set` overrides for every run
@@ -33,7 +35,8 @@ width whose encoder parameter count is closest to the VTT's at the same preset a
 (`vtt.models.match_parameters`; a no-op for vtt and mult); `set = [...]` -> more overrides.
 
 Every run is a folder `<out>/runs/<task>-<fusion>-<ablation>-s<seed>/` (the `vtt local`
-run folder, with its `local.log` and the `command.json` that launched it). A run is finished
+run folder, with its `local.log`, the `command.json` that launched it, its TensorBoard events
+and videos/: `tensorboard --logdir <out>` shows the arms and seeds side by side). A run is finished
 when its `final_eval.json` exists; a restart skips finished runs and resumes unfinished ones
 that hold a checkpoint (`vtt local --resume`: the learner from its checkpoint, the replay
 from its saved chunks, the wall-clock budget counting the earlier segments; a run whose
@@ -80,12 +83,13 @@ from vtt.learning.curves import CurveLog, plot_bands
 
 TOP_KEYS = {"name", "out", "description", "tasks", "fusions", "seeds", "preset", "budget",
             "ablations"}
-BUDGET_KEYS = {"minutes", "final_eval_episodes", "args", "set"}
+BUDGET_KEYS = {"minutes", "steps", "marks", "final_eval_episodes", "args", "set"}
 ABLATION_KEYS = {"contact_loss", "alignment_loss", "compression", "param_matched", "set"}
 # `vtt local` options the runner sets itself, refused in budget.args
-RUNNER_OPTIONS = {"--task", "--fusion", "--seed", "--preset", "--minutes",
+RUNNER_OPTIONS = {"--task", "--fusion", "--seed", "--preset", "--minutes", "--steps",
                   "--final-eval-episodes", "--run-dir", "--runs", "--resume", "--json"}
 THRESHOLDS = (0.5, 0.8)
+DEFAULT_MARKS = 2000  # env steps between the table's success columns
 FIGURE = "success_vs_steps.png"
 
 
@@ -110,7 +114,9 @@ class Spec:
     tasks: list[str]
     fusions: list[str]
     seeds: list[int]
-    minutes: float
+    minutes: float | None = None  # a wall-clock budget (compares hosts as much as arms), or
+    steps: int | None = None  # an env-step budget: every arm ends at the same env steps
+    marks: int = DEFAULT_MARKS
     preset: str = "cpu"
     final_eval_episodes: int = 100
     args: list[str] = field(default_factory=list)
@@ -216,9 +222,15 @@ def parse_spec(data: dict, path: Path | None = None) -> Spec:
     if not isinstance(budget, dict):
         raise SpecError(f"budget must be a table ([budget]), got {budget!r}")
     _check_keys("budget.", budget, BUDGET_KEYS)
-    if "minutes" not in budget:
-        raise SpecError("missing key 'budget.minutes'")
-    minutes = _number("budget.minutes", budget["minutes"], 1e-3)
+    if ("minutes" in budget) == ("steps" in budget):
+        raise SpecError("budget needs exactly one of 'budget.steps' (env steps: every arm ends "
+                        "at the same env steps, the comparison to make) and 'budget.minutes' "
+                        "(wall clock: compares hosts as much as arms)")
+    minutes = (float(_number("budget.minutes", budget["minutes"], 1e-3))
+               if "minutes" in budget else None)
+    steps = int(_number("budget.steps", budget["steps"], 100, integer=True)) \
+        if "steps" in budget else None
+    marks = int(_number("budget.marks", budget.get("marks", DEFAULT_MARKS), 1, integer=True))
     episodes = _number("budget.final_eval_episodes", budget.get("final_eval_episodes", 100), 1,
                        integer=True)
     args = budget.get("args", [])
@@ -227,8 +239,8 @@ def parse_spec(data: dict, path: Path | None = None) -> Spec:
     for a in args:
         if a.split("=", 1)[0] in RUNNER_OPTIONS:
             raise SpecError(f"budget.args: {a.split('=', 1)[0]} is set by the runner from the "
-                            f"spec (tasks, fusions, seeds, preset, budget.minutes, "
-                            f"budget.final_eval_episodes); remove it")
+                            f"spec (tasks, fusions, seeds, preset, budget.steps or "
+                            f"budget.minutes, budget.final_eval_episodes); remove it")
         if a in ("--set",):
             raise SpecError("budget.args: put overrides in budget.set, not --set")
     sets = _check_sets("budget.set", budget.get("set", []))
@@ -253,7 +265,7 @@ def parse_spec(data: dict, path: Path | None = None) -> Spec:
             _check_sets(f"{where}.set", switches["set"])
         checked[label] = dict(switches)
     spec = Spec(name=name, out=Path(out), tasks=tasks, fusions=fusions, seeds=seeds,
-                minutes=float(minutes), preset=preset, final_eval_episodes=int(episodes),
+                minutes=minutes, steps=steps, marks=marks, preset=preset, final_eval_episodes=int(episodes),
                 args=list(args), sets=sets, ablations=checked, description=description,
                 path=path)
     _check_local_args(spec)
@@ -326,7 +338,7 @@ def plan(spec: Spec, jobs: int = 1) -> list[Run]:
                     sets = ablation_sets(spec, fusion, task, switches)
                     folder = spec.out / "runs" / f"{task}-{fusion}-{label}-s{seed}"
                     argv = ["--task", task, "--fusion", fusion, "--preset", spec.preset,
-                            "--seed", str(seed), "--minutes", f"{spec.minutes:g}",
+                            "--seed", str(seed), *budget_argv(spec),
                             "--final-eval-episodes", str(spec.final_eval_episodes),
                             "--run-dir", str(folder)]
                     if "--metrics-port" not in spec.args:
@@ -338,6 +350,19 @@ def plan(spec: Spec, jobs: int = 1) -> list[Run]:
                         argv += ["--set", s]
                     runs.append(Run(task, fusion, label, seed, folder, argv))
     return runs
+
+
+def budget_argv(spec: Spec) -> list[str]:
+    """The `vtt local` budget flags of every run of the spec."""
+    if spec.steps is not None:
+        return ["--steps", str(spec.steps)]
+    return ["--minutes", f"{spec.minutes:g}"]
+
+
+def budget_text(spec: Spec) -> str:
+    if spec.steps is not None:
+        return f"{spec.steps:,} env steps"
+    return f"{spec.minutes:g} min"
 
 
 def _child_env(jobs: int) -> dict:
@@ -451,7 +476,7 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
         else:
             pending.append(run)
     print(f"experiment {spec.name}: {len(runs)} runs, {len(result['skipped'])} finished "
-          f"(skipped), {len(pending)} to run, {jobs} at a time, {spec.minutes:g} min each "
+          f"(skipped), {len(pending)} to run, {jobs} at a time, {budget_text(spec)} each "
           f"-> {spec.out}", file=out, flush=True)
     running: dict[str, tuple[Run, subprocess.Popen, object, float]] = {}
     t0 = time.monotonic()
@@ -562,6 +587,39 @@ def steps_to(rows: list[dict], threshold: float) -> float | None:
     return None
 
 
+def success_at(rows: list[dict], step: float) -> float | None:
+    """A seed's periodic eval success at `step` env steps, linearly interpolated between the
+    evaluations around it (an evaluation runs once the env steps pass its multiple, a few
+    steps late); None outside the evaluated range."""
+    rows = sorted(rows, key=lambda r: r["env_steps"])
+    if not rows or not rows[0]["env_steps"] <= step <= rows[-1]["env_steps"]:
+        return None
+    return float(np.interp(step, [r["env_steps"] for r in rows],
+                           [r["success_rate"] for r in rows]))
+
+
+def mean_success(rows: list[dict]) -> float | None:
+    """The area under a seed's success curve over its evaluated env steps, divided by their
+    span: the mean success over the run (None with fewer than two evaluations)."""
+    rows = sorted(rows, key=lambda r: r["env_steps"])
+    if len(rows) < 2 or rows[-1]["env_steps"] <= rows[0]["env_steps"]:
+        return None
+    x = np.array([r["env_steps"] for r in rows], dtype=float)
+    y = np.array([r["success_rate"] for r in rows], dtype=float)
+    return float(((y[1:] + y[:-1]) * np.diff(x)).sum() / 2.0 / (x[-1] - x[0]))
+
+
+def mark_steps(spec: Spec, results: list[dict]) -> list[int]:
+    """The table's env-step columns: every `spec.marks` steps up to the budget (the step
+    budget, or with a wall-clock budget the most env steps a run reached), the budget too."""
+    top = spec.steps if spec.steps is not None else max(
+        (int(r["final"].get("env_steps", 0)) for r in results), default=0)
+    marks = list(range(spec.marks, top + 1, spec.marks))
+    if top > 0 and (not marks or marks[-1] != top):
+        marks.append(top)
+    return marks
+
+
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
     if not values:
         return None, None
@@ -596,14 +654,19 @@ def collect(runs: list[Run]) -> list[dict]:
         rows = CurveLog.read(csv_path) if csv_path.exists() else []
         base_path = run.folder / "baseline.json"
         baseline = json.loads(base_path.read_text()) if base_path.exists() else None
+        summary_path = run.folder / "summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         out.append({"task": run.task, "fusion": run.fusion, "ablation": run.ablation,
                     "seed": run.seed, "run_dir": str(run.folder), "final": final, "rows": rows,
-                    "baseline": baseline})
+                    "baseline": baseline, "summary": summary})
     return out
 
 
-def table(results: list[dict], runs: list[Run]) -> list[dict]:
-    """One row per task x fusion x ablation (in grid order) with the seeds' statistics."""
+def table(results: list[dict], runs: list[Run], marks: list[int] = ()) -> list[dict]:
+    """One row per task x fusion x ablation (in grid order) with the seeds' statistics: the
+    final held-out success, the periodic success at each of `marks` env steps, the mean
+    success over the run, the env steps to 50% / 80% and to half the final success of the
+    task's best arm, and, as context only, the training wall time and iterations/s."""
     groups: dict[tuple, list[dict]] = {}
     planned: dict[tuple, int] = {}
     for run in runs:
@@ -633,37 +696,102 @@ def table(results: list[dict], runs: list[Run]) -> list[dict]:
             row[f"{tag}_per_seed"] = per_seed
             row[f"{tag}_mean"] = _mean_std(reached)[0]
             row[f"{tag}_reached"] = len(reached)
+        row["success_at"] = {}
+        for m in marks:
+            at = [v for v in (success_at(r["rows"], m) for r in rs) if v is not None]
+            mean, std = _mean_std(at)
+            row["success_at"][str(m)] = {"mean": mean, "std": std, "seeds": len(at)}
+        auc = [v for v in (mean_success(r["rows"]) for r in rs) if v is not None]
+        row["mean_success_per_seed"] = auc
+        row["mean_success_mean"], row["mean_success_std"] = _mean_std(auc)
+        wall = [r["final"]["train_wall_s"] for r in rs if r["final"].get("train_wall_s")]
+        # SLAC iterations (model + SAC + alignment step, after pre-training) per second of
+        # the run's training, from its summary.json
+        rate = [r["summary"]["iterations"] / r["summary"]["train_wall_s"] for r in rs
+                if r.get("summary", {}).get("train_wall_s") and "iterations" in r["summary"]]
+        row["train_wall_s_mean"] = _mean_std(wall)[0]
+        row["updates_per_s_mean"] = _mean_std(rate)[0]
         rows.append(row)
+    _steps_to_half_best(rows, groups)
     return rows
+
+
+def _steps_to_half_best(rows: list[dict], groups: dict[tuple, list[dict]]) -> None:
+    """Per task, the env steps each arm's seeds took to reach half the final success of the
+    task's best arm (the arm with the highest mean final success); None where no arm left 0."""
+    for task in {row["task"] for row in rows}:
+        finals = [row["final_success_mean"] for row in rows
+                  if row["task"] == task and row["final_success_mean"] is not None]
+        best = max(finals, default=0.0)
+        for row in rows:
+            if row["task"] != task:
+                continue
+            row["half_best_threshold"] = 0.5 * best if best > 0 else None
+            if best <= 0:
+                row["steps_to_half_best_per_seed"], row["steps_to_half_best_mean"] = [], None
+                row["steps_to_half_best_reached"] = 0
+                continue
+            rs = groups[(row["task"], row["fusion"], row["ablation"])]
+            per_seed = [steps_to(r["rows"], 0.5 * best) for r in rs]
+            reached = [s for s in per_seed if s is not None]
+            row["steps_to_half_best_per_seed"] = per_seed
+            row["steps_to_half_best_mean"] = _mean_std(reached)[0]
+            row["steps_to_half_best_reached"] = len(reached)
 
 
 def _fmt(mean, std, digits=2) -> str:
     return "-" if mean is None else f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
-def markdown(spec: Spec, rows: list[dict]) -> str:
+def markdown(spec: Spec, rows: list[dict], marks: list[int] = ()) -> str:
     lines = [f"# {spec.name}", ""]
     if spec.description:
         lines += [spec.description, ""]
-    lines += [f"Budget: {spec.minutes:g} min per run (`vtt local --minutes`), preset "
-              f"{spec.preset}; final success = the best checkpoint over "
-              f"{spec.final_eval_episodes} held-out episodes; mean ± std over seeds (ddof=1). "
-              f"Steps to 50% / 80%: the first periodic evaluation at or above that success, "
-              f"averaged over the seeds that reached it (reached/seeds).", "",
+    budget = (f"{spec.steps:,} env steps per run (`vtt local --steps`): every arm ends at "
+              f"the same env steps" if spec.steps is not None else
+              f"{spec.minutes:g} min per run (`vtt local --minutes`): a wall-clock budget, "
+              f"so the arms' env steps differ with the host's speed")
+    lines += [f"Budget: {budget}; preset {spec.preset}; final success = the best checkpoint "
+              f"over {spec.final_eval_episodes} held-out episodes; mean ± std over seeds "
+              f"(ddof=1). Mean success: the area under the periodic success curve over its "
+              f"env steps. Steps to 50% / 80% / half best: the first periodic evaluation at or "
+              f"above that success (half best: half the final success of the task's best "
+              f"arm), averaged over the seeds that reached it (reached/seeds).", "",
               "| task | fusion | ablation | seeds | final success | random | final return "
-              "| steps to 50% | steps to 80% |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "| mean success | steps to half best | steps to 50% | steps to 80% |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+
+    def steps_cell(m, reached, n) -> str:
+        return f"{'-' if m is None else f'{m:,.0f}'} ({reached}/{n})"
+
     for r in rows:
         n = len(r["seeds"])
         cells = [r["task"], r["fusion"], r["ablation"], f"{n}/{r['runs_planned']}",
                  _fmt(r["final_success_mean"], r["final_success_std"]),
                  "-" if r["random_success_mean"] is None else f"{r['random_success_mean']:.2f}",
-                 _fmt(r["final_return_mean"], r["final_return_std"], 1)]
+                 _fmt(r["final_return_mean"], r["final_return_std"], 1),
+                 _fmt(r["mean_success_mean"], r["mean_success_std"]),
+                 steps_cell(r["steps_to_half_best_mean"], r["steps_to_half_best_reached"], n)]
         for th in THRESHOLDS:
             tag = f"steps_to_{round(th * 100)}"
-            m = r[f"{tag}_mean"]
-            cells.append(f"{'-' if m is None else f'{m:,.0f}'} ({r[f'{tag}_reached']}/{n})")
+            cells.append(steps_cell(r[f"{tag}_mean"], r[f"{tag}_reached"], n))
         lines.append("| " + " | ".join(cells) + " |")
+    if marks:
+        lines += ["", "Periodic eval success at env-step marks (mean ± std over the seeds "
+                  "whose evaluations cover the mark), with the training wall time and "
+                  "SLAC iterations/s as context (hosts differ; never compared):", "",
+                  "| task | fusion | ablation | " + " | ".join(f"{m:,}" for m in marks)
+                  + " | train wall (min) | iterations/s |",
+                  "| --- | --- | --- | " + " | ".join("---" for _ in marks) + " | --- | --- |"]
+        for r in rows:
+            cells = [r["task"], r["fusion"], r["ablation"]]
+            for m in marks:
+                at = r["success_at"].get(str(m), {"mean": None})
+                cells.append(_fmt(at["mean"], at.get("std")))
+            wall, rate = r["train_wall_s_mean"], r["updates_per_s_mean"]
+            cells += ["-" if wall is None else f"{wall / 60:.0f}",
+                      "-" if rate is None else f"{rate:.2f}"]
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -681,8 +809,9 @@ def report(spec: Spec, runs: list[Run], out=sys.stderr) -> dict:
     and the table."""
     spec.out.mkdir(parents=True, exist_ok=True)
     results = collect(runs)
-    rows = table(results, runs)
-    md = markdown(spec, rows)
+    marks = mark_steps(spec, results)
+    rows = table(results, runs, marks)
+    md = markdown(spec, rows, marks)
     tmp = spec.out / ".table.md.tmp"
     tmp.write_text(md)
     tmp.replace(spec.out / "table.md")
@@ -702,7 +831,8 @@ def report(spec: Spec, runs: list[Run], out=sys.stderr) -> dict:
     plot_bands(panels, spec.out / FIGURE,
                f"{spec.name}: eval success (mean ± std over seeds)")
     write_json(spec.out / "table.json", {
-        "name": spec.name, "minutes": spec.minutes, "preset": spec.preset,
+        "name": spec.name, "minutes": spec.minutes, "steps": spec.steps, "marks": marks,
+        "preset": spec.preset,
         "final_eval_episodes": spec.final_eval_episodes, "rows": rows,
         "runs": [{k: r[k] for k in ("task", "fusion", "ablation", "seed", "run_dir")}
                  | {"final": r["final"]} for r in results],

@@ -104,6 +104,8 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     summary = training_summary(cfg, result, roles.actor.steps)
     if cfg.resume:
         summary["replay_reloaded_steps"] = reloaded[0]
+    if roles.replay.demos is not None:
+        summary["demos"] = roles.replay.demos.summary
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     summary["train_wall_s"] = round(learner.wall_before + summary["wall_s"], 1)
     if learner.wall_before:

@@ -28,7 +28,8 @@ class RunFolderError(UserError):
 RESUME_FREE = frozenset({
     "env_steps", "minutes", "max_updates", "final_eval_episodes", "final_eval_seed",
     "replay_capacity", "run_root", "run_dir", "resume", "metrics_port", "threads", "device",
-    "progress_every_s", "eval_workers", "env_workers", "checkpoint_every"})
+    "progress_every_s", "eval_workers", "env_workers", "checkpoint_every", "tensorboard",
+    "video_episodes"})
 
 
 def _plain(value):

@@ -20,7 +20,7 @@ def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict, stop, out) -
             "env_steps": summary["env_steps"], "updates": summary["updates"],
             "minutes": cfg.minutes, "train_wall_s": summary["train_wall_s"],
             "worst_model_loss_after_pretrain": summary["worst_model_loss_after_pretrain"],
-        })
+        }, video_episodes=cfg.video_episodes)
     if final is None:
         return {}
     return {k: final[k] for k in FINAL_KEYS} | {"final_eval": str(folder / "final_eval.json")}

@@ -43,6 +43,10 @@ class Silence:
             self.log.warning("%s again after %.0f s of silence", self.what, now - self.last)
         self.last, self.warned_at = now, None
 
+    def silent_s(self) -> float:
+        """Seconds of silence while warned (past `after_s`); 0 while heard in time."""
+        return 0.0 if self.warned_at is None else self.clock() - self.last
+
     def check(self, pending: bool = True, detail: str = "") -> bool:
         """True (and a warning, once per `after_s`) while silent too long with something
         pending; with nothing pending the silence is expected and the clock restarts."""

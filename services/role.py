@@ -13,7 +13,8 @@ On entry: INFO logging on stderr, a stop event set by SIGINT/SIGTERM (the servic
 current step, then the block), the Zenoh session and the role's Prometheus registry. `serve`
 opens the /metrics endpoint, prints the ready line (with the endpoint's URL) and starts the
 progress line. On exit, whatever happened: the progress line stops, the closers registered
-with `closes` run (last registered first), then the metrics endpoint and the session close.
+with `closes` run (last registered first), then the metrics endpoint and the session close,
+and the process has `exit_watchdog.EXIT_GRACE_S` to end.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import sys
 import threading
 from collections.abc import Callable
 
+from services import exit_watchdog
 from services.builder import install_stop_signals
 from services.metrics import ServiceMetrics, serve_metrics
 from services.progress import start_progress
@@ -76,5 +78,6 @@ class RoleProcess:
         if self.http is not None:
             self.http.close()
         self.session.close()
+        exit_watchdog.arm()  # what is left is teardown: it must not keep the process alive
         if failed and exc_type is None:
             raise failed[0]

@@ -27,16 +27,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from services.actor.config import ActorConfig
 from services.builder import CHUNK_STEPS, eval_seed, replay_pacing
 from services.learner.config import LearnerConfig
 from services.replay.config import ReplayConfig
 from vtt.learning.schedule import ScheduleConfig
-
-if TYPE_CHECKING:
-    from services.up import UpConfig
 
 RUN = "local"  # the run id of local mode's one in-process session
 
@@ -60,6 +56,8 @@ class LocalConfig:
     eval_every_steps: int = 1000  # local: a few evaluations within the 4,000 steps
     eval_episodes: int = ScheduleConfig.eval_episodes
     eval_workers: int = ScheduleConfig.eval_workers  # evaluation envs in worker processes
+    video_episodes: int = ScheduleConfig.video_episodes  # each evaluation's first, as mp4
+    tensorboard: bool = ScheduleConfig.tensorboard  # TensorBoard events in the run folder
     publish_every: int = 5  # local: iterations between weight publications
     checkpoint_every: int = 100  # local: iterations between checkpoints
     chunk_steps: int = ActorConfig.chunk_steps
@@ -81,6 +79,8 @@ class LocalConfig:
     final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
     final_eval_seed: int = FINAL_EVAL_SEED
     persist_replay: bool = True  # the replay's chunks in <run_dir>/replay/, reloaded on resume
+    demos: str | None = None  # a demonstration set (vtt demos record) mixed into every batch
+    demo_ratio: float = 0.5  # the fraction of every model and SAC batch drawn from it
 
     def __post_init__(self) -> None:
         if self.minutes is not None and not self.minutes > 0:
@@ -100,6 +100,39 @@ class LocalConfig:
     def eval_seed(self) -> int:
         """Reset seed of the periodic evaluation's first episode."""
         return eval_seed(self.seed)
+
+
+@dataclass
+class UpConfig:
+    """One `vtt up` run: the knobs of the distributed mode (`RunSpec.distributed`)."""
+
+    task: str = "reach"
+    fusion: str = "vtt"
+    preset: str = "cpu"
+    overrides: list[str] = field(default_factory=list)  # --set KEY=VALUE, every role
+    actors: int = 2
+    num_envs: int = 1  # envs per actor
+    minutes: float | None = None  # None: until SIGINT/SIGTERM
+    run: str = "up"  # the Zenoh run id
+    run_root: str = "runs"
+    run_dir: str | None = None
+    seed: int = 0
+    min_steps: int = 1000  # random steps before updates, split over the actors
+    pretrain: int = 100
+    updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's limiter)
+    eval_every: int = 2000
+    eval_episodes: int = 5
+    threads: int = 1  # torch threads per process
+    progress_every_s: float = 10.0
+    stop_timeout_s: float = 60.0
+    ready_timeout_s: float = 180.0  # a loaded 2-core machine imports torch slowly
+    router_port: int | None = None  # None: 7447 if free, else any free port
+    resume: bool = False  # continue the run in run_dir (its up.json)
+    demos: str | None = None  # a demonstration set the replay mixes into every batch
+    demo_ratio: float = 0.5
+    # the key the learner signs its weights with and the actors check them by; None: the
+    # run folder's weights.key, made on the first start
+    weights_key: str | None = None
 
 
 @dataclass
@@ -123,15 +156,17 @@ class RunSpec:
                                cfg.chunk_steps * cfg.num_envs)
         replay = ReplayConfig(
             run=RUN, capacity_steps=cfg.replay_capacity or min(max(cfg.env_steps, 1000), 100_000),
-            action_dim=agent_cfg.action_dim, seq_len=agent_cfg.seq_len, **pacing,
-            data_dir=str(folder / "replay") if cfg.persist_replay else None, seed=cfg.seed)
+            task=cfg.task, action_dim=agent_cfg.action_dim, seq_len=agent_cfg.seq_len, **pacing,
+            data_dir=str(folder / "replay") if cfg.persist_replay else None, seed=cfg.seed,
+            demos=cfg.demos, demo_ratio=cfg.demo_ratio)
         learner = LearnerConfig(
             run=RUN, task=cfg.task, run_dir=str(folder), min_env_steps=cfg.min_env_steps,
             pretrain_updates=cfg.pretrain_updates, env_steps=cfg.env_steps,
             max_updates=cfg.max_updates, publish_every=cfg.publish_every,
             checkpoint_every=cfg.checkpoint_every, eval_every_steps=cfg.eval_every_steps,
             eval_episodes=cfg.eval_episodes, eval_seed=cfg.eval_seed, resume=cfg.resume,
-            eval_workers=cfg.eval_workers, env_overrides=dict(cfg.env_overrides))
+            eval_workers=cfg.eval_workers, env_overrides=dict(cfg.env_overrides),
+            video_episodes=cfg.video_episodes, tensorboard=cfg.tensorboard)
         actor = ActorConfig(
             run=RUN, actor_id="local-0", task=cfg.task, num_envs=cfg.num_envs, seed=cfg.seed,
             chunk_steps=cfg.chunk_steps, outbox_capacity=cfg.outbox_capacity,
@@ -140,24 +175,25 @@ class RunSpec:
 
     @classmethod
     def distributed(cls, cfg: UpConfig, agent_cfg, folder: Path, random_steps_each: int,
-                    seed_stream: int = 0) -> RunSpec:
+                    seed_stream: int = 0, weights_key: str | None = None) -> RunSpec:
         """`vtt up`'s processes in `folder`: a replay paced for a chunk from every env of
         every actor at once, a learner in `folder/learner`, and `cfg.actors` actors (actor i
         seeded `seed * 100 + i`, from `seed_stream`, each owing `random_steps_each` random
-        steps)."""
+        steps); the learner signs its weights with `weights_key` and the actors check them."""
         pacing = replay_pacing(agent_cfg, cfg.updates_per_step, cfg.min_steps,
                                CHUNK_STEPS * cfg.num_envs * cfg.actors)
         replay = ReplayConfig(run=cfg.run, task=cfg.task, seq_len=agent_cfg.seq_len,
-                              data_dir=str(folder / "replay"), seed=cfg.seed, **pacing)
+                              data_dir=str(folder / "replay"), seed=cfg.seed,
+                              demos=cfg.demos, demo_ratio=cfg.demo_ratio, **pacing)
         learner = LearnerConfig(
             run=cfg.run, task=cfg.task, run_dir=str(folder / "learner"),
             min_env_steps=cfg.min_steps, pretrain_updates=cfg.pretrain, env_steps=10**9,
             eval_every_steps=cfg.eval_every, eval_episodes=cfg.eval_episodes,
-            eval_seed=eval_seed(cfg.seed), resume=cfg.resume)
+            eval_seed=eval_seed(cfg.seed), resume=cfg.resume, weights_key=weights_key)
         actors = [ActorConfig(run=cfg.run, actor_id=f"a{i}", task=cfg.task,
                               num_envs=cfg.num_envs, seed=cfg.seed * 100 + i,
                               seed_stream=seed_stream, chunk_steps=CHUNK_STEPS,
-                              random_steps=random_steps_each)
+                              random_steps=random_steps_each, weights_key=weights_key)
                   for i in range(cfg.actors)]
         return cls(agent_cfg, replay, learner, actors, cfg.minutes)
 

@@ -24,6 +24,13 @@ class ZenohConfig:
     connect: list[str] = field(default_factory=list)  # e.g. ["tcp/127.0.0.1:7447"]
     scouting: bool = False  # multicast/gossip discovery; off in tests and local mode
     config_file: str | None = None  # a full zenoh JSON5 config; the fields above override it
+    # Zenoh's shared-memory transport (on by default in Zenoh, used lazily for messages over
+    # 3 KB between processes of one host) starts two SCHED_FIFO watchdog threads in every
+    # process that uses it. On a loaded 2-core host they starved the process: a learner
+    # whose summary was printed stayed alive over 60 s with only those two threads left
+    # (`Cluster`'s kernel-thread dump), and roles missed status and sample deadlines. Off
+    # unless asked for; loopback TCP carries the same messages.
+    shared_memory: bool = False
 
     @classmethod
     def loopback_listener(cls, port: int) -> ZenohConfig:
@@ -48,6 +55,7 @@ def to_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
             raise UserError(f"{flag} {value}: {zenoh_message(exc)}") from exc
     zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(cfg.scouting)))
     zc.insert_json5("scouting/gossip/enabled", json.dumps(bool(cfg.scouting)))
+    zc.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
     return zc
 
 
@@ -64,3 +72,18 @@ def open_session(cfg: ZenohConfig | None = None) -> zenoh.Session:
                 if cfg.connect and "connect" in str(exc).lower() else "")
         raise UserError(f"cannot open a Zenoh session (mode={cfg.mode} {where}): "
                         f"{zenoh_message(exc)}{hint}") from exc
+
+
+SECURE_SCHEMES = ("tls", "quic")  # the link schemes that authenticate both ends (mutual TLS)
+
+
+def links_authenticated(cfg: ZenohConfig) -> bool:
+    """True if every link a session of `cfg` can make is TLS or QUIC (the router's ACL then
+    decides who may publish what: deploy/zenohd/router-tls.json5) and no scouting finds
+    other peers; an in-process session (no endpoints) has no links at all."""
+    if cfg.scouting:
+        return False
+    zc = to_zenoh_config(cfg)
+    endpoints = [*json.loads(zc.get_json("connect/endpoints") or "[]"),
+                 *json.loads(zc.get_json("listen/endpoints") or "[]")]
+    return all(str(e).split("/", 1)[0] in SECURE_SCHEMES for e in endpoints)

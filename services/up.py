@@ -15,9 +15,11 @@ port and one run folder for all of them:
 While they run it prints one line every `progress_every_s` seconds built from the roles'
 own progress lines (`services.progress.parse_line`). An actor that exits is started again
 after a backoff (1 s, doubling to 30 s; back to 1 s once it has run a minute), with a new
-seed stream so that it does not replay its scenes; the router, the replay or the learner
-exiting ends the run (their restarts are the orchestrator's job: compose, Kubernetes); a
-supervisor that dies takes the roles with it (`services.lifeline`: each gets SIGTERM).
+seed stream so that it does not replay its scenes. A router that exits is started again at
+once on the same endpoint (every client session reconnects by itself: docs/OPERATIONS.md,
+"Faults of the whole system"); the replay or the learner exiting ends the run (their
+restarts are the orchestrator's job: compose, Kubernetes); a supervisor that dies takes the
+roles with it (`services.lifeline`: each gets SIGTERM).
 The run stops after `minutes`, or on SIGINT/SIGTERM: the actors and the learner first (the
 learner checkpoints), then the replay, then the router; a process that does not exit in
 `stop_timeout_s` is killed. The summary (per-actor env steps and restarts, the learner's
@@ -47,7 +49,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from services.builder import agent_config, parse_overrides, repeated
@@ -58,7 +60,7 @@ from services.errors import UserError, writable_dir
 from services.lifeline import supervised_env
 from services.ports import free_port
 from services.progress import parse_line
-from services.run_spec import RunSpec
+from services.run_spec import RunSpec, UpConfig
 from vtt.learning.checkpoint import write_json
 
 log = logging.getLogger("vtt.up")
@@ -71,32 +73,6 @@ SNAPSHOT_EVERY_S = 10.0  # up.json's running summary, when progress lines are of
 RESUME_FREE = frozenset({
     "actors", "num_envs", "minutes", "run_root", "run_dir", "resume", "threads",
     "progress_every_s", "stop_timeout_s", "ready_timeout_s", "router_port"})
-
-
-@dataclass
-class UpConfig:
-    task: str = "reach"
-    fusion: str = "vtt"
-    preset: str = "cpu"
-    overrides: list[str] = field(default_factory=list)  # --set KEY=VALUE, every role
-    actors: int = 2
-    num_envs: int = 1  # envs per actor
-    minutes: float | None = None  # None: until SIGINT/SIGTERM
-    run: str = "up"  # the Zenoh run id
-    run_root: str = "runs"
-    run_dir: str | None = None
-    seed: int = 0
-    min_steps: int = 1000  # random steps before updates, split over the actors
-    pretrain: int = 100
-    updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's limiter)
-    eval_every: int = 2000
-    eval_episodes: int = 5
-    threads: int = 1  # torch threads per process
-    progress_every_s: float = 10.0
-    stop_timeout_s: float = 60.0
-    ready_timeout_s: float = 180.0  # a loaded 2-core machine imports torch slowly
-    router_port: int | None = None  # None: 7447 if free, else any free port
-    resume: bool = False  # continue the run in run_dir (its up.json)
 
 
 def _alive_supervisor(pid: object) -> bool:
@@ -277,8 +253,9 @@ class Up:
             raise UserError(f"--router-port {cfg.router_port}: in use")
         self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
         stream = int(time.time()) if cfg.resume else 0  # a resumed run sees new scenes
+        self.weights_key = self._weights_key()
         self.spec = RunSpec.distributed(cfg, self.agent_cfg, self.folder, self.random_steps_each(),
-                                        stream)
+                                        stream, weights_key=self.weights_key)
         self.children = self._children()
         earlier_actors = last.get("actors", {})
         for ch in self.actors:
@@ -287,7 +264,21 @@ class Up:
             c.name: int(earlier_actors.get(c.name, {}).get("restarts", 0)) for c in self.actors}
         self._next_start: dict[str, float] = {}
         self._backoff: dict[str, float] = {c.name: BACKOFF_FIRST_S for c in self.actors}
+        self.router_restarts = int(last.get("router_restarts", 0))
         self.t0 = time.monotonic()
+
+    def _weights_key(self) -> str:
+        """The weights key file: the given one (checked), or the run folder's own."""
+        from proto.signing import WeightsKeyError, load_key, new_key_file
+
+        path = Path(self.cfg.weights_key or self.folder / "weights.key")
+        try:
+            if self.cfg.weights_key is None and not path.exists():
+                new_key_file(path)
+            load_key(path)
+        except WeightsKeyError as exc:
+            raise UserError(str(exc)) from exc
+        return str(path)
 
     # -- the processes ----------------------------------------------------------------------
 
@@ -383,9 +374,23 @@ class Up:
             self.say(f"{ch.name} exited with {describe_exit(code)} after {ran:.0f} s "
                      f"({ch.last_line[:120]}); restart in {backoff:.0f} s")
 
+    def _watch_router(self) -> None:
+        """Start a router that exited again on the same endpoint, at once: the clients'
+        sessions reconnect to it by themselves and nothing acked is lost."""
+        ch = self.child("router")
+        code = ch.poll()
+        if code is None:
+            return
+        ch.wait(5)
+        self.router_restarts += 1
+        self.say(f"router exited with {describe_exit(code)} after "
+                 f"{time.monotonic() - ch.started_at:.0f} s; restarting it on {self.endpoint} "
+                 f"(restart {self.router_restarts})")
+        ch.start()
+
     def _core_exit(self) -> Child | None:
-        return next((c for c in self.children if c.role != "actor" and c.poll() is not None),
-                    None)
+        return next((c for c in self.children if c.role in ("replay", "learner")
+                     and c.poll() is not None), None)
 
     def line(self) -> str:
         """The aggregated progress line."""
@@ -444,6 +449,7 @@ class Up:
                     failure = (f"{core.name} exited with {describe_exit(code)}: "
                                f"{core.last_line} (log {core.log_path})")
                     break
+                self._watch_router()
                 self._watch_actors()
                 if cfg.progress_every_s > 0 and time.monotonic() >= next_line:
                     next_line += cfg.progress_every_s
@@ -493,4 +499,5 @@ class Up:
             "run_wall_s": round(self.earlier_wall_s + wall_s, 1),
             "env_steps": sum(a["env_steps"] for a in actors.values()), "actors": actors,
             "learner": learner[-1] if learner else None, "exit": codes, "failure": failure,
+            "router_restarts": self.router_restarts,
         }

@@ -2,9 +2,32 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from services.ports import free_port
+
+# Tests that left the pytest process's main thread under a real-time scheduling policy
+# (SCHED_FIFO/RR): every process a later test starts would inherit it, and real-time
+# processes on a 2-core host starve each other (a stopped learner stayed alive for minutes;
+# docs/RESULTS.md, "a stopped learner that stayed alive"). Reset after each test, named at
+# the end of the run.
+_LEFT_REAL_TIME: list[str] = []
+
+
+@pytest.fixture(autouse=True)
+def _normal_scheduling(request):
+    yield
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        _LEFT_REAL_TIME.append(request.node.nodeid)
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _LEFT_REAL_TIME:
+        terminalreporter.write_line("tests that left the main thread under a real-time policy "
+                                    f"(reset after each): {', '.join(_LEFT_REAL_TIME)}")
 
 
 @pytest.fixture

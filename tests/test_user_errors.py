@@ -25,6 +25,7 @@ from services.cli import main
 from services.errors import UserError
 from services.up import UpConfig
 from tests.conftest import error_lines, free_port, user_error
+from vtt.guard import save_calibration
 from vtt.learning.checkpoint import save_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
@@ -32,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 # (argv, words the error line must hold); {busy}: a port something listens on, {closed}: a
 # port nothing listens on, {tmp}: this test's folder, {held}: a folder with a learner
 # checkpoint, {junk}: a file that is not a checkpoint, {toml}: a file that is not TOML,
-# {upheld}: a stopped `vtt up` run of the default flags (its up.json).
+# {upheld}: a stopped `vtt up` run of the default flags (its up.json), {guard}: a guard
+# calibration file.
 CASES = [
     (["local", "--set", "sac.batch_size=abc"], "config field sac.batch_size takes int, got 'abc'"),
     (["local", "--set", "sac.nope=1"], "unknown config field sac.nope; known: batch_size"),
@@ -77,6 +79,15 @@ CASES = [
     (["actor", "--env", "robot", "--robot-config", "{tmp}/missing.json"], "does not exist"),
     (["actor", "--actor-id", "a/b"], "argument --actor-id: must be 1..64 chars"),
     (["actor", "--set", "sac.nope=1"], "unknown config field sac.nope"),
+    (["actor", "--guard", "{tmp}/missing.json"], "guard calibration file '{tmp}/missing.json' "
+                                                 "does not exist"),
+    (["actor", "--guard", "{junk}"], "is not readable JSON"),
+    (["actor", "--fusion", "concat", "--guard", "{guard}"],
+     "the guard needs an alignment head: fusion 'concat' has none"),
+    (["fake-robot", "--fault", "blurry"], "unknown fault 'blurry'; known: frozen"),
+    (["guard", "calibrate", "--checkpoint", "{junk}"], "cannot read the checkpoint {junk}"),
+    (["guard", "calibrate", "--checkpoint", "{held}", "--k", "0"], "argument --k: must be > 0"),
+    (["bench", "guard", "--checkpoint", "{junk}", "--faults", "blurry"], "unknown fault 'blurry'"),
     (["eval", "{junk}"], "cannot read the checkpoint {junk}"),
     (["eval", "{tmp}/missing.pt"], "no checkpoint file or run folder at {tmp}/missing.pt"),
     (["eval", "{held}", "--episodes", "0"], "argument --episodes: must be > 0"),
@@ -96,6 +107,11 @@ CASES = [
     (["up", "--resume", "--run-dir", "{uplive}"], "is still running (vtt up pid"),
     (["up", "--resume", "--run-dir", "{upheld}", "--minutes", "1"],
      "has already run 2.0 min of its --minutes 1: give a larger budget"),
+    (["dataset", "export", "{tmp}/none", "{tmp}/out"], "neither a demonstration set "
+                                                       "(manifest.json) nor a replay log"),
+    (["dataset", "export", "{tmp}", "{tmp}/out", "--fps", "0"], "argument --fps: must be > 0"),
+    (["local", "--task", "reach", "--demos", "{tmp}/none"], "--demos {tmp}/none: no "
+                                                            "demonstration set"),
     ([], "the following arguments are required: COMMAND"),
 ]
 
@@ -108,6 +124,7 @@ def places(tmp_path):
                     {"agent": {}, "counters": {"learner_step": 1}, "config": {}})
     (held / "config.json").write_text('{"learner": {}, "agent": {}}')
     (tmp_path / "junk.pt").write_text("not a checkpoint")
+    save_calibration(tmp_path / "guard.json", {"threshold": 0.6, "k": 5, "window": 5})
     (tmp_path / "bad.toml").write_text("tasks = [[[\n")
     upheld = tmp_path / "upheld"
     upheld.mkdir()
@@ -127,7 +144,7 @@ def places(tmp_path):
         busy.listen()
         yield {"busy": busy.getsockname()[1], "closed": free_port(), "tmp": tmp_path,
                "held": held, "upheld": upheld, "uplive": uplive, "junk": tmp_path / "junk.pt",
-               "toml": tmp_path / "bad.toml"}
+               "guard": tmp_path / "guard.json", "toml": tmp_path / "bad.toml"}
     for sig, handler in handlers.items():  # commands install their stop handlers
         signal.signal(sig, handler)
     live.kill()

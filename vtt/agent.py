@@ -22,6 +22,12 @@ fixed features; True (as the paper says) lets the critic loss flow through the l
 into the fusion encoder, and the critic optimiser then also steps the encoder. The actor never
 sends gradient into the encoder.
 
+With `cfg.curiosity.scale` > 0 the SAC step first scores the surprise of the wrench felt at
+the window's last step under the touch predictor (vtt/models/curiosity.py; z_t and a_t in)
+and adds `scale` x it to the critic's reward (the reward model still fits the task's reward),
+then takes the predictor's own Adam step; `sac/intrinsic` (the mean intrinsic reward) and
+`sac/touch` (the predictor's loss) are logged.
+
 `cfg.bf16` autocasts the fusion encoder and the image decoder to bfloat16 (CPU and CUDA); every
 loss is computed in float32.
 """
@@ -42,6 +48,7 @@ from torch.nn import functional as F
 
 from vtt import models
 from vtt.config import AgentConfig
+from vtt.models.curiosity import TouchPredictor
 from vtt.models.latent import LatentModel
 from vtt.models.sac import TanhGaussianActor, TwinQ, actor_inputs_of_window, soft_update
 from vtt.spec import BATCH_KEYS, IMAGE_SHAPE, WRENCH_DIM, batch_shapes
@@ -160,6 +167,12 @@ class SlacAgent:
             self.actor = TanhGaussianActor(s * f + (s - 1) * a, a, cfg.sac.hidden)
             self.critic = TwinQ(self.latent.z_dim, a, cfg.sac.hidden)
             self.critic_target = TwinQ(self.latent.z_dim, a, cfg.sac.hidden)
+            cur = cfg.curiosity
+            if cur.scale < 0:
+                raise ValueError(f"curiosity.scale must be >= 0, got {cur.scale}")
+            self.touch = (TouchPredictor(self.latent.z_dim, a, cur.hidden,
+                                         wrench_scale=cfg.fusion.wrench_scale, clip=cur.clip)
+                          if cur.scale > 0 else None)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         for net in self.networks.values():
@@ -188,6 +201,8 @@ class SlacAgent:
         self.optim_critic = adam(critic_params, cfg.sac.lr)
         self.optim_actor = adam(self.actor.parameters(), cfg.sac.lr)
         self.optim_alpha = adam([self.log_alpha], cfg.sac.lr)
+        self.optim_touch = (adam(self.touch.parameters(), cfg.curiosity.lr)
+                            if self.touch is not None else None)
 
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(cfg.seed)
@@ -197,13 +212,16 @@ class SlacAgent:
 
     @property
     def networks(self) -> dict[str, nn.Module]:
-        return {
+        nets = {
             "encoder": self.encoder,
             "latent": self.latent,
             "actor": self.actor,
             "critic": self.critic,
             "critic_target": self.critic_target,
         }
+        if self.touch is not None:
+            nets["touch"] = self.touch
+        return nets
 
     @property
     def optimisers(self) -> dict[str, torch.optim.Optimizer]:
@@ -212,7 +230,7 @@ class SlacAgent:
             "optim_critic": self.optim_critic,
             "optim_actor": self.optim_actor,
             "optim_alpha": self.optim_alpha,
-        }
+        } | ({"optim_touch": self.optim_touch} if self.optim_touch is not None else {})
 
     @property
     def alpha(self) -> Tensor:
@@ -379,13 +397,25 @@ class SlacAgent:
         action = b["action"][:, -1]
         reward = b["reward"][:, -1:]
         done = b["done"][:, -1:]
+        curious = {}
+        if self.touch is not None:  # the surprise of the wrench felt at t+1, then learn it
+            next_wrench = b["wrench"][:, -1]
+            error = self.touch.error(z, action, next_wrench)  # one forward for both
+            surprise = self.touch.clipped(error)
+            reward = reward + self.cfg.curiosity.scale * surprise
+            touch_loss = error.mean()
+            self.optim_touch.zero_grad(set_to_none=True)
+            touch_loss.backward()
+            self.optim_touch.step()
+            curious = {"intrinsic": self.cfg.curiosity.scale * surprise.mean(),
+                       "touch": touch_loss.detach()}
         losses = self.update_critic(z, next_z, action, next_x, reward, done)
         if self.cfg.sac.critic_grad_to_encoder:
             self.latent.zero_grad(set_to_none=True)  # posterior grads are not the critic's to use
         losses |= self.update_actor(z, x)
         soft_update(self.critic_target, self.critic, self.cfg.sac.tau)
         self.steps["sac"] += 1
-        return self._floats(losses)
+        return self._floats(losses | curious)
 
     # -- the alignment step ----------------------------------------------------------------
 

@@ -74,12 +74,25 @@ class SACConfig:
 
 
 @dataclass
+class CuriosityConfig:
+    """Touch curiosity (vtt/models/curiosity.py): SAC's reward gets `scale` x the surprise of
+    the next wrench under a predictor from z_t and a_t; the reward model still fits the task's
+    reward alone. 0 (default): off, no predictor is built."""
+
+    scale: float = 0.0
+    hidden: int = 128
+    lr: float = 1e-3
+    clip: float = 5.0  # the surprise's bound (mean squared error of the scaled wrench)
+
+
+@dataclass
 class AgentConfig:
     """Everything the learner and the actor-side policy need to build the agent."""
 
     fusion: FusionConfig = field(default_factory=FusionConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
     sac: SACConfig = field(default_factory=SACConfig)
+    curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
     action_dim: int = 3
     seq_len: int = 8  # S: frames of history; windows hold S+1 frames
     contact_loss: bool = True  # ablation: BCE on the contact token

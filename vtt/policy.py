@@ -27,6 +27,10 @@ a scripted expert). No autograd; the encoder runs under bfloat16 autocast when `
 actor head and the history stay fp32. The policy runs on `device` (default the CPU, where the
 actors run; `cfg.device` is the learner's and is not read here); observations come in and
 actions go out as host numpy arrays on any device.
+
+The same encoder forward also gives the alignment and contact logits of each env's newest
+frame: `heads()` returns them as numpy (E,) arrays (None for a fusion without an alignment
+token), which `vtt.guard` turns into a misalignment score at no extra forward pass.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from torch import Tensor
 from vtt import models
 from vtt.agent import resolve_device
 from vtt.config import AgentConfig
+from vtt.guard import has_alignment_head
 from vtt.models.sac import TanhGaussianActor, actor_input
 from vtt.spec import IMAGE_SHAPE, WRENCH_DIM
 
@@ -83,6 +88,8 @@ class Policy:
         self.last_action = torch.zeros(num_envs, a, device=dev)  # a_t, enters `actions` next act
         # history starts at the next frame
         self.fresh = torch.ones(num_envs, dtype=torch.bool, device=dev)
+        self.has_alignment_head = has_alignment_head(cfg.fusion.name)
+        self._heads: tuple[Tensor, Tensor] | None = None  # the last act's (align, contact) logits
 
     # -- weights ---------------------------------------------------------------------------
 
@@ -151,7 +158,9 @@ class Policy:
         rgb, wrench = self._stack(obs_batch)
         rgb, wrench = rgb.to(self.device), wrench.to(self.device)  # no-ops on the CPU
         with self._autocast():
-            feature = self.encoder(rgb, wrench).feature  # (E, F) fp32: only the newest frames
+            out = self.encoder(rgb, wrench)  # (E, F) fp32: only the newest frames
+        feature = out.feature
+        self._heads = (out.align_logit, out.contact_logit)
         self.features = _push(self.features, feature, self.fresh)
         self.rgb_history = _push(self.rgb_history, rgb, self.fresh)
         self.wrench_history = _push(self.wrench_history, wrench, self.fresh)
@@ -168,6 +177,14 @@ class Policy:
             action = self.actor(x)
         self.last_action = action.clone()
         return action.cpu().numpy().astype(np.float32, copy=True)
+
+    def heads(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(align logits (E,), contact logits (E,)) of the last `act`'s frames, float32; None
+        before the first act or for a fusion without an alignment head."""
+        if self._heads is None or not self.has_alignment_head:
+            return None
+        align, contact = self._heads
+        return (align.cpu().numpy().astype(np.float32), contact.cpu().numpy().astype(np.float32))
 
     def actor_input(self) -> Tensor:
         """The actor's input (E, S*F + (S-1)*A) from the current histories."""

@@ -34,6 +34,7 @@ import zenoh
 from proto import keys
 from proto.errors import REASONS, ProtocolError
 from proto.messages import ACK_STATUSES, Ack, Status, StepChunk, Weights, WeightsAnnounce
+from proto.signing import load_key
 from services.actor.config import ActorConfig
 from services.actor.outbox import Outbox
 from services.metrics import Bound, ServiceMetrics
@@ -41,8 +42,24 @@ from services.progress import Silence, status_fields
 from vtt import envs as sim_envs
 from vtt.acting import ActorCore, ActorObserver, env_seeds, noise_seed
 from vtt.envs.worker import start_envs
+from vtt.guard import STOP_REASON, GuardConfig
 
 log = logging.getLogger(__name__)
+SCORE_BUCKETS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
+
+
+def guard_config(cfg: ActorConfig) -> GuardConfig | None:
+    """The guard an actor arms: `cfg.guard` "off" (none), a calibration file, or for the
+    robot env its config's `guard` section (armed when that names a threshold or a file)."""
+    if cfg.guard == "off":
+        return None
+    if cfg.guard is not None:
+        return GuardConfig(calibration=cfg.guard)
+    if cfg.env == "robot":
+        from services.robot import load_robot_config
+
+        return load_robot_config(cfg.robot_config)[0].guard
+    return None
 
 
 def make_envs(cfg: ActorConfig, session: zenoh.Session | None = None) -> list:
@@ -100,6 +117,13 @@ class _Metrics(ActorObserver):
         self.lag = m.gauge("policy_lag", "version", "newest announced version minus acting one",
                            ids).labels(**a)
         self._weights = m.counter("weights_received", "weight versions loaded", ids).labels(**a)
+        self._misalignment = m.histogram(
+            "misalignment", "ratio", "smoothed vision-touch misalignment score per env step "
+            "(vtt/guard.py; none for fusions without an alignment head)", ids,
+            buckets=SCORE_BUCKETS).labels(**a)
+        self._guard_stops = Bound(m.counter(
+            "guard_stops", "episodes the vision-touch guard ended (hold)", ["actor_id", "reason"],
+            known={"actor_id": [actor_id], "reason": [STOP_REASON]}), **a)
 
     # ActorObserver: what the core reports
     def step(self) -> None:
@@ -123,6 +147,13 @@ class _Metrics(ActorObserver):
 
     def rejected(self, reason: str) -> None:
         self._service._count_reject(reason)
+
+    def misalignment(self, smoothed: list[float]) -> None:
+        for score in smoothed:
+            self._misalignment.observe(score)
+
+    def guard_stop(self, reason: str) -> None:
+        self._guard_stops.labels(reason=reason).inc()
 
     def tick(self, steps: int) -> None:
         now = time.monotonic()
@@ -148,6 +179,8 @@ class Actor:
         self.session = session
         self.cfg = cfg
         self.agent_cfg = agent_cfg
+        # weights must carry a tag that verifies under the run's key (proto/signing.py)
+        self.weights_key = load_key(cfg.weights_key) if cfg.weights_key else None
         self.metrics = metrics or ServiceMetrics("actor")
         self.m = _Metrics(self.metrics, cfg.task, cfg.actor_id, self)
         envs = envs if envs is not None else make_envs(cfg, session)
@@ -156,7 +189,8 @@ class Actor:
         self.outbox = Outbox(cfg.outbox_capacity, cfg.resend_after_s)
         self.core = ActorCore(envs, agent_cfg, self, chunk_steps=cfg.chunk_steps,
                               random_steps=cfg.random_steps, explore=cfg.explore,
-                              seed=noise_seed(cfg.seed, cfg.seed_stream), observer=self.m)
+                              seed=noise_seed(cfg.seed, cfg.seed_stream), observer=self.m,
+                              guard=guard_config(cfg))
         self.ack_silence = Silence(
             "acks from the replay", cfg.ack_silence_s, log,
             hint=f"is a replay serving run {cfg.run!r} and reachable from here (--connect)?")
@@ -324,6 +358,8 @@ class Actor:
         try:
             ann = WeightsAnnounce.decode(sample.payload.to_bytes(), self.cfg.limits,
                                          run=self.cfg.run)
+            if self.weights_key is not None:
+                ann.verify(self.weights_key)
         except ProtocolError as exc:
             self._count_reject(exc.reason)
             return
@@ -348,7 +384,10 @@ class Actor:
             self._wake.clear()
 
     def fetch_weights(self) -> bool:
-        """One get on `weights`; offer them to the core if newer. True if it kept them."""
+        """One get on `weights`; offer the newest valid reply to the core if it is newer than
+        what it has. Every reply is read (more than one queryable may answer: a forger's
+        among them), each invalid one counted under its reason. True if it kept one."""
+        best: Weights | None = None
         try:
             replies = self.session.get(
                 keys.weights(self.cfg.run),
@@ -358,17 +397,23 @@ class Actor:
             for reply in replies:
                 if reply.ok is None:
                     continue
-                w = Weights.decode(reply.ok.payload.to_bytes(), self.cfg.limits, run=self.cfg.run)
-                if w.version <= self.core.newest_version:
-                    return False
-                if self.core.offer(w.version, w.arrays()):
-                    self.announced = max(self.announced, w.version)
-                    return True
-                return False
-        except ProtocolError as exc:
-            self._count_reject(exc.reason)
+                try:
+                    w = Weights.decode(reply.ok.payload.to_bytes(), self.cfg.limits,
+                                       run=self.cfg.run)
+                    if self.weights_key is not None:
+                        w.verify(self.weights_key)
+                except ProtocolError as exc:
+                    self._count_reject(exc.reason)
+                    continue
+                if best is None or w.version > best.version:
+                    best = w
         except Exception as exc:  # a closing session, a router away: retried later
             log.debug("weights fetch failed: %s", exc)
+        if best is None or best.version <= self.core.newest_version:
+            return False
+        if self.core.offer(best.version, best.arrays()):
+            self.announced = max(self.announced, best.version)
+            return True
         return False
 
     # ------------------------------------------------------------------ reporting
@@ -392,4 +437,5 @@ class Actor:
             "return_mean20": core["return_mean20"],
             "success_mean20": core["success_mean20"],
             "rejected": dict(self.reject_counts),
+            "guard_stops": core["guard_stops"],
         }

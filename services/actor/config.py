@@ -35,7 +35,15 @@ class ActorConfig:
     # each sim env in a worker process (`vtt.envs.worker`): PyBullet holds the GIL, so an env
     # stepped in this process stalls the other threads (the learner's, in local mode)
     env_workers: bool = True
+    # key file: load only weights whose tag verifies (proto/signing.py); None: any weights
+    weights_key: str | None = None
+    # a robot actor refuses a transport on which anyone may send it weights (no key, no
+    # TLS) unless this is set
+    insecure: bool = False
     limits: Limits = field(default_factory=lambda: DEFAULT_LIMITS)
+    # the vision-touch guard (vtt/guard.py): "off", a `vtt guard calibrate` file (armed), or
+    # None: the robot config's `guard` section for env="robot", not armed for sim envs
+    guard: str | None = None
 
     def __post_init__(self) -> None:
         keys.check_id(self.run, "run")

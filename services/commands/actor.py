@@ -62,6 +62,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress-every", type=non_negative_float, default=10.0,
                    help="seconds between progress lines on stderr (0: none)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+    p.add_argument("--weights-key", default=None, metavar="FILE",
+                   help="the run's weights key (vtt weights-key new FILE; the learner's): load "
+                        "only weights signed with it")
+    p.add_argument("--insecure", action="store_true",
+                   help="let a robot actor load weights that are neither signed (--weights-key) "
+                        "nor sent over TLS links")
+    p.add_argument("--guard", default=None, metavar="off|FILE",
+                   help="the vision-touch guard (docs/ROBOT.md): off, or a `vtt guard "
+                        "calibrate` file to arm it with (default: the robot config's guard "
+                        "section with --env robot, not armed for sim envs)")
+    p.add_argument("--record", default=None, metavar="DIR",
+                   help="record demonstrations into DIR instead of acting for a replay "
+                        "(services/demos.py's format; vtt demos record for the sim)")
+    p.add_argument("--record-episodes", type=positive_int, default=20,
+                   help="episodes to record with --record")
+    p.add_argument("--record-policy", default="scripted", choices=("scripted", "random"),
+                   help="the env's scripted controller (the robot's pusher), or random")
     from vtt.envs import add_env_set_argument
 
     add_env_set_argument(p)
@@ -89,7 +106,8 @@ def config(args: argparse.Namespace):
             outbox_capacity=args.outbox, resend_after_s=args.resend_after,
             ack_silence_s=args.ack_silence, random_steps=args.random_steps,
             explore=not args.deterministic, env=args.env, robot_config=args.robot_config,
-            env_overrides=env_overrides, env_workers=args.env_workers)
+            env_overrides=env_overrides, env_workers=args.env_workers,
+            weights_key=args.weights_key, insecure=args.insecure, guard=args.guard)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
 
@@ -115,17 +133,86 @@ def argv(cfg, agent: list[str], connect: list[str], threads: int = 1,
            *repeated("--env-set", format_env_sets(cfg.env_overrides))]
     if cfg.robot_config:
         out += ["--robot-config", cfg.robot_config]
+    if cfg.weights_key:
+        out += ["--weights-key", cfg.weights_key]
+    if cfg.insecure:
+        out.append("--insecure")
     if not cfg.explore:
         out.append("--deterministic")
+    if cfg.guard is not None:
+        out += ["--guard", cfg.guard]
     if summary_json:
         out.append("--json")
     return out
+
+
+def check_weights_trust(cfg, zcfg) -> str:
+    """How this actor knows its weights are the learner's: "signed" (a weights key), "tls"
+    (every link authenticated; the router's ACL lets only the learner serve weights) or
+    "none". A robot actor refuses "none" (one line) unless `cfg.insecure`; a sim actor warns."""
+    import logging
+
+    from proto.signing import WeightsKeyError, load_key
+    from services.transport import links_authenticated
+
+    if cfg.weights_key:
+        try:
+            load_key(cfg.weights_key)
+        except WeightsKeyError as exc:
+            raise UserError(str(exc)) from exc
+        return "signed"
+    if links_authenticated(zcfg):
+        return "tls"
+    what = ("anyone who reaches the router can make it act on their weights: give "
+            "--weights-key FILE (the learner's), or connect over TLS "
+            "(--zenoh-config deploy/zenohd/client-tls.json5, the router's ACL)")
+    if cfg.env == "robot" and not cfg.insecure:
+        raise UserError(f"robot actor refused: {what}; or --insecure")
+    if cfg.env == "robot":
+        logging.getLogger("services.actor").warning("robot actor --insecure: %s", what)
+    else:
+        logging.getLogger("services.actor").warning("weights unsigned over plain links: %s", what)
+    return "none"
+
+
+def record(args: argparse.Namespace) -> int:
+    """`--record DIR`: the actor's envs (one) step the scripted or random policy into a
+    demonstration set; nothing goes to a replay. The robot env connects as the actor would."""
+
+    from services.actor.actor import make_envs
+    from services.builder import zenoh_config
+    from services.demos import DemoError, record_episodes, report_recording
+    from services.role import RoleProcess
+
+    cfg = config(args)
+    if cfg.num_envs != 1:
+        raise UserError("--record steps one env: give --num-envs 1")
+    from dataclasses import replace
+
+    cfg = replace(cfg, env_workers=False)  # the scripted controllers read the simulator
+    source = ({"env": "robot", "robot_config": cfg.robot_config} if cfg.env == "robot"
+              else {"env": "sim"})
+    with RoleProcess("actor", zenoh_config(args)) as proc:
+        (env,) = make_envs(cfg, proc.session)
+        proc.closes(env.close)
+        task = getattr(env, "task", cfg.task)
+        try:
+            manifest = record_episodes(env, task, args.record_episodes, args.record,
+                                       args.record_policy, cfg.seed, cfg.env_overrides,
+                                       cfg.chunk_steps, source=source, stop=proc.stop)
+        except DemoError as exc:
+            raise UserError(str(exc)) from exc
+    report_recording(manifest, args.record, args.json)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
     import threading
     import time
+
+    if args.record:
+        return record(args)
 
     from services.actor.actor import Actor
     from services.builder import agent_config, parse_overrides, set_torch_threads, zenoh_config
@@ -134,8 +221,18 @@ def run(args: argparse.Namespace) -> int:
 
     set_torch_threads(args.threads)
     cfg = config(args)
+    check_weights_trust(cfg, zenoh_config(args))
     agent_cfg = agent_config(args.preset, args.fusion, args.task,
                              overrides=parse_overrides(args.overrides))
+    from services.actor.actor import guard_config
+    from vtt.guard import check_fusion
+
+    try:
+        guard = guard_config(cfg)
+        if guard is not None and guard.armed:
+            check_fusion(agent_cfg.fusion.name)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
     with RoleProcess("actor", zenoh_config(args)) as proc:
         if args.duration is not None:
             timer = threading.Timer(args.duration, proc.stop.set)

@@ -1,4 +1,4 @@
-"""`vtt experiment SPEC.toml`: a grid of `vtt local --minutes` runs, then its table and figure.
+"""`vtt experiment SPEC.toml`: a grid of `vtt local` runs at one budget (env steps or minutes), then its table and figure.
 
 The spec (TOML; format in `services/experiment.py`, examples in `experiments/`) names tasks,
 fusions, seeds, ablation variants and a budget. The runs go to `<out>/runs/`, `--jobs` at a

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from services import exit_watchdog
 from services.errors import UserError
 
 COMMAND = ("fake-robot",)
@@ -31,6 +32,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stall", action="append", default=[], metavar="TOPIC",
                         help="stop publishing this topic after --stall-after steps (repeatable)")
     parser.add_argument("--stall-after", type=int, default=3)
+    parser.add_argument("--fault", default=None,
+                        help="sensor fault from --fault-start on (vtt/faults.py): frozen, swapped, "
+                             "occluded, drift, dropout, delayed, camera_offset")
+    parser.add_argument("--fault-start", type=int, default=20,
+                        help="episode step at which --fault starts")
+    parser.add_argument("--fault-level", type=float, default=None,
+                        help="the fault's size (patch fraction, N/step, steps, metres)")
+    parser.add_argument("--sim-set", dest="sim_sets", action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="an option of the pushing sim behind the fake (as --env-set), e.g. "
+                             "randomize=false or block_mass=45,55 (repeatable)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,7 +69,16 @@ def run(args: argparse.Namespace) -> int:
                             f"{args.wrench_offset!r}")
     opts = FakeRobotOptions(seed=args.seed, image_size=args.image_size, encoding=args.encoding,
                             rate_hz=args.rate, wrench_offset=offset, drop=args.drop,
-                            stall=args.stall, stall_after=args.stall_after)
+                            stall=args.stall, stall_after=args.stall_after, fault=args.fault,
+                            fault_start=args.fault_start, fault_level=args.fault_level)
+    from vtt.envs import parse_env_sets
+    from vtt.faults import check_fault
+
+    try:
+        check_fault(args.fault, args.fault_start, args.fault_level)
+        opts.sim_overrides = parse_env_sets("pushing", args.sim_sets)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
     try:
         zcfg = ZenohConfig(**zenoh_section)
     except TypeError as exc:
@@ -80,5 +101,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         robot.close()
         session.close()
+        exit_watchdog.arm()
     print(f"fake-robot stopped after {robot.targets_received} targets", file=sys.stderr)
     return 0

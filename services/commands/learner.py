@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from services.builder import (
+    add_watch_arguments,
     identifier,
     non_negative_float,
     non_negative_int,
@@ -61,6 +62,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress-every", type=non_negative_float, default=10.0,
                    help="seconds between progress lines on stderr (0: none)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line")
+    p.add_argument("--weights-key", default=None, metavar="FILE",
+                   help="sign the weights with this key (vtt weights-key new FILE); give the "
+                        "actors the same file")
+    add_watch_arguments(p)
     from vtt.envs import add_env_set_argument
 
     add_env_set_argument(p)  # the evaluation env's options: give the actors' the same
@@ -99,7 +104,8 @@ def config(args: argparse.Namespace, folder: str, resume: bool):
             eval_workers=args.eval_workers, prefetch_depth=args.prefetch, resume=resume,
             eval_seed=eval_seed(args.seed),
             env_overrides=parse_env_sets(args.task, args.env_sets),
-            replay_silence_s=args.replay_silence)
+            replay_silence_s=args.replay_silence, weights_key=args.weights_key,
+            tensorboard=args.tensorboard == "on", video_episodes=args.video_episodes)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
 
@@ -125,9 +131,13 @@ def argv(cfg, agent: list[str], seed: int, connect: list[str], threads: int = 2,
            "--eval-workers", str(cfg.eval_workers), "--prefetch", str(cfg.prefetch_depth),
            "--replay-silence", repr(float(cfg.replay_silence_s)), "--seed", str(seed),
            "--threads", str(threads), "--progress-every", repr(float(progress_every_s)),
+           "--tensorboard", "on" if cfg.tensorboard else "off",
+           "--video-episodes", str(cfg.video_episodes),
            *repeated("--env-set", format_env_sets(cfg.env_overrides))]
     if cfg.max_updates is not None:
         out += ["--max-updates", str(cfg.max_updates)]
+    if cfg.weights_key:
+        out += ["--weights-key", cfg.weights_key]
     if cfg.resume:
         out.append("--resume-if-any")
     if summary_json:

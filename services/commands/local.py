@@ -1,12 +1,16 @@
 """`vtt local`: replay, learner and actor envs in one process (one in-process Zenoh session).
 
-`--minutes M` trains for M minutes of wall clock (from the start, collection and pre-training
-included), then evaluates the best checkpoint over `--final-eval-episodes` (default 100)
-held-out episodes beside the random policy, and prints one JSON line on stdout with
-final_eval_success, random_success, final_eval_return, random_return, env_steps, updates and
-best_checkpoint (also in the run folder's final_eval.json and summary.json). With `--minutes`
-the flags left unset take the measured learning recipe (`TIMED_RECIPE`), so that
-`vtt local --task reach --minutes 30` alone is the command docs/RESULTS.md reports.
+The budget is `--steps N` env steps (default 3000) or `--minutes M` of wall clock (from the
+start, collection and pre-training included). Either way the flags left unset take a named
+recipe, `--recipe learn` by default: the measured learning recipe of docs/RESULTS.md
+("Learning evidence"), which ends by evaluating the best checkpoint over
+`--final-eval-episodes` (default 100) held-out episodes beside the random policy and prints
+one JSON line on stdout with final_eval_success, random_success, final_eval_return,
+random_return, env_steps, updates and best_checkpoint (also in the run folder's
+final_eval.json and summary.json). So `vtt local --task reach --minutes 30` and
+`vtt local --task door --steps 10000` alone train what docs/RESULTS.md reports.
+`--recipe smoke` is the quick check that every part runs (a twentieth of the updates, short
+evaluations, no held-out evaluation): it does not learn.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import argparse
 import json
 
 from services.builder import (
+    add_watch_arguments,
     bounded,
     metrics_port,
     non_negative_float,
@@ -28,7 +33,8 @@ from vtt.config import PRESETS
 TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
-# With --minutes, flags left unset take the learning recipe of docs/RESULTS.md ("Learning
+DEFAULT_STEPS = 3000  # neither --steps nor --minutes: reach learns in ~15 min on 2 cores
+# With --recipe learn (the default), flags left unset take the recipe of docs/RESULTS.md ("Learning
 # evidence"): half an iteration per env step, 1,000 random steps, 20 evaluation episodes
 # every 1,000 env steps, and 300 model pre-training steps: against 1,000, the same three
 # reach seeds ended at 0.44 / 0.40 / 0.56 held-out success instead of 0.17 / 0.20 / 0.32
@@ -41,9 +47,12 @@ UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 # elsewhere): a SLAC iteration takes ~0.6 s instead of ~1.0, 1.5x the iterations in 30
 # minutes; the three seeds ended at 0.87 / 0.62 / 0.85 against 0.72 / 0.89 / 0.73 (the same
 # mean, two seeds at 0.8 instead of one; docs/RESULTS.md).
-TIMED_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
-                "eval_every": 1000, "eval_episodes": 20}
-TIMED_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
+# The same recipe holds the paper's dense tasks' pilots (experiments/pilot_dense.toml, with
+# SAC lr 1e-3 and a model batch of 16 given there: measured on reach only, so not defaults).
+LEARN_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
+                "eval_every": 1000, "eval_episodes": 20, "final_eval_episodes": 100}
+LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
+RECIPES = ("learn", "smoke")
 # OpenMP threads sleep at a barrier instead of spinning (services/cli.py sets it before torch
 # loads): the learner's team shares the cores with the actor and the env workers
 OMP_PASSIVE = True
@@ -55,14 +64,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
     p.add_argument("--fusion", default="vtt", choices=("vtt", "concat", "poe", "mult"))
     p.add_argument("--preset", default="cpu", choices=tuple(PRESETS))
+    p.add_argument("--recipe", default="learn", choices=RECIPES,
+                   help="the defaults of the flags left unset: learn (the measured learning "
+                        "recipe, ending with the held-out evaluation) or smoke (every part "
+                        "runs, nothing learns)")
     p.add_argument("--steps", type=bounded(int, 100, strict=False), default=None,
-                   help="env-step budget (default 4000; with --minutes: none)")
+                   help=f"env-step budget (default {DEFAULT_STEPS}; with --minutes: none)")
     p.add_argument("--minutes", type=positive_float, default=None,
                    help="wall-clock budget in minutes from the start; then the final evaluation "
                         "and one JSON line on stdout")
     p.add_argument("--final-eval-episodes", type=non_negative_int, default=None,
                    help="held-out episodes for the best checkpoint and the random policy at the "
-                        "end (default: 100 with --minutes, else none)")
+                        "end (default: 100; --recipe smoke: none)")
     p.add_argument("--final-eval-seed", type=int, default=None,
                    help="reset seed of the final evaluation's first episode (default 1000000; "
                         "must not overlap the periodic evaluation's 10000+seed...)")
@@ -71,17 +84,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="step each actor env in a worker process (default; PyBullet holds the "
                         "GIL, so envs stepped in this process stall the learner's thread)")
     p.add_argument("--min-steps", type=non_negative_int, default=None,
-                   help="random initial collection before updates (default: min(500, steps/4))")
+                   help="random initial collection before updates (default 1000; --recipe "
+                        "smoke: min(500, steps/4))")
     p.add_argument("--pretrain", type=non_negative_int, default=None,
-                   help="model pre-training updates (default: min(50, steps/40))")
+                   help="model pre-training updates (default 300; --recipe smoke: "
+                        "min(50, steps/40))")
     p.add_argument("--updates-per-step", type=non_negative_float, default=None,
                    help="SLAC iterations per env step, held by the replay's rate limiter "
-                        "(default 0.05; with --minutes 0.5)")
+                        "(default 0.5; --recipe smoke: 0.05)")
     p.add_argument("--eval-every", type=non_negative_int, default=None,
-                   help="env steps between evaluations (default: steps/4; with --minutes "
-                        "and no --steps: 1000; 0: none)")
+                   help="env steps between evaluations (default 1000; --recipe smoke: "
+                        "steps/4; 0: none)")
     p.add_argument("--eval-episodes", type=non_negative_int, default=None,
-                   help="episodes per periodic evaluation (default 5; with --minutes 20)")
+                   help="episodes per periodic evaluation (default 20; --recipe smoke: 5)")
     p.add_argument("--eval-workers", type=positive_int, default=2,
                    help="envs (worker processes) the periodic and final evaluations step in "
                         "parallel (1: one in-process env)")
@@ -109,9 +124,71 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="agent config override, e.g. sac.batch_size=16 (repeatable)")
     p.add_argument("--json", action="store_true", help="end with a JSON summary line on stdout")
+    add_watch_arguments(p)
+    p.add_argument("--demos", default=None, metavar="DIR",
+                   help="a demonstration set (vtt demos record) or a LeRobot dataset "
+                        "(meta/info.json) in a replay table of its own")
+    p.add_argument("--demo-ratio", type=non_negative_float, default=0.5,
+                   help="fraction of every model and SAC batch drawn from --demos (RLPD: 0.5)")
     from vtt.envs import add_env_set_argument
 
     add_env_set_argument(p)
+
+
+def check_demos(folder: str, task: str) -> None:
+    """Refuse (one line) a demonstration set that is unfinished or of another task."""
+    from proto.limits import DEFAULT_LIMITS
+    from services.demos import DemoError, check_fits, read_manifest
+    from vtt.envs import ACTION_DIMS
+
+    try:
+        check_fits(read_manifest(folder), folder, task, ACTION_DIMS[task], DEFAULT_LIMITS.image_shape)
+    except DemoError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def config(args: argparse.Namespace):
+    """The LocalConfig these arguments describe: the flags left unset take `--recipe`'s
+    values (`args` is left as given: the run folder's command.toml holds the recipe's name,
+    and a resume derives the same values again)."""
+    from services.builder import parse_overrides
+    from services.run_spec import LocalConfig
+    from vtt.envs import parse_env_sets
+
+    timed = args.minutes is not None
+    steps = args.steps if args.steps is not None else (UNLIMITED_STEPS if timed
+                                                       else DEFAULT_STEPS)
+    recipe = (dict(LEARN_RECIPE) if args.recipe == "learn" else {
+        "updates_per_step": 0.05, "min_steps": min(500, steps // 4),
+        "pretrain": min(50, steps // 40), "eval_every": max(1, steps // 4) if not timed
+        else 1000, "eval_episodes": 5, "final_eval_episodes": 0})
+    v = {name: value if getattr(args, name) is None else getattr(args, name)
+         for name, value in recipe.items()}
+    overrides = list(args.overrides)
+    if args.recipe == "learn":
+        overrides = [o for o in LEARN_TASK_OVERRIDES.get(args.task, [])
+                     if o not in overrides] + overrides
+    extra = {} if args.final_eval_seed is None else {"final_eval_seed": args.final_eval_seed}
+    try:
+        cfg = LocalConfig(
+            task=args.task, fusion=args.fusion, preset=args.preset, env_steps=steps,
+            num_envs=args.num_envs, env_workers=args.env_workers,
+            min_env_steps=v["min_steps"], pretrain_updates=v["pretrain"],
+            updates_per_step=v["updates_per_step"], eval_every_steps=v["eval_every"],
+            eval_episodes=v["eval_episodes"], eval_workers=args.eval_workers,
+            max_updates=args.max_updates, checkpoint_every=args.checkpoint_every,
+            run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
+            metrics_port=args.metrics_port,
+            threads=args.threads, device=args.device, seed=args.seed,
+            progress_every_s=args.progress_every, agent_overrides=parse_overrides(overrides),
+            minutes=args.minutes, final_eval_episodes=v["final_eval_episodes"],
+            env_overrides=parse_env_sets(args.task, args.env_sets),
+            demos=args.demos, demo_ratio=args.demo_ratio,
+            tensorboard=args.tensorboard == "on", video_episodes=args.video_episodes, **extra,
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    return cfg
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,47 +196,14 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from services import command_file
-    from services.builder import install_stop_signals, parse_overrides
+    from services.builder import install_stop_signals
     from services.local import run_local
-    from services.run_spec import LocalConfig
-    from vtt.envs import parse_env_sets
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    timed = args.minutes is not None
-    if timed:
-        for name, value in TIMED_RECIPE.items():
-            if getattr(args, name) is None:
-                setattr(args, name, value)
-        args.overrides = TIMED_TASK_OVERRIDES.get(args.task, []) + args.overrides
-    if args.updates_per_step is None:
-        args.updates_per_step = 0.05
-    if args.eval_episodes is None:
-        args.eval_episodes = 5
-    steps = args.steps if args.steps is not None else (UNLIMITED_STEPS if timed else 4000)
-    final_episodes = (args.final_eval_episodes if args.final_eval_episodes is not None
-                      else 100 if timed else 0)
-    extra = {} if args.final_eval_seed is None else {"final_eval_seed": args.final_eval_seed}
-    try:
-        cfg = LocalConfig(
-            task=args.task, fusion=args.fusion, preset=args.preset, env_steps=steps,
-            num_envs=args.num_envs, env_workers=args.env_workers,
-            min_env_steps=args.min_steps if args.min_steps is not None else min(500, steps // 4),
-            pretrain_updates=args.pretrain if args.pretrain is not None else min(50, steps // 40),
-            updates_per_step=args.updates_per_step,
-            eval_every_steps=args.eval_every if args.eval_every is not None
-            else max(1, steps // 4),  # with --minutes the recipe sets it
-            eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
-            max_updates=args.max_updates, checkpoint_every=args.checkpoint_every,
-            run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
-            metrics_port=args.metrics_port,
-            threads=args.threads, device=args.device, seed=args.seed,
-            progress_every_s=args.progress_every, agent_overrides=parse_overrides(args.overrides),
-            minutes=args.minutes, final_eval_episodes=final_episodes,
-            env_overrides=parse_env_sets(args.task, args.env_sets), **extra,
-        )
-    except ValueError as exc:
-        raise UserError(str(exc)) from exc
+    cfg = config(args)
+    if cfg.demos:
+        check_demos(cfg.demos, cfg.task)
     stop = install_stop_signals()
     # a RunFolderError is a UserError: one line
     summary = run_local(cfg, stop, on_folder=lambda folder: command_file.save(args, folder))
@@ -171,6 +215,6 @@ def run(args: argparse.Namespace) -> int:
           f"outputs in {summary['run_dir']}: config.json, checkpoints/latest.pt and best.pt, "
           f"eval.csv, eval.png, baseline.json, summary.json"
           + (", final_eval.json" if final else ""), file=sys.stderr, flush=True)
-    if args.json or timed:
+    if args.json or args.minutes is not None:
         print(json.dumps(summary), flush=True)
     return 0

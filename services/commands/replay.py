@@ -49,6 +49,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="rate limiter tolerance, in windows")
     p.add_argument("--sample-threads", type=positive_int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--demos", default=None, metavar="DIR",
+                   help="a demonstration set (vtt demos record) or a LeRobot dataset "
+                        "(meta/info.json) in a table of its own")
+    p.add_argument("--demo-ratio", type=non_negative_float, default=0.5,
+                   help="fraction of every model and SAC batch drawn from --demos (RLPD: 0.5)")
     p.add_argument("--progress-every", type=non_negative_float, default=10.0,
                    help="seconds between progress lines on stderr (0: none)")
     p.add_argument(
@@ -74,7 +79,8 @@ def config(args: argparse.Namespace):
             max_disk_bytes=None if args.max_disk_mb is None else int(args.max_disk_mb * MiB),
             fsync=not args.no_fsync, min_size=args.min_size,
             samples_per_insert=args.samples_per_insert, error_buffer=args.error_buffer,
-            sample_threads=args.sample_threads, seed=args.seed)
+            sample_threads=args.sample_threads, seed=args.seed, demos=args.demos,
+            demo_ratio=args.demo_ratio)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
 
@@ -101,6 +107,8 @@ def argv(cfg, connect: list[str], progress_every_s: float = 10.0) -> list[str]:
         out.append("--no-fsync")
     if cfg.error_buffer is not None:
         out += ["--error-buffer", repr(float(cfg.error_buffer))]
+    if cfg.demos:
+        out += ["--demos", cfg.demos, "--demo-ratio", repr(float(cfg.demo_ratio))]
     return out
 
 
@@ -108,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from services.builder import zenoh_config
+    from services.demos import DemoError
     from services.progress import Rate, replay_line
     from services.replay.server import ReplayServer
     from services.role import RoleProcess
@@ -116,7 +125,10 @@ def run(args: argparse.Namespace) -> int:
     if args.data_dir:
         writable_dir(args.data_dir, "--data-dir")
     with RoleProcess("replay", zenoh_config(args)) as proc:
-        server = ReplayServer(proc.session, cfg, proc.metrics)
+        try:
+            server = ReplayServer(proc.session, cfg, proc.metrics)
+        except DemoError as exc:  # --demos of another task, or not a readable set
+            raise UserError(str(exc)) from exc
         proc.closes(server.close)
         server.start()
         t0, rate = time.monotonic(), Rate()

@@ -37,6 +37,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "--config <run-dir>/command.toml); --minutes counts its earlier "
                         "segments")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--demos", default=None, metavar="DIR",
+                   help="a demonstration set (vtt demos record) or a LeRobot dataset the "
+                        "replay mixes into batches")
+    p.add_argument("--demo-ratio", type=non_negative_float, default=0.5,
+                   help="fraction of every model and SAC batch drawn from --demos")
+    p.add_argument("--weights-key", default=None, metavar="FILE",
+                   help="the key the learner signs weights with and the actors check "
+                        "(default: the run folder's weights.key, made on the first start)")
     p.add_argument("--min-steps", type=non_negative_int, default=1000,
                    help="random env steps before updates, split over the actors")
     p.add_argument("--pretrain", type=non_negative_int, default=100,
@@ -70,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
         pretrain=args.pretrain, updates_per_step=args.updates_per_step,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes, threads=args.threads,
         progress_every_s=args.progress_every, stop_timeout_s=args.stop_timeout,
-        router_port=args.router_port, resume=args.resume,
+        router_port=args.router_port, resume=args.resume, demos=args.demos,
+        demo_ratio=args.demo_ratio, weights_key=args.weights_key,
     )
     stop = install_stop_signals()
     up = Up(cfg)

@@ -20,6 +20,7 @@ class LearnerConfig(ScheduleConfig):
     transfer_slack_s: float = 5.0  # on top of that, for the batch's transfer
     status_every_s: float = 1.0  # how often the replay's step count is read
     replay_silence_s: float = 30.0  # warn when the replay has not answered for this long
+    weights_key: str | None = None  # key file: sign the weights (proto/signing.py)
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -31,6 +31,7 @@ import zenoh
 
 from proto import keys
 from proto.messages import Status
+from proto.signing import load_key
 from services.learner.config import LearnerConfig
 from services.learner.weights_pub import WeightsPublisher
 from services.metrics import ServiceMetrics
@@ -123,6 +124,9 @@ class Learner:
             f"answer from replay {cfg.replay_id!r}", cfg.replay_silence_s, log,
             hint=f"is `vtt replay --run {cfg.run} --id {cfg.replay_id}` running and reachable "
                  "from here (--connect)?")
+        self.metrics.gauge("replay_silence", "seconds", "seconds the replay has not answered, "
+                           "once past --replay-silence (0 while it answers)").set_function(
+            self.replay_silence.silent_s)
         self.started = False
         self.closed = False
 
@@ -154,8 +158,10 @@ class Learner:
         self.client = ReplayClient(self.session, self.cfg.run, slack_s=self.cfg.transfer_slack_s)
         # versions never repeat across restarts: the publisher starts above every version
         # it ever announced from this run folder (recorded before each announce)
+        key = load_key(self.cfg.weights_key) if self.cfg.weights_key else None
         self.publisher = WeightsPublisher(self.session, self.cfg.run,
-                                          state_path=self.run_dir / "weights_version.json").start()
+                                          state_path=self.run_dir / "weights_version.json",
+                                          key=key).start()
         self.publisher.floor(self.counters["weights_version"])
         self.core.publisher = self.publisher
         self._entities.append(self.session.liveliness().declare_token(
@@ -220,7 +226,8 @@ class Learner:
             try:
                 fields = self.client.status(self.cfg.replay_id, timeout=2.0)
                 self.replay_silence.heard()
-                self.core.observe_replay_steps(int(fields["steps_inserted"]))
+                self.core.observe_replay_steps(int(fields["steps_inserted"]),
+                                               fields.get("steps"))
                 # chunks acted on a version: ours must come after it (a lost run folder)
                 self.publisher.floor(int(fields.get("max_policy_version", 0)))
                 self._check_collect(fields)
@@ -269,6 +276,7 @@ class Learner:
 
     def _on_status_query(self, query: zenoh.Query) -> None:
         fields = status_fields({**self.summary(), "last_eval": self.last_eval,
-                                "actors_alive": len(self.actors)})
+                                "actors_alive": len(self.actors),
+                                "replay_silent_s": round(self.replay_silence.silent_s(), 1)})
         st = Status(self.cfg.run, "learner", "learner", time.time(), fields)
         query.reply(keys.status(self.cfg.run, "learner", "learner"), st.encode())

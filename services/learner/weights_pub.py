@@ -3,7 +3,8 @@
     pub = WeightsPublisher(session, run="r1", state_path="runs/x/weights_version.json").start()
     pub.publish(version=pub.version + 1, learner_step=1200, arrays={"encoder.x": ...})
 
-`publish` encodes one `Weights` message (with its digest) and keeps its bytes; every get on
+`publish` encodes one `Weights` message (with its digest, and its tag when the publisher has
+the run's weights key: proto/signing.py) and keeps its bytes; every get on
 `vtt/<run>/weights` is answered with the newest, so a late joiner needs nothing else; then a
 `WeightsAnnounce` tells the running actors to fetch it.
 
@@ -42,8 +43,9 @@ log = logging.getLogger(__name__)
 
 class WeightsPublisher:
     def __init__(self, session: zenoh.Session, run: str, state_path: str | Path | None = None,
-                 probe_timeout_s: float = 1.0):
+                 probe_timeout_s: float = 1.0, key: bytes | None = None):
         self.session = session
+        self.key = key  # sign every message (proto/signing.py); None: unsigned
         self.run = keys.check_id(run, "run")
         self.state_path = None if state_path is None else Path(state_path)
         self.probe_timeout_s = probe_timeout_s
@@ -76,6 +78,8 @@ class WeightsPublisher:
         if version <= self.version:
             raise ValueError(f"weights version must increase: {version} after {self.version}")
         msg = Weights.from_arrays(self.run, int(version), int(learner_step), arrays)
+        if self.key is not None:
+            msg.signed(self.key)
         payload = msg.encode()
         self._record(msg.version)  # durable before anyone can see it
         with self._lock:

@@ -43,9 +43,16 @@ class ReplayConfig:
     sample_threads: int = 2
     # Batches are sent from a shared-memory pool of this size when Zenoh allows it (a
     # receiver on the same host then maps them instead of reading them off a socket;
-    # elsewhere Zenoh sends the bytes as usual). 0 turns it off.
-    shm_pool_bytes: int = 256 * MiB
+    # elsewhere Zenoh sends the bytes as usual). 0 (the default) turns it off: the pool's
+    # provider starts Zenoh's SCHED_FIFO watchdog threads, which starved loaded processes
+    # (services/transport.py, `ZenohConfig.shared_memory`, off by default too; with the
+    # transport's shared memory off a pool only adds a copy). Turn both on together.
+    shm_pool_bytes: int = 0
     seed: int = 0
+    # a demonstration set (`vtt demos record`) loaded into a table of its own: every model
+    # and SAC batch draws demo_ratio of its windows from it (services/replay/demo_store.py)
+    demos: str | None = None
+    demo_ratio: float = 0.5
     limits: Limits = field(default_factory=lambda: DEFAULT_LIMITS)
 
     def __post_init__(self) -> None:
@@ -99,6 +106,8 @@ class ReplayConfig:
                 f"ReplayConfig.ingest_queue_bytes ({self.ingest_queue_bytes}) must be at least "
                 f"the chunk byte limit ({self.limits.max_chunk_bytes})"
             )
+        if not 0.0 <= float(self.demo_ratio) < 1.0:
+            raise ValueError(f"ReplayConfig.demo_ratio must be in [0, 1), got {self.demo_ratio}")
         if int(self.shm_pool_bytes) < 0:
             raise ValueError(
                 f"ReplayConfig.shm_pool_bytes must be >= 0 (0: off), got {self.shm_pool_bytes}"

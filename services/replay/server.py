@@ -98,8 +98,19 @@ class ReplayServer:
             self.segment_log = SegmentLog(config.data_dir, config.segment_bytes, max_disk)
         self._ingest_q = IngestQueue(config.ingest_queue, config.ingest_queue_bytes)
         self._stop = threading.Event()
+        self.demos = None
+        if config.demos:
+            from services.replay.demo_store import DemoStore
+
+            self.demos = DemoStore.load(config.demos, config.task, config.action_dim,
+                                        config.seq_len, tuple(self.limits.image_shape),
+                                        config.seed + 1)
+            log.info("replay: %d demonstration episodes (%d windows) from %s, %.0f%% of every "
+                     "model and SAC batch", self.demos.summary["episodes"],
+                     self.demos.summary["windows"], config.demos, 100 * config.demo_ratio)
         self.serving = BatchServer(config, self.store, self.sampler, self.limiter,
-                                   self.metrics, self.m_limiter_wait, self._reject, self._stop)
+                                   self.metrics, self.m_limiter_wait, self._reject, self._stop,
+                                   demos=self.demos)
         self._threads: list[threading.Thread] = []
         self._entities: list[Any] = []
         self._ack_pubs: dict[str, zenoh.Publisher] = {}
@@ -111,6 +122,7 @@ class ReplayServer:
             "reloaded": 0,
             "reload_skipped": 0,
         }
+        self.disk_error = ""  # the last append's failure; "" while the log writes
         self.started = False
 
     # ------------------------------------------------------------------ metrics
@@ -145,6 +157,9 @@ class ReplayServer:
         m.gauge("memory", "bytes", "bytes of the store's arrays").set_function(
             lambda: self.store.nbytes if self.store else 0
         )
+        self.m_disk_ok = m.gauge("disk_writable", None, "1 while the segment log's last "
+                                 "append reached the disk, 0 after one failed (disk full)")
+        self.m_disk_ok.set(1)
         m.gauge("disk", "bytes", "bytes of the segment log on disk").set_function(
             lambda: self.segment_log.nbytes_on_disk if self.segment_log else 0
         )
@@ -157,6 +172,17 @@ class ReplayServer:
         m.gauge("actors_alive", "actors", "actors with a liveliness token").set_function(
             lambda: len(self._actors_alive)
         )
+
+    def _disk_ok(self, error: str) -> None:
+        """Record whether the last append reached the disk ("" when it did); a full disk
+        refuses chunks (unacked: the actors resend) and the store serves from memory."""
+        if error and not self.disk_error:
+            log.error("replay log write failed: %s; refusing chunks (disk_error) until it "
+                      "writes again, serving samples from memory", error)
+        elif not error and self.disk_error:
+            log.warning("replay log writes again after: %s", self.disk_error)
+        self.disk_error = error
+        self.m_disk_ok.set(0 if error else 1)
 
     def _reject(self, reason: str) -> None:
         self.counts["rejected"] += 1
@@ -261,7 +287,9 @@ class ReplayServer:
             "actors_alive": len(self._actors_alive),
             "memory_bytes": st.nbytes if st else 0,
             "disk_bytes": self.segment_log.nbytes_on_disk if self.segment_log else 0,
+            "disk_error": self.disk_error,
             "max_policy_version": self.table.max_policy_version,
+            "demo_windows": self.demos.summary["windows"] if self.demos else 0,
             "limiter_inserts": int(lim["inserts"]),
             "limiter_samples": int(lim["samples"]),
             "limiter_min_size": self.limiter.min_size,
@@ -322,6 +350,7 @@ class ReplayServer:
                 self._unsynced = False
             except (OSError, ValueError) as e:
                 log.error("replay log flush failed (%d acks withheld): %s", len(pending), e)
+                self._disk_ok(str(e))
                 for _ in pending:
                     self._reject("disk_error")
                 pending.clear()
@@ -416,8 +445,9 @@ class ReplayServer:
                 self._unsynced = True  # set first: a failed append may leave bytes behind
                 self.segment_log.append(payload, sync=False)
                 wrote = True
+                self._disk_ok("")
             except (OSError, ValueError) as e:
-                log.error("replay log write failed: %s", e)
+                self._disk_ok(str(e))
                 self._reject("disk_error")
                 return None, False
         try:

@@ -32,6 +32,7 @@ from proto.errors import ProtocolError
 from proto.messages import SAMPLE_KINDS, Batch, ErrorReply, SampleRequest
 from services.metrics import ServiceMetrics
 from services.replay.config import ReplayConfig
+from services.replay.demo_store import MODEL_KINDS
 from services.replay.payload import BufferPool, PayloadMaker
 from vtt.replay import NotEnoughData, RateLimiter, SequenceStore, WindowSampler
 
@@ -43,8 +44,9 @@ _SAMPLE_POLL_S = 0.02  # a worker re-checks the waiting requests at least this o
 class BatchServer:
     def __init__(self, cfg: ReplayConfig, store: SequenceStore, sampler: WindowSampler,
                  limiter: RateLimiter, metrics: ServiceMetrics, limiter_wait,
-                 reject: Callable[[str], None], stop: threading.Event):
+                 reject: Callable[[str], None], stop: threading.Event, demos=None):
         self.cfg = cfg
+        self.demos = demos  # a services.replay.demo_store.DemoStore, or None
         self.run = cfg.run
         self.limits = cfg.limits
         self.store, self.sampler, self.limiter = store, sampler, limiter
@@ -55,6 +57,8 @@ class BatchServer:
         self.m_samples = m.counter("samples_served", "batches served, by kind", ["kind"],
                                    known={"kind": SAMPLE_KINDS})
         self.m_windows = m.counter("windows_served", "windows served in batches")
+        self.m_demo_windows = m.counter("demo_windows_served",
+                                        "demonstration windows served in model and SAC batches")
         self.m_stage = m.histogram(
             "sample_stage", "seconds",
             "one stage of serving a batch: gather (limiter wait excluded), payload, reply",
@@ -244,8 +248,13 @@ class BatchServer:
         t1, c1 = time.perf_counter(), time.thread_time()
         try:
             out = None if into is None else into(self.store.batch_shapes(batch_size))
+            n_demo = (self.demos.windows(batch_size, self.cfg.demo_ratio)
+                      if self.demos is not None and kind in MODEL_KINDS else 0)
             if kind == "misaligned":
                 arrays = self.sampler.sample_misaligned(batch_size, out=out)
+            elif n_demo:
+                arrays = self._mixed(batch_size, n_demo, out)
+                self.m_demo_windows.inc(n_demo)
             else:
                 arrays = self.sampler.sample(batch_size, out=out)
         except NotEnoughData as e:
@@ -257,3 +266,14 @@ class BatchServer:
         timing["gather"] = time.perf_counter() - t1
         self.stage_seconds["gather_cpu"] += time.thread_time() - c1
         return arrays
+
+    def _mixed(self, batch_size: int, n_demo: int, out) -> dict[str, np.ndarray]:
+        """The first batch_size - n_demo windows online, the rest demonstrations."""
+        n = batch_size - n_demo
+        if out is None:
+            online = self.sampler.sample(n)
+            demo = self.demos.sampler.sample(n_demo)
+            return {k: np.concatenate([online[k], demo[k]]) for k in online}
+        self.sampler.sample(n, out={k: v[:n] for k, v in out.items()})
+        self.demos.sampler.sample(n_demo, out={k: v[n:] for k, v in out.items()})
+        return out

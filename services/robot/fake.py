@@ -13,7 +13,10 @@ hand toward it. It answers reset requests (a Zenoh query on `reset_key`, payload
 Between commands it republishes the last state at `rate_hz`, stamped with the time the
 state was captured (as a camera stamps frames), so a streaming watchdog stays happy while
 stamps still tell old data from new. Faults for the safety tests: `drop` topics are never
-published; `stall` topics stop after `stall_after` steps of an episode.
+published; `stall` topics stop after `stall_after` steps of an episode. Sensor faults for the
+vision-touch guard (`fault`, `fault_start`, `fault_level`: `vtt.faults`, the sim envs' own)
+change what the camera and the F/T sensor publish from step `fault_start` of every episode
+on, while the poses stay true.
 """
 
 from __future__ import annotations
@@ -53,6 +56,9 @@ class FakeRobotOptions:
     stall: list[str] = field(default_factory=list)  # topics that stop after stall_after steps
     stall_after: int = 3
     sim_overrides: dict = field(default_factory=dict)  # extra vtt.envs.make("pushing") options
+    fault: str | None = None  # a vtt.faults sensor fault, from step fault_start of each episode
+    fault_start: int = 20
+    fault_level: float | None = None
 
 
 class FakeRobot:
@@ -66,7 +72,9 @@ class FakeRobot:
             raise ValueError(f"encoding must be 'rgb8' or 'bgr8', got {opts.encoding!r}")
         self.session, self.cfg, self.opts = session, cfg, opts
         overrides = {"image_size": opts.image_size, "terminate_on_success": False,
-                     "max_episode_steps": 10**9, **CELL_SIM, **opts.sim_overrides}
+                     "max_episode_steps": 10**9, **CELL_SIM, "fault": opts.fault,
+                     "fault_start": opts.fault_start, "fault_level": opts.fault_level,
+                     **opts.sim_overrides}
         self.env = envs.make("pushing", seed=opts.seed, **overrides)
         t = cfg.topics
         self.outputs = {t.image: None, t.wrench: None, t.ee_pose: None, t.object_pose: None}
@@ -101,7 +109,7 @@ class FakeRobot:
         self._wake.set()
 
     def _reset(self, seed) -> None:
-        self.env.reset(seed=seed)
+        obs, _ = self.env.reset(seed=seed)
         if self.cfg.topics.goal_pose is None:  # no goal topic: the goal is the config's
             g = self.cfg.goal_position
         else:  # the cell's goal area, at least 15 cm from the block (the paper task draws
@@ -114,7 +122,7 @@ class FakeRobot:
         self.env.p.resetBasePositionAndOrientation(self.env.target, (g[0], g[1], 0.001),
                                                    (0, 0, 0, 1))
         self.episode_steps = 0
-        self._capture(self.env.render_rgb(), self.env.last_wrench)
+        self._capture(obs["rgb"], obs["wrench"])  # what the sensors show (faults included)
 
     def _step_toward(self, payload: bytes) -> None:
         target = ros_msgs.decode_pose(payload).position

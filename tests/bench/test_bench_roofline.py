@@ -89,7 +89,7 @@ def test_bench_learner_reports_the_roofline_beside_its_old_fields(capsys):
         assert r[f"{p}_top_shapes"][0]["measured_gflop_per_s"] > 0
     assert r["model_gflop_by_class"]["conv"] > 0  # patch embedding and decoder
     assert r["iteration_gflop"] == pytest.approx(sum(r[f"{p}_gflop"] for p in parts))
-    assert set(r["peak_gflop_per_s"]) == {"fp32", "bf16"}
+    assert set(r["peak_gflop_per_s"]) == {"fp32"}  # the step's precision only
     assert all(v > 0 for v in r["peak_gflop_per_s"].values())
     for p in (*parts, "iteration"):
         share = r["breakdown_share"][p]

@@ -285,10 +285,20 @@ def test_overlays_do_what_they_say():
     assert learner[1]["resources"]["limits"]["nvidia.com/gpu"] == "1"
     assert learner[1]["image"].endswith(":cuda") and gpu_roles["actor"][1]["image"].endswith(":cpu")
 
-    _tls, tls_roles = get("tls")
+    tls, tls_roles = get("tls")
     assert option(tls_roles["router"][2], "--config").endswith("router-tls.json5")
     for role in ("replay", "learner", "actor"):
         assert option(tls_roles[role][2], "--zenoh-config").endswith("client-tls.json5")
+    # the learner signs with the key the actors check, both read from one mounted secret
+    keys = {role: option(tls_roles[role][2], "--weights-key") for role in ("learner", "actor")}
+    assert keys["learner"] and keys["learner"] == keys["actor"], keys
+    pods = {role_of(a): (p, c) for _o, p, c, a in containers(tls)}
+    for role in ("learner", "actor"):
+        pod, container = pods[role]
+        assert keys[role] in _mounted_files(pod, container, _config_maps(tls)), role
+        (vol,) = [v for v in pod["volumes"] if v["name"] == "weights-key"]
+        assert vol["secret"]["secretName"] == "vtt-weights-key"
+    assert option(cpu_roles["actor"][2], "--weights-key") is None  # sim actors warn there
 
 
 # ---------------------------------------------------------------------------- compose
@@ -342,6 +352,16 @@ def test_every_compose_command_parses_with_the_vtt_parser(compose):
     assert options(replay, "--connect") == options(learner, "--connect") == ["tcp/router:7447"]
     assert options(actor, "--connect") == ["tcp/router:7447"]
     assert option(replay, "--mode") == "client"
+    # the learner signs with the key the actors check: made once by the weights-key service
+    key = option(learner, "--weights-key")
+    assert key and option(actor, "--weights-key") == key
+    maker = compose["services"]["weights-key"]
+    assert parse_vtt(compose_argv(maker)).if_missing and compose_argv(maker)[-1] == key
+    for name in ("learner", "actor"):
+        service = compose["services"][name]
+        assert service["depends_on"]["weights-key"]["condition"] == \
+            "service_completed_successfully"
+        assert f"weights-key:{Path(key).parent}:ro" in service["volumes"], name
     # the replay's segment log and the learner's checkpoints are on named volumes
     volumes = set(compose.get("volumes", {}))
     for name, flag in (("replay", "--data-dir"), ("learner", "--run-dir")):

@@ -42,12 +42,13 @@ def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 class Network:
     """Namespaces <p>-<host> on a bridge in <p>-sw, addresses 10.<a>.<b>.1.. in HOSTS order."""
 
-    def __init__(self):
+    def __init__(self, hosts: tuple[str, ...] = HOSTS):
+        self.hosts = hosts
         self.prefix = f"vtt{os.getpid() % 100000}"
         a, b = random.randint(200, 250), random.randint(0, 255)
         self.subnet = f"10.{a}.{b}.0/24"
-        self.addr = {h: f"10.{a}.{b}.{i + 1}" for i, h in enumerate(HOSTS)}
-        self.ns = {h: f"{self.prefix}-{h}" for h in HOSTS}
+        self.addr = {h: f"10.{a}.{b}.{i + 1}" for i, h in enumerate(hosts)}
+        self.ns = {h: f"{self.prefix}-{h}" for h in hosts}
         self.switch = f"{self.prefix}-sw"
         self.made: list[str] = []
 
@@ -56,7 +57,7 @@ class Network:
         self._add(sw)
         _ip("-n", sw, "link", "add", "br0", "type", "bridge")
         _ip("-n", sw, "link", "set", "br0", "up")
-        for i, host in enumerate(HOSTS):
+        for i, host in enumerate(self.hosts):
             ns = self.ns[host]
             self._add(ns)
             _ip("-n", ns, "link", "set", "lo", "up")
@@ -90,11 +91,16 @@ class Network:
 
 @pytest.fixture
 def network():
+    yield from make_network(HOSTS)
+
+
+def make_network(hosts: tuple[str, ...]):
+    """The namespaces of `hosts` for one test (a generator for a fixture), torn down after."""
     if os.geteuid() != 0:
         pytest.skip("network namespaces need root")
     if shutil.which("ip") is None:
         pytest.skip("`ip` (iproute2) is not on PATH")
-    net = Network()
+    net = Network(hosts)
     try:
         try:
             net.up()
@@ -109,8 +115,9 @@ def network():
 class Hosts:
     """Processes started inside the namespaces; all killed at the end."""
 
-    def __init__(self, net: Network, workdir: Path):
+    def __init__(self, net: Network, workdir: Path, metrics: dict[str, int] | None = None):
         self.net, self.workdir = net, workdir
+        self.metrics_ports = METRICS if metrics is None else metrics
         self.procs: dict[str, tuple[str, subprocess.Popen]] = {}
         self.logs: dict[str, object] = {}
 
@@ -147,7 +154,8 @@ class Hosts:
 
         host, _proc = self.procs[name]
         probe = ("import sys, urllib.request; sys.stdout.write(urllib.request.urlopen("
-                 f"'http://127.0.0.1:{METRICS[name]}/metrics', timeout=3).read().decode())")
+                 f"'http://127.0.0.1:{self.metrics_ports[name]}/metrics', timeout=3)"
+                 ".read().decode())")
         r = subprocess.run(self.net.exec(host, [sys.executable, "-c", probe]),
                            capture_output=True, text=True, timeout=30)
         if r.returncode != 0:
@@ -161,13 +169,14 @@ class Hosts:
     def metric(self, name: str, metric: str) -> float:
         return self.scrape(name).get(metric, 0.0)
 
-    def wait_for(self, predicate, timeout: float, what: str):
+    def wait_for(self, predicate, timeout: float, what: str, may_exit: tuple[str, ...] = ()):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             value = predicate()
             if value:
                 return value
-            dead = [n for n, (_h, p) in self.procs.items() if p.poll() is not None]
+            dead = [n for n, (_h, p) in self.procs.items()
+                    if p.poll() is not None and n not in may_exit]
             if dead:
                 pytest.fail(f"while waiting for {what}: {dead} exited\n" + "\n".join(
                     f"--- {n}\n{self.tail(n)}" for n in dead))

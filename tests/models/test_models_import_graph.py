@@ -9,14 +9,15 @@ from pathlib import Path
 VTT = Path(__file__).resolve().parents[2] / "vtt"
 
 
-def _module(path: Path) -> str:
-    parts = path.relative_to(VTT.parent).with_suffix("").parts
+def _module(path: Path, root: Path) -> str:
+    parts = path.relative_to(root).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def import_graph() -> dict[str, set[str]]:
-    """module -> the vtt modules it imports (anywhere in its file)."""
-    modules = {_module(p): p for p in VTT.rglob("*.py")}
+def import_graph(packages: tuple[str, ...] = ("vtt",), root: Path = VTT.parent
+                 ) -> dict[str, set[str]]:
+    """module -> the modules of `packages` it imports (anywhere in its file)."""
+    modules = {_module(p, root): p for package in packages for p in (root / package).rglob("*.py")}
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
         edges = set()

@@ -51,6 +51,15 @@ class FakeRobotProcess:
                 return
         raise RuntimeError("fake robot did not become ready")
 
+    def robot_config(self, folder: Path) -> Path:
+        """A robot config file (folder/robot.json) whose `zenoh` section reaches this fake."""
+        config = json.loads(self.config.read_text())
+        config["zenoh"] = {"mode": "client", "connect": [f"tcp/127.0.0.1:{self.port}"],
+                           "scouting": False}
+        path = folder / "robot.json"
+        path.write_text(json.dumps(config))
+        return path
+
     def close(self):
         self.proc.terminate()
         try:
@@ -114,11 +123,7 @@ def cell_factory(fake):
 
 def test_a_script_that_never_closes_its_robot_env_still_exits(fake, tmp_path):
     """docs/ROBOT.md's one-liner: an env with a session of its own, no `close()`."""
-    config = json.loads(fake.config.read_text())
-    config["zenoh"] = {"mode": "client", "connect": [f"tcp/127.0.0.1:{fake.port}"],
-                       "scouting": False}
-    path = tmp_path / "robot.json"
-    path.write_text(json.dumps(config))
+    path = fake.robot_config(tmp_path)
     code = ("from services.robot import make_robot_env; "
             f"env = make_robot_env({str(path)!r}); obs, info = env.reset(seed=1); "
             "print(env.step(env.expert_action())[1:4])")
@@ -304,3 +309,31 @@ def test_scripted_pusher_solves_most_seeds(cell_factory):
     rate = steps / (time.perf_counter() - t0)
     print(f"robot path: {wins}/20 seeds solved, {steps} steps, {rate:.0f} env steps/s (with resets)")
     assert wins >= 16
+
+
+def test_the_robot_actor_records_demonstrations_against_the_fake(fake, tmp_path):
+    """`vtt actor --env robot --record DIR`: the scripted pusher's episodes over Zenoh, in the
+    same demonstration format as the sim's, read back whole."""
+    from services.demos import read_demos
+
+    path = fake.robot_config(tmp_path)
+    out = tmp_path / "robot_demos"
+    r = subprocess.run([sys.executable, "-m", "services.cli", "actor", "--env", "robot",
+                        "--task", "pushing", "--robot-config", str(path), "--record", str(out),
+                        "--record-episodes", "2", "--seed", "3", "--metrics-port", "-1",
+                        "--json"], cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["episodes"] == 2 and summary["source"]["env"] == "robot"
+    manifest, chunks = read_demos(out)
+    assert manifest["task"] == "pushing" and manifest["policy"] == "scripted"
+    assert [e["seed"] for e in manifest["episodes"]] == [3, 4]
+    for k, record in enumerate(manifest["episodes"]):
+        mine = [c for c in chunks if c.episode_id == k]
+        assert sum(c.num_steps for c in mine) == record["length"] <= 100
+        assert mine[0].rgb0.shape == (3, 84, 84) and mine[-1].ends_episode
+        rewards = np.concatenate([c.reward for c in mine])
+        assert record["return"] == pytest.approx(float(rewards.sum()), abs=1e-3)
+        assert record["success"] == (record["end"] == "success")
+        if record["success"]:
+            assert rewards[-1] == 25.0

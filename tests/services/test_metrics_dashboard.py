@@ -110,7 +110,8 @@ def ready(samples) -> bool:
 def live(tmp_path_factory):
     """The last /metrics of a tiny `vtt local` once it is training SAC (then SIGTERM)."""
     runs = tmp_path_factory.mktemp("runs")
-    cmd = [sys.executable, "-m", "services.cli", "local", "--steps", "100000", "--min-steps",
+    cmd = [sys.executable, "-m", "services.cli", "local", "--recipe", "smoke", "--steps", "100000",
+           "--min-steps",
            "60", "--pretrain", "2", "--eval-every", "0", "--eval-episodes", "1",
            "--updates-per-step", "0.05", "--threads", "1", "--runs", str(runs),
            "--metrics-port", "0", "--progress-every", "5",

@@ -16,7 +16,8 @@ def test_the_three_role_configs_agree_on_what_they_share(tmp_path):
     spec = RunSpec.local(cfg, agent, tmp_path)
     assert spec.agent is agent and spec.minutes == 2.5
     assert spec.replay.run == spec.learner.run == spec.actor.run == RUN
-    assert spec.replay.task is None and spec.replay.action_dim == agent.action_dim
+    # the task too: chunks and a demonstration set of another task are refused
+    assert spec.replay.task == "pushing" and spec.replay.action_dim == agent.action_dim
     assert spec.replay.seq_len == agent.seq_len
     paced = replay_pacing(agent, 0.5, 700, 8 * 3)  # an insert: a chunk from every env at once
     assert {k: getattr(spec.replay, k) for k in paced} == paced
@@ -99,20 +100,22 @@ def test_role_argv_round_trips_every_field_a_command_exposes(tmp_path):
     rep = ReplayConfig(run="r1", replay_id="rep-2", capacity_steps=777, action_dim=4, seq_len=5,
                        data_dir=str(tmp_path / "data"), segment_bytes=3 * MiB,
                        max_disk_bytes=40 * MiB, fsync=False, min_size=33,
-                       samples_per_insert=1.25, error_buffer=99.5, sample_threads=3, seed=9)
+                       samples_per_insert=1.25, error_buffer=99.5, sample_threads=3, seed=9,
+                       demos=str(tmp_path / "demos"), demo_ratio=0.25)
     back = replay.config(cli.parse(parser, replay.argv(rep, [])))
     assert back == rep
     changed = {f.name for f in fields(ReplayConfig)
                if getattr(rep, f.name) != getattr(ReplayConfig(action_dim=4), f.name)}
     assert changed >= {"run", "replay_id", "capacity_steps", "seq_len", "data_dir", "fsync",
                        "segment_bytes", "max_disk_bytes", "min_size", "samples_per_insert",
-                       "error_buffer", "sample_threads", "seed"}
+                       "error_buffer", "sample_threads", "seed", "demos", "demo_ratio"}
 
     lrn = LearnerConfig(run="r1", task="door", run_dir=str(tmp_path / "l"), replay_id="rep-2",
                         min_env_steps=11, pretrain_updates=12, env_steps=13, max_updates=14,
                         publish_every=15, checkpoint_every=16, eval_every_steps=17,
                         eval_episodes=18, eval_seed=eval_seed(3), eval_workers=1,
-                        prefetch_depth=4, replay_silence_s=7.5,
+                        prefetch_depth=4, replay_silence_s=7.5, tensorboard=False,
+                        video_episodes=5,
                         env_overrides={"max_episode_steps": 60, "curriculum": False})
     args = cli.parse(parser, learner.argv(lrn, [], 3, ["tcp/127.0.0.1:7"]))
     assert learner.config(args, lrn.run_dir, False) == lrn

@@ -135,3 +135,73 @@ def test_learner_keeps_the_best_evaluation_and_vtt_eval_reproduces_it(tmp_path, 
     got = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert got["which"] == "latest" and got["learner_step"] == latest["counters"]["learner_step"]
     assert 0.0 <= got["random_success_rate"] <= 1.0
+
+
+def test_door_is_evaluated_closed_periodically_and_at_the_end(tmp_path):
+    """The learner's periodic evaluation and the held-out one start the door closed (the
+    reference's evaluation), say so in their records, and the training start stays open."""
+    import json
+
+    from services.builder import agent_config
+    from services.learner.config import LearnerConfig
+    from services.learner.learner import Learner
+    from vtt import envs
+    from vtt.learning.evaluation import held_out_evaluation
+
+    cfg = agent_config("tiny", "vtt", "door")
+    learner = Learner(None, LearnerConfig(run="t", task="door", run_dir=str(tmp_path),
+                                          eval_episodes=1, eval_seed=10_000, eval_workers=1),
+                      cfg)
+    try:
+        learner.evaluate()
+        periodic = learner.core._evaluator
+        assert periodic.env_overrides == {"curriculum": False}
+        assert periodic.last_episodes["start"] == [{"hinge_angle": 0.0}]
+        learner.checkpoint()
+    finally:
+        learner.close()
+    final = held_out_evaluation(tmp_path, "door", episodes=1, seed=1_000_000, workers=1)
+    assert final["eval_env_overrides"] == {"curriculum": False}
+    for label in ("policy", "random"):
+        assert [r["start"] for r in final["episode_records"][label]] == [{"hinge_angle": 0.0}]
+    assert json.loads((tmp_path / "final_eval.json").read_text())["eval_env_overrides"] == {
+        "curriculum": False}
+    train = envs.make("door", seed=1_000_000)  # the training start: U(0, 0.6) rad open
+    try:
+        angles = [train.reset(seed=1_000_000 + k)[1]["hinge_angle"] for k in range(4)]
+    finally:
+        train.close()
+    assert all(0.0 <= a <= 0.6 for a in angles) and max(angles) > 0.05
+
+
+def test_the_random_policys_held_out_episodes_are_reused_by_the_next_run_beside(tmp_path):
+    """Two runs in one folder: the second reads the random policy's episodes from the first's
+    cache (the same figures and records); other seeds miss it."""
+    import json
+    import shutil
+
+    from services.builder import agent_config
+    from services.learner.config import LearnerConfig
+    from services.learner.learner import Learner
+    from vtt.learning.evaluation import held_out_evaluation
+
+    first = tmp_path / "runs" / "reach-s0"
+    learner = Learner(None, LearnerConfig(run="t", task="reach", run_dir=str(first),
+                                          eval_episodes=1, eval_workers=1),
+                      agent_config("tiny", "vtt", "reach"))
+    try:
+        learner.checkpoint()
+    finally:
+        learner.close()
+    second = tmp_path / "runs" / "reach-s1"
+    shutil.copytree(first, second)
+    kw = {"episodes": 2, "seed": 1_000_000, "workers": 1, "video_episodes": 0}
+    a = held_out_evaluation(first, "reach", **kw)
+    b = held_out_evaluation(second, "reach", **kw)
+    assert not a["random_cached"] and b["random_cached"]
+    assert b["random_success"] == a["random_success"] and b["random_return"] == a["random_return"]
+    assert b["episode_records"]["random"] == a["episode_records"]["random"]
+    assert len(list((tmp_path / "runs" / ".random-baseline").glob("*.json"))) == 1
+    assert json.loads((second / "final_eval.json").read_text())["random_cached"] is True
+    other = held_out_evaluation(second, "reach", **{**kw, "seed": 2_000_000})
+    assert not other["random_cached"]

@@ -15,11 +15,14 @@ from services.experiment import (
     collect,
     figure_baseline,
     load_spec,
+    mark_steps,
     mean_curve,
+    mean_success,
     parse_spec,
     plan,
     report,
     steps_to,
+    success_at,
 )
 
 REPO = Path(__file__).resolve().parents[2]
@@ -48,6 +51,11 @@ def _spec(**over) -> dict:
     (_spec(budget={"minutes": 1, "args": ["--min-step", "5"]}), "vtt local refuses"),
     (_spec(budget={"minutes": 1, "args": "--pretrain 5"}), "budget.args must be a list"),
     (_spec(budget={"minutes": 1, "set": ["sac.batch_size"]}), "budget.set"),
+    (_spec(budget={"minutes": 1, "steps": 2000}), "exactly one of 'budget.steps'"),
+    (_spec(budget={"steps": 50}), "budget.steps must be >= 100"),
+    (_spec(budget={"steps": 2000.5}), "budget.steps must be an integer"),
+    (_spec(budget={"steps": 2000, "marks": 0}), "budget.marks must be >= 1"),
+    (_spec(budget={"steps": 2000, "args": ["--steps", "5"]}), "--steps is set by the runner"),
     (_spec(seeds=["0"]), "seeds must hold ints"),
     (_spec(seeds=[]), "seeds must be a non-empty list"),
     (_spec(seeds=[1, 1]), "seeds repeats"),
@@ -94,6 +102,18 @@ def test_the_shipped_specs_plan_their_grids():
     assert [(r.fusion, r.seed) for r in runs[:2]] == [("vtt", 0), ("concat", 0)]
     assert push.minutes == 150 and {r.task for r in runs} == {"pushing"}
     assert len({r.folder for r in runs}) == 4
+
+
+def test_every_shipped_spec_parses_and_the_step_budgeted_ones_name_their_recipe():
+    specs = sorted((REPO / "experiments").glob("*.toml"))
+    assert len(specs) >= 3
+    for path in specs:
+        spec = load_spec(path)
+        assert plan(spec), path.name
+        if spec.steps is not None:  # vtt local --steps takes no recipe: the spec gives it
+            assert "--updates-per-step" in spec.args and "--min-steps" in spec.args, path.name
+    pilot = load_spec(REPO / "experiments" / "pilot_dense.toml")
+    assert pilot.steps == 6000 and set(pilot.tasks) == {"door", "picking", "peg_insertion"}
 
 
 def test_ablation_switches_map_onto_config_overrides(tmp_path):
@@ -146,6 +166,27 @@ def test_steps_to_and_the_mean_curve_over_seeds():
     assert one["std"] == [0.0, 0.0, 0.0] and one["mean"] == [0.0, 0.6, 0.9]
 
 
+def test_a_step_budget_gives_every_run_the_same_env_steps():
+    spec = parse_spec(_spec(fusions=["vtt", "concat"], budget={"steps": 6000, "marks": 2000}))
+    assert spec.steps == 6000 and spec.minutes is None
+    for run in plan(spec):
+        assert run.argv[run.argv.index("--steps") + 1] == "6000" and "--minutes" not in run.argv
+    assert mark_steps(spec, []) == [2000, 4000, 6000]
+    odd = parse_spec(_spec(budget={"steps": 5000, "marks": 2000}))
+    assert mark_steps(odd, []) == [2000, 4000, 5000]  # the budget itself is a column
+
+
+def test_success_at_marks_and_the_mean_success_over_the_run():
+    rows = [{"env_steps": 1003, "success_rate": 0.0}, {"env_steps": 2004, "success_rate": 0.5},
+            {"env_steps": 3001, "success_rate": 1.0}]
+    assert success_at(rows, 2004) == 0.5 and success_at(rows, 1000) is None
+    assert success_at(rows, 2500) == pytest.approx(0.5 + 0.5 * 496 / 997)
+    assert success_at(rows, 3002) is None
+    # trapezoids: (0 + 0.5) / 2 over 1001 steps, (0.5 + 1) / 2 over 997, / 1998
+    assert mean_success(rows) == pytest.approx((0.25 * 1001 + 0.75 * 997) / 1998)
+    assert mean_success(rows[:1]) is None
+
+
 def _fake_finished(run, success: float, curve: list[tuple[int, float]]) -> None:
     """A run folder as vtt local leaves it: final_eval.json and eval.csv."""
     from vtt.learning.curves import CurveLog
@@ -156,7 +197,10 @@ def _fake_finished(run, success: float, curve: list[tuple[int, float]]) -> None:
                     "success_rate": rate, "mean_return": rate * 10, "episodes": 5, "wall_s": 1})
     (run.folder / "final_eval.json").write_text(json.dumps({
         "final_eval_success": success, "random_success": 0.2, "final_eval_return": success * 10,
-        "random_return": -3.0, "env_steps": curve[-1][0], "final_eval_episodes": 100}))
+        "random_return": -3.0, "env_steps": curve[-1][0], "final_eval_episodes": 100,
+        "updates": curve[-1][0] // 2, "train_wall_s": 600.0}))
+    (run.folder / "summary.json").write_text(json.dumps({
+        "iterations": curve[-1][0] // 2, "train_wall_s": 600.0}))
 
 
 def test_report_writes_the_table_and_the_figure(tmp_path):
@@ -177,6 +221,16 @@ def test_report_writes_the_table_and_the_figure(tmp_path):
     assert "| reach | vtt | full | 2/2 | 0.80 ± 0.14 | 0.20 |" in md
     assert "| reach | concat | full | 1/2 | 0.40 ± 0.00 |" in md and "- (0/1)" in md
     assert Path(out["figure"]).read_bytes()[:4] == b"\x89PNG"
+    # half the best arm's (vtt, 0.8) final success: 0.4, reached at 1000 / 1000 / 2000
+    assert rows["vtt"]["half_best_threshold"] == pytest.approx(0.4)
+    assert rows["vtt"]["steps_to_half_best_per_seed"] == [1000, 2000]
+    assert rows["concat"]["steps_to_half_best_per_seed"] == [2000]
+    assert rows["vtt"]["mean_success_per_seed"] == pytest.approx([0.475, 0.3])
+    assert rows["vtt"]["success_at"]["2000"] == {"mean": pytest.approx(0.7),
+                                                 "std": pytest.approx(0.1414, abs=1e-3),
+                                                 "seeds": 2}
+    assert rows["vtt"]["updates_per_s_mean"] == pytest.approx(1000 / 600)
+    assert "| reach | vtt | full | 0.70 ± 0.14 | 10 | 1.67 |" in md  # the 2,000 mark
     # the figure's dashed line: the random policy on the periodic episodes where known
     (runs["vtt", 0].folder / "baseline.json").write_text(json.dumps({"success_rate": 0.3}))
     results = collect(list(runs.values()))

@@ -12,7 +12,8 @@ import torch
 
 
 def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path):
-    cmd = [sys.executable, "-m", "services.cli", "local", "--steps", "300", "--min-steps", "60",
+    cmd = [sys.executable, "-m", "services.cli", "local", "--recipe", "smoke", "--steps", "300",
+           "--min-steps", "60",
            "--pretrain", "2", "--eval-every", "150", "--eval-episodes", "1",
            "--updates-per-step", "0.5", "--runs", str(tmp_path), "--metrics-port", "0",
            "--progress-every", "2", "--json", "--preset", "tiny"]
@@ -145,7 +146,8 @@ def test_final_eval_seeds_must_be_held_out():
 
 
 def _local_cmd(run_dir, *extra):
-    return [sys.executable, "-m", "services.cli", "local", "--steps", "500", "--min-steps", "100",
+    return [sys.executable, "-m", "services.cli", "local", "--recipe", "smoke", "--steps", "500",
+            "--min-steps", "100",
             "--checkpoint-every", "20",
             "--pretrain", "5", "--updates-per-step", "0.5", "--eval-every", "100000",
             "--eval-episodes", "1", "--run-dir", str(run_dir), "--metrics-port", "-1",

@@ -8,6 +8,8 @@ import json
 import signal
 import time
 
+import pytest
+
 from proto import keys
 from services.cluster import Cluster
 from services.replay.client import ReplayClient
@@ -31,6 +33,7 @@ def _received(cluster: Cluster, actor: str) -> float:
     return cluster.total(cluster.scrape(actor), "vtt_actor_weights_received_total")
 
 
+@pytest.mark.slow  # 1.5-3 min; in CI's slow step to keep the default suite under 15 min
 def test_training_weights_metrics_rogue_actor_kill_and_learner_resume(cluster, tmp_path):
     run_dir = str(tmp_path / "learner")
     cluster.start_replay("--capacity-steps", "20000")
@@ -159,7 +162,7 @@ def test_robot_actor_against_the_fake_robot_feeds_a_replay(tmp_path, port):
             [sys.executable, "-m", "services.cli", "actor", "--run", "robot", "--connect",
              f"tcp/127.0.0.1:{port}", "--env", "robot", "--robot-config", str(robot_cfg),
              "--task", "pushing", "--actor-id", "robot-0", "--chunk-steps", "4",
-             "--max-steps", "20", "--drain", "20", "--json", *AGENT],
+             "--max-steps", "20", "--drain", "20", "--json", "--insecure", *AGENT],
             capture_output=True, text=True, timeout=180)
         assert actor.returncode == 0, actor.stderr[-3000:]
         summary = json.loads(actor.stdout.strip().splitlines()[-1])
@@ -170,4 +173,11 @@ def test_robot_actor_against_the_fake_robot_feeds_a_replay(tmp_path, port):
         replay.close()
         session.close()
         fake.terminate()
-        fake.wait(10)
+        try:
+            fake.wait(60)
+        except subprocess.TimeoutExpired:
+            from services.cluster import process_stacks
+
+            stacks = process_stacks(fake.pid)
+            fake.kill()
+            raise AssertionError(f"fake robot alive 60 s after SIGTERM:\n{stacks}") from None

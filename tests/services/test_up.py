@@ -87,8 +87,16 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
         # the restarted a1 has stepped: its new run's steps add to the killed run's
         if (m and seen["restarted"] and a1 and int(a1.group(1)) > seen["a1_before"]
                 and "actors 2/2" in line):
-            status.update(_status(router_port, tmp_path))
-            return True
+            # the killed a1's last progress line can land after the up line that set
+            # a1_before, so the new a1 may not have answered yet, and a role busy loading
+            # torch on a loaded machine may answer after the query's timeout: ask until
+            # every role has answered
+            deadline = time.monotonic() + 90
+            while True:
+                status.update(_status(router_port, tmp_path))
+                if set(status["json"]["roles"]) == EVERY_ROLE or time.monotonic() > deadline:
+                    return True
+                time.sleep(1)
         return False
 
     code, text, summary = _run_up(argv, tmp_path, done)
@@ -111,7 +119,7 @@ def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
     assert json.loads((folder / "up.json").read_text())["summary"] == summary
     # `vtt status` during the run: every role answered with its counters
     roles = status["json"]["roles"]
-    assert set(roles) == {"replay/replay", "learner/learner", "actor/a0", "actor/a1"}, roles
+    assert set(roles) == EVERY_ROLE, roles
     assert status["json"]["actors_alive"] == ["a0", "a1"]
     assert roles["learner/learner"]["phase"] in ("pretrain", "slac")
     assert roles["learner/learner"]["updates"] > 0 and roles["replay/replay"]["steps"] > 0
@@ -159,6 +167,9 @@ def _resume(folder: Path, first: dict, router_port: int) -> None:
     assert launch["argv"]["a0"][launch["argv"]["a0"].index("--random-steps") + 1] == "0"
     learner_log = (folder / "learner.log").read_text()
     assert re.search(r"learner ready .*resume=True", learner_log), learner_log[-2000:]
+
+
+EVERY_ROLE = {"replay/replay", "learner/learner", "actor/a0", "actor/a1"}
 
 
 def _status(router_port: int, cwd: Path) -> dict:

@@ -13,6 +13,14 @@ block (the actor service's outbox does: backpressure). Until weights arrive, and
 chunks carry policy version 0, later ones the version that chose their actions. When the loop
 ends, every env's steps not yet in a chunk go out as one, so no step taken is lost.
 
+The vision-touch guard (`vtt.guard`): with a fusion that has an alignment head, every policy
+step's alignment and contact logits (from the same encoder forward) become a smoothed
+misalignment score per env, reported to the observer. With an armed `guard` (a threshold),
+an env whose smoothed score stays above it for `k` steps is held: it gets a zero action
+(no displacement: the robot env commands its measured pose) for one last step, which ends the
+episode as truncated with `info["end_reason"] = "misalignment"`; the stop is logged and
+counted. Arming a guard on a fusion without an alignment head raises `GuardError`.
+
 Episode ids start from the wall clock in microseconds, so a restarted actor continues above
 its old numbers, as the replay's dedupe requires. What the core tells the outside (steps,
 episodes, inference time, weights loaded) goes to an `ActorObserver`; the service's metrics
@@ -31,6 +39,7 @@ import numpy as np
 
 from vtt.acting.chunker import EpisodeChunker
 from vtt.env_loop import EnvLoop
+from vtt.guard import STOP_REASON, Guard, GuardConfig, check_fusion
 from vtt.policy import Policy
 
 log = logging.getLogger(__name__)
@@ -85,6 +94,8 @@ class ActorObserver:
     def weights(self, version: int) -> None: ...
     def rejected(self, reason: str) -> None: ...
     def tick(self, steps: int) -> None: ...  # once per pass of the loop
+    def misalignment(self, smoothed: list[float]) -> None: ...  # per policy step, per env
+    def guard_stop(self, reason: str) -> None: ...
 
 
 class ActorCore:
@@ -92,7 +103,7 @@ class ActorCore:
 
     def __init__(self, envs: list, agent_cfg, adder: Adder, *, chunk_steps: int = 16,
                  random_steps: int = 0, explore: bool = True, seed: int = 0,
-                 observer: ActorObserver | None = None):
+                 observer: ActorObserver | None = None, guard: GuardConfig | None = None):
         if random_steps < 0:
             raise ValueError(f"random_steps must be >= 0, got {random_steps}")
         self.envs = list(envs)
@@ -103,7 +114,14 @@ class ActorCore:
         self.random_steps = int(random_steps)
         self.explore = explore
         self.observer = observer or ActorObserver()
+        if guard is not None and guard.armed:
+            check_fusion(agent_cfg.fusion.name)
         self.policy = Policy(agent_cfg, num_envs=self.num_envs, seed=seed)
+        self.guard = (Guard(guard or GuardConfig(), self.num_envs)
+                      if self.policy.has_alignment_head else None)
+        self._contact = [False] * self.num_envs  # the measured contact of each env's obs
+        self._hold = [False] * self.num_envs  # tripped: this step is the hold that ends it
+        self.guard_stops = 0
         self.rng = np.random.default_rng(seed)
         self.action_dim = int(agent_cfg.action_dim)
         self._next_episode = time.time_ns() // 1000
@@ -166,8 +184,7 @@ class ActorCore:
         loop = EnvLoop(self.envs)
         ep_versions = [0] * e
         for i in range(e):
-            o, info = loop.reset(i)
-            chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
+            self._start_episode(loop, chunkers, i)
         self.policy.reset()
         while not stop.is_set() and not self._halt.is_set():
             if max_steps is not None and self.steps >= max_steps:
@@ -177,23 +194,52 @@ class ActorCore:
             for t in loop.step(actions):
                 i = t.slot
                 ep_versions[i] = version
-                chunk = chunkers[i].add(t.action, t.reward, t.terminated, t.truncated, t.obs,
+                truncated, ended = t.truncated, t.ended
+                if self._hold[i]:  # the guard's hold step ends the episode
+                    truncated, ended = not t.terminated, True
+                    t.info["end_reason"] = STOP_REASON
+                self._contact[i] = bool(t.info.get("contact", False))
+                chunk = chunkers[i].add(t.action, t.reward, t.terminated, truncated, t.obs,
                                         t.info.get("contact", False))
                 if chunk is not None:
                     self.adder.add(chunk, ep_versions[i], stop)
                 self.steps += 1
                 self.observer.step()
-                if t.ended:
+                if ended:
                     # the episode's last step decides its success, as the actor always counted
                     self._episode_end(t.episode_return, bool(t.info.get("success", False)))
-                    o, info = loop.reset(i)
-                    chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
+                    self._start_episode(loop, chunkers, i)
                     self.policy.reset(i)
             self.observer.tick(self.steps)
         for i, chunker in enumerate(chunkers):  # no step taken is left unsent
             chunk = chunker.flush()
             if chunk is not None:
                 self.adder.add(chunk, ep_versions[i], stop)
+
+    def _start_episode(self, loop: EnvLoop, chunkers: list, i: int) -> None:
+        o, info = loop.reset(i)
+        chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
+        self._contact[i] = bool(info.get("contact", False))
+        self._hold[i] = False
+        if self.guard is not None:
+            self.guard.reset(i)
+
+    def _watch(self, actions: np.ndarray) -> None:
+        """The guard on the last act's heads: scores to the observer, holds for trips."""
+        heads = self.policy.heads()
+        if self.guard is None or heads is None:
+            return
+        _, trips = self.guard.update(heads[0], heads[1], self._contact)
+        self.observer.misalignment(list(self.guard.last))
+        for i, trip in enumerate(trips):
+            if trip and not self._hold[i]:
+                self._hold[i] = True
+                actions[i] = 0.0
+                self.guard_stops += 1
+                self.observer.guard_stop(STOP_REASON)
+                log.warning("guard: env %d held, episode ended (%s): smoothed score %.3f > "
+                            "threshold %.3f for %d steps", i, STOP_REASON, self.guard.last[i],
+                            self.guard.cfg.threshold, self.guard.cfg.k)
 
     def _act(self, obs: list[dict]) -> tuple[np.ndarray, int]:
         """Actions (E, A) for the current observations and the weights version behind them."""
@@ -204,11 +250,14 @@ class ActorCore:
         t0 = time.perf_counter()
         actions = self.policy.act(obs, explore=self.explore)
         self.observer.inference(time.perf_counter() - t0)
+        version = self.version
         if random_phase:
             actions = self.rng.uniform(-1.0, 1.0, (e, a)).astype(np.float32)
+            version = 0
+        self._watch(actions)
+        if random_phase or any(self._hold):
             self.policy.observe(actions)
-            return actions, 0
-        return actions, self.version
+        return actions, version
 
     def _new_episode(self) -> int:
         self._next_episode += 1
@@ -229,4 +278,5 @@ class ActorCore:
             "versions_received": len(self.versions_seen),
             "return_mean20": float(np.mean(self.returns)) if self.returns else None,
             "success_mean20": float(np.mean(self.success)) if self.success else None,
+            "guard_stops": self.guard_stops,
         }

@@ -96,6 +96,8 @@ import pybullet
 import pybullet_data
 from pybullet_utils.bullet_client import BulletClient
 
+from vtt.faults import SensorFaults, check_fault
+
 ARM_JOINTS = tuple(range(7))
 FT_JOINT = 7  # panda_joint8: fixed flange joint between link7 and the hand
 HAND_LINKS = (8, 9, 10)  # panda_hand, left finger, right finger
@@ -152,6 +154,11 @@ class EnvConfig:
     camera_near: float = 0.05  # near clipping plane, m
     randomize: bool = True  # False: every reset gives the task's nominal layout
     extra: dict[str, Any] = field(default_factory=dict)  # free-form task options
+    # an injected sensor fault (`vtt.faults`: frozen, swapped, occluded, drift, dropout,
+    # delayed, camera_offset) from step fault_start of every episode on; None: clean sensors
+    fault: str | None = None
+    fault_start: int = 20
+    fault_level: float | None = None  # the fault's size; None: its default (vtt.faults)
 
 
 def config_from_overrides(cls: type[EnvConfig], overrides: dict[str, Any]) -> EnvConfig:
@@ -169,6 +176,7 @@ def config_from_overrides(cls: type[EnvConfig], overrides: dict[str, Any]) -> En
         raise ValueError("max_substeps >= 1, max_episode_steps >= 1 and image_size >= 8 required")
     if cfg.ik_every < 1 or cfg.move_tolerance <= 0 or cfg.action_scale <= 0:
         raise ValueError("ik_every >= 1, move_tolerance > 0 and action_scale > 0 required")
+    check_fault(cfg.fault, cfg.fault_start, cfg.fault_level)
     if any(lo > hi for lo, hi in zip(cfg.workspace_low, cfg.workspace_high, strict=True)):
         raise ValueError(f"workspace_low {cfg.workspace_low} must be <= workspace_high "
                          f"{cfg.workspace_high} in every axis")
@@ -258,6 +266,7 @@ class PandaEnv(gym.Env):
         self._joint_state = functools.partial(pybullet.getJointState, physicsClientId=cid)
         self._link_state = functools.partial(pybullet.getLinkState, physicsClientId=cid)
         self._contacts = functools.partial(pybullet.getContactPoints, physicsClientId=cid)
+        self._faults = SensorFaults(cfg.fault, cfg.fault_start, cfg.fault_level)
         self._load_scene()
         # timing of the last step, for benchmarks (seconds)
         self.render_time = 0.0
@@ -474,10 +483,24 @@ class PandaEnv(gym.Env):
         s = self.cfg.image_size
         renderer = (pybullet.ER_BULLET_HARDWARE_OPENGL if self._egl_plugin is not None
                     else pybullet.ER_TINY_RENDERER)
-        img = self.p.getCameraImage(s, s, self._view, self._proj, renderer=renderer, shadow=0,
+        view = self._view
+        shift = self._faults.camera_shift(getattr(self, "step_count", 0))
+        if shift:
+            view = self._shifted_view(shift)
+        img = self.p.getCameraImage(s, s, view, self._proj, renderer=renderer, shadow=0,
                                     flags=pybullet.ER_NO_SEGMENTATION_MASK)[2]
         rgb = np.asarray(img, np.uint8).reshape(s, s, 4)[:, :, :3]
         return np.ascontiguousarray(rgb.transpose(2, 0, 1))
+
+    def _shifted_view(self, shift: float):
+        """The view matrix with the camera (eye and target) moved `shift` m along +y."""
+        cfg = self.cfg
+        if cfg.camera_ypr is not None:
+            target = np.add(cfg.camera_target, (0.0, shift, 0.0))
+            return self.p.computeViewMatrixFromYawPitchRoll(target, cfg.camera_distance,
+                                                            *cfg.camera_ypr, 2)
+        return self.p.computeViewMatrix(np.add(cfg.camera_eye, (0.0, shift, 0.0)),
+                                        np.add(cfg.camera_target, (0.0, shift, 0.0)), (0, 0, 1))
 
     def render(self) -> np.ndarray:
         """gymnasium render(): the current camera image, HWC uint8."""
@@ -487,7 +510,8 @@ class PandaEnv(gym.Env):
         t0 = time.perf_counter()
         rgb = self.render_rgb()
         self.render_time = time.perf_counter() - t0
-        return {"rgb": rgb, "wrench": self._wrench.astype(np.float32)}
+        obs = {"rgb": rgb, "wrench": self._wrench.astype(np.float32)}
+        return self._faults.apply(obs, self.step_count)
 
     def _info(self) -> dict[str, Any]:
         info = self._task_info()
@@ -528,6 +552,7 @@ class PandaEnv(gym.Env):
                          self.roll_target)
         self._wrench = np.zeros(6)
         self.step_count = 0
+        self._faults.reset()
         self._needs_reset = False
         # a still hand for `settle_substeps` so that the sensor reading is settled and real
         self._simulate(settle=True)

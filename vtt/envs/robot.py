@@ -55,6 +55,7 @@ from vtt.envs.robot_safety import (
     stale_topics,
     wrench_violation,
 )
+from vtt.guard import GuardConfig
 
 RESET_MODES = ("operator", "auto", "home")
 
@@ -88,6 +89,9 @@ class RobotConfig:
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     image: ImageConfig = field(default_factory=ImageConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # the vision-touch guard the robot actor arms (vtt/guard.py; docs/ROBOT.md): threshold or
+    # calibration file, k, window; armed only when it gives a threshold
+    guard: GuardConfig = field(default_factory=GuardConfig)
     base_frame: str = "panda_link0"  # frame_id of the target we publish; poses must be in it
     action_scale_m: float = 0.02  # metres of EE motion per step at |a| = 1
     target_orientation: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])  # xyzw, hand down
@@ -153,6 +157,9 @@ def _from_dict(cls, data: dict[str, Any], where: str):
     nested = {"topics": TopicsConfig, "image": ImageConfig, "safety": SafetyConfig}
     kwargs = {}
     for key, value in data.items():
+        if cls is RobotConfig and key == "guard":
+            kwargs[key] = GuardConfig.from_dict(value)
+            continue
         sub = nested.get(key) if cls is RobotConfig else None
         kwargs[key] = _from_dict(sub, value, f"{where}.{key}") if sub else value
     return cls(**kwargs)

@@ -39,8 +39,15 @@ def _atomic_save(state: dict[str, Any], path: Path) -> None:
     import torch  # here, not at the top: light modules (services/up.py) import write_json
 
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    try:
+        try:
+            torch.save(state, tmp)
+        except RuntimeError as exc:  # torch's writer reports a full disk as a RuntimeError
+            raise OSError(f"cannot write {tmp}: {exc}") from exc
+        os.replace(tmp, path)
+    except BaseException:  # the old file stays whole, and no half-written tmp stays behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def save_checkpoint(folder: str | Path, state: dict[str, Any], keep: int = 2) -> Path:

@@ -23,8 +23,10 @@ prefetchers in the learner service, any iterator in a test. Weights go to `publi
 numpy_weights)`) every `publish_every` iterations; a checkpoint is written every
 `checkpoint_every` iterations; every `eval_every_steps` env steps a deterministic evaluation
 runs in an env of its own (`vtt.learning.evaluation`), a row of `eval.csv` and `eval.png`,
-and the best one so far is written to `best.pt` beside `latest.pt`; every loss, averaged over
-`train_log_every` updates, goes to `train.csv` and `train.png`. `observer` hears every update,
+and the best one so far is written to `best.pt` beside `latest.pt`, with the videos of its
+first `video_episodes` episodes and, with `tensorboard`, its events (`vtt.learning.eval_media`);
+every loss, averaged over `train_log_every` updates, goes to `train.csv` and `train.png` and,
+with `tensorboard`, to the run folder's TensorBoard events (`vtt.learning.events`). `observer` hears every update,
 loss, phase, version, step count and evaluation (the service's Prometheus metrics; default:
 nobody).
 
@@ -54,6 +56,7 @@ from vtt.learning.checkpoint import (
     write_json,
 )
 from vtt.learning.curves import CurveLog
+from vtt.learning.eval_media import EvalMedia
 from vtt.learning.evaluation import EvaluationStopped, Evaluator
 from vtt.learning.schedule import ScheduleConfig
 from vtt.learning.train_log import TrainLog
@@ -108,17 +111,26 @@ class SlacLearner:
         self.run_dir = Path(cfg.run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.curve = CurveLog(self.run_dir)
-        self.train_log = TrainLog(self.run_dir, cfg.train_log_every)
+        self.events = None
+        if cfg.tensorboard:
+            from vtt.learning.events import RunEvents
+
+            self.events = RunEvents(self.run_dir)
+        self.train_log = TrainLog(self.run_dir, cfg.train_log_every,
+                                  on_row=self.events.train_row if self.events else None)
+        self.media = EvalMedia(self.run_dir, cfg.task, self.events, cfg.video_episodes)
         self.agent = SlacAgent(agent_cfg)
         self.counters = {"learner_step": 0, "iterations": 0, "pretrain_done": 0,
                          "weights_version": 0, "next_eval_steps": cfg.eval_every_steps}
         self.env_steps = 0  # steps the replay(s) inserted over the run, across restarts
         self._steps_base = 0  # steps counted before the replay's counter last started over
         self._steps_seen: int | None = None  # the replay's last count
+        self.replay_steps: int | None = None  # steps resident in the replay, when it says
         self._resumed_steps = 0
         self.last_losses: dict[str, float] = {}
         self.last_eval: dict | None = None
         self.phase = "collect"
+        self.checkpoint_failures = 0
         self.t_start = time.monotonic()
         self.wall_before = 0.0  # seconds the run had trained before this resume
         self.stopping = threading.Event()  # set by close(): every wait and evaluation ends
@@ -164,6 +176,8 @@ class SlacLearner:
                 self.train_log.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name}) training")
             except Exception as exc:
                 log.warning("train log: %r", exc)
+        if self.events is not None:
+            self.events.close()
         if self._evaluator is not None:
             self._evaluator.close()
             self._evaluator = None
@@ -279,7 +293,7 @@ class SlacLearner:
     def _train_counters(self) -> dict:
         return {"env_steps": self.env_steps, "learner_step": self.counters["learner_step"],
                 "iterations": self.counters["iterations"], "phase": self.phase,
-                "wall_s": self.wall_s}
+                "wall_s": self.wall_s, "replay_steps": self.replay_steps}
 
     def _record_iteration(self, out: dict) -> None:
         kinds = [k for k in UPDATE_KINDS if f"time/{k}_s" in out]
@@ -307,9 +321,11 @@ class SlacLearner:
         self.phase = phase
         self.observer.phase(phase)
 
-    def observe_replay_steps(self, count: int) -> None:
-        """The replay's count of inserted steps; `env_steps` keeps increasing when the replay
-        restarts empty (or on resume)."""
+    def observe_replay_steps(self, count: int, resident: int | None = None) -> None:
+        """The replay's count of inserted steps (and of the steps it holds, `resident`);
+        `env_steps` keeps increasing when the replay restarts empty (or on resume)."""
+        if resident is not None:
+            self.replay_steps = int(resident)
         if self._steps_seen is None:  # first answer: a fresh replay starts below the checkpoint
             self._steps_base = self._resumed_steps if count < self._resumed_steps else 0
         elif count < self._steps_seen:
@@ -343,8 +359,19 @@ class SlacLearner:
             state["worst_model_loss_after_pretrain"] = float(self.worst_model_loss)
         return state
 
-    def checkpoint(self) -> Path:
-        return save_checkpoint(self.ckpt_dir, self.state())
+    def checkpoint(self) -> Path | None:
+        """Write latest.pt (and step_<n>.pt). A write that fails (a full disk) is logged and
+        counted, and training goes on: the previous checkpoint stays whole and loadable."""
+        return self._write(save_checkpoint, "checkpoint")
+
+    def _write(self, save, what: str) -> Path | None:
+        try:
+            return save(self.ckpt_dir, self.state())
+        except OSError as exc:
+            self.checkpoint_failures += 1
+            log.error("%s to %s failed (%s); the previous one stays loadable, %d failed so "
+                      "far", what, self.ckpt_dir, exc, self.checkpoint_failures)
+            return None
 
     def evaluate(self, stop: threading.Event | None = None) -> dict | None:
         """Evaluate the current policy (a row of eval.csv, best.pt when it is the best);
@@ -355,7 +382,7 @@ class SlacLearner:
         if self._evaluator is None:
             self._evaluator = Evaluator(self.cfg.task, self.agent_cfg, self.cfg.eval_episodes,
                                         self.cfg.eval_seed, env_overrides=self.cfg.env_overrides,
-                                        workers=self.cfg.eval_workers)
+                                        workers=self.cfg.eval_workers, record=self.media.record)
         try:
             if self.baseline is None:
                 self.baseline = self._random_baseline(stop)
@@ -376,13 +403,19 @@ class SlacLearner:
             "wall_s": round(self.wall_s, 2),
         })
         self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})", self.baseline)
+        try:  # videos and events must not stop the training
+            timing = self.media.write(result, self._evaluator.last_recordings, self.agent,
+                                      self.env_steps)
+            log.info("evaluation media: %s", {k: round(v, 3) for k, v in timing.items()})
+        except Exception as exc:
+            log.warning("evaluation videos and events: %r", exc)
         self.train_log.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name}) training")
         if better_eval(result, self.best):
             self.best = {"success_rate": float(result["success_rate"]),
                          "mean_return": float(result["mean_return"]),
                          "env_steps": int(self.env_steps),
                          "learner_step": int(self.counters["learner_step"])}
-            save_best(self.ckpt_dir, self.state())
+            self._write(save_best, "best checkpoint")
         return result
 
     def _random_baseline(self, stop=None) -> dict:
@@ -419,6 +452,7 @@ class SlacLearner:
             "losses": dict(self.last_losses),
             "best_eval": None if self.best is None else dict(self.best),
             "worst_model_loss_after_pretrain": self.worst_model_loss,
+            "checkpoint_failures": self.checkpoint_failures,
         }
 
 

@@ -22,6 +22,8 @@ class ScheduleConfig:
     eval_episodes: int = 5
     eval_seed: int = 10_000
     eval_workers: int = 2  # evaluation envs in worker processes, stepped in parallel
+    video_episodes: int = 2  # the first episodes of each evaluation as mp4 (videos/); 0: none
+    tensorboard: bool = True  # TensorBoard events in run_dir (vtt.learning.events)
     resume: bool = False  # continue from run_dir/checkpoints/latest.pt
     env_overrides: dict = field(default_factory=dict)  # the eval env's options (--env-set)
 
@@ -30,6 +32,7 @@ class ScheduleConfig:
                      "train_log_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"LearnerConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("min_env_steps", "pretrain_updates", "env_steps", "eval_every_steps"):
+        for name in ("min_env_steps", "pretrain_updates", "env_steps", "eval_every_steps",
+                     "video_episodes"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"LearnerConfig.{name} must be >= 0, got {getattr(self, name)}")

@@ -11,6 +11,8 @@ reported (an empty cell where none was: e.g. the SAC terms in pre-training), wit
 counters of the last of them (the learner also flushes a shorter row when its phase
 changes, so a row never mixes pre-training and SLAC updates). Rows are appended (a resumed run continues the file, with the
 same header). Losses outside `COLUMNS` (diagnostics such as `model/aux_*`) are not logged.
+`on_row(means, counters)` (optional) hears every row written: the means by loss name and the
+counters the row was flushed with (the learner's TensorBoard events, `vtt.learning.events`).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from pathlib import Path
 COUNTERS = ("env_steps", "learner_step", "iterations", "phase", "wall_s")
 COLUMNS = ("model/total", "model/kld", "model/image", "model/reward", "model/contact",
            "model/align", "sac/critic", "sac/q", "sac/actor", "sac/alpha", "sac/entropy",
-           "alignment/align")
+           "alignment/align", "sac/intrinsic", "sac/touch")
 # the figure's panels: a title, the columns drawn in it, and whether its y axis is symlog
 # (the model's terms fall by orders of magnitude in pre-training and go negative)
 PANELS = (("model loss (total)", ("model/total",), True),
@@ -31,10 +33,13 @@ PANELS = (("model loss (total)", ("model/total",), True),
           ("Q (mean over the batch)", ("sac/q",), False),
           ("actor loss", ("sac/actor",), False),
           ("temperature and entropy", ("sac/alpha", "sac/entropy"), False))
+# drawn only when the run logged it (curiosity.scale > 0)
+CURIOSITY_PANEL = ("touch curiosity", ("sac/intrinsic", "sac/touch"), True)
 
 
 class TrainLog:
-    def __init__(self, run_dir: str | Path, every: int = 20, name: str = "train"):
+    def __init__(self, run_dir: str | Path, every: int = 20, name: str = "train",
+                 on_row=None):
         if every < 1:
             raise ValueError(f"every must be >= 1, got {every}")
         self.every = every
@@ -43,6 +48,7 @@ class TrainLog:
         self._sums: dict[str, float] = {}
         self._counts: dict[str, int] = {}
         self._n = 0
+        self.on_row = on_row
 
     def add(self, losses: dict[str, float], **counters) -> bool:
         """Take one update's losses; every `every` calls a row is written (returns True)."""
@@ -65,9 +71,10 @@ class TrainLog:
             raise ValueError(f"a train row needs the counters {missing}")
         row = {c: counters[c] for c in COUNTERS}
         row["wall_s"] = round(float(row["wall_s"]), 2)
-        for key in COLUMNS:
-            if self._counts.get(key):
-                row[key] = f"{self._sums[key] / self._counts[key]:.6g}"
+        means = {key: self._sums[key] / self._counts[key] for key in COLUMNS
+                 if self._counts.get(key)}
+        for key, mean in means.items():
+            row[key] = f"{mean:.6g}"
         new = not self.csv_path.exists()
         self.csv_path.parent.mkdir(parents=True, exist_ok=True)
         with self.csv_path.open("a", newline="") as f:
@@ -78,6 +85,8 @@ class TrainLog:
         self._sums.clear()
         self._counts.clear()
         self._n = 0
+        if self.on_row is not None:
+            self.on_row(means, counters)
 
     def rows(self) -> list[dict]:
         return read(self.csv_path) if self.csv_path.exists() else []
@@ -110,12 +119,19 @@ def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
 
     from vtt.learning.curves import save_figure
 
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6))
+    panels = list(PANELS)
+    if any(not math.isnan(r.get("sac/intrinsic", math.nan)) for r in rows):
+        panels.append(CURIOSITY_PANEL)
+    cols = (len(panels) + 1) // 2
+    fig, axes = plt.subplots(2, cols, figsize=(4 * cols, 6))
     steps = [r["env_steps"] for r in rows]
     pre = [r["env_steps"] for r in rows if r["phase"] == "pretrain"]
-    for ax, (label, keys, symlog) in zip(axes.flat, PANELS, strict=True):
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    for ax, (label, keys, symlog) in zip(axes.flat, panels, strict=False):
         for key in keys:
-            ax.plot(steps, [r[key] for r in rows], lw=1, label=key.split("/")[-1])
+            ax.plot(steps, [r.get(key, math.nan) for r in rows], lw=1,
+                    label=key.split("/")[-1])
         if symlog:
             ax.set_yscale("symlog", linthresh=1.0)
         if pre:

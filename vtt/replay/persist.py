@@ -6,7 +6,11 @@ header ``magic (4 bytes b"VTR1") | length (uint32) | crc32 of the payload (uint3
 by ``length`` payload bytes. Payloads are opaque bytes (the replay service writes msgpack).
 
 Guarantees:
-- ``append(record, sync=True)`` returns once the record is written, flushed and fsynced.
+- ``append(record, sync=True)`` returns once the record is written, flushed and fsynced. An
+  append that fails (a full disk: ENOSPC, an I/O error) raises and leaves no bytes of its
+  record behind: the segment is cut back to its last whole record (or, if even that fails,
+  closed and never appended to again), so a later append after space is freed continues a
+  segment that reads back whole.
 - ``records()`` yields every valid record, oldest first. A torn or corrupt record at the tail of
   the newest segment (short header, short payload, bad magic or crc) is logged as a warning
   and the file is truncated back to the last good record, so later appends continue cleanly.
@@ -97,14 +101,28 @@ class SegmentLog:
         data = HEADER.pack(MAGIC, len(payload), zlib.crc32(payload)) + payload
         with self._lock:
             number = self._writable_segment(len(data))
-            self._file.write(data)
-            if sync:
-                self._file.flush()
-                os.fsync(self._file.fileno())
-            else:
-                self._file.flush()
+            try:
+                view = memoryview(data)
+                while view:  # an unbuffered file: each write goes straight to the kernel
+                    view = view[self._file.write(view):]
+                if sync:
+                    os.fsync(self._file.fileno())
+            except OSError:
+                self._cut_back(number)
+                raise
             self._sizes[number] += len(data)
             self._enforce_bound(keep=number)
+
+    def _cut_back(self, number: int) -> None:
+        """After a failed append: the segment back to its last whole record."""
+        try:
+            os.ftruncate(self._file.fileno(), self._sizes[number])
+        except OSError as exc:
+            log.error("replay log %s: cannot cut a failed append back (%s); the next append "
+                      "starts a new segment", self._path(number), exc)
+            self._file.close()
+            self._file = None
+            self._roll_next = True
 
     def flush(self, sync: bool = True) -> None:
         with self._lock:
@@ -147,7 +165,7 @@ class SegmentLog:
             self._roll_next = False
         if self._file is None:
             path = self._path(newest)
-            self._file = open(path, "ab")  # noqa: SIM115 (kept open across appends)
+            self._file = open(path, "ab", buffering=0)  # noqa: SIM115 (kept open)
             if roll:
                 _fsync_dir(self.directory)
         return newest
@@ -267,3 +285,24 @@ def _fsync_dir(directory: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def read_records(directory: str | os.PathLike) -> Iterator[bytes]:
+    """Every valid record of the segment log in `directory`, oldest first, without writing
+    anything (a torn tail or corruption ends that segment's records; nothing is truncated):
+    for reading the log of a replay that may still be running."""
+    directory = Path(directory)
+    numbers = sorted(int(m.group(1)) for e in directory.iterdir()
+                     if (m := _NAME.match(e.name)) and e.is_file())
+    for number in numbers:
+        try:
+            data = (directory / f"seg-{number:06d}.log").read_bytes()
+        except FileNotFoundError:  # deleted by the writer's disk bound meanwhile
+            continue
+        yield from _scan(data)[0]
+
+
+def is_segment_log(directory: str | os.PathLike) -> bool:
+    """Whether `directory` holds segment files."""
+    directory = Path(directory)
+    return directory.is_dir() and any(_NAME.match(e.name) for e in directory.iterdir())

@@ -6,6 +6,9 @@
 #   kubectl -n vtt create secret generic vtt-tls-replay  --from-file=ca.pem --from-file=cert.pem=replay/cert.pem  --from-file=key.pem=replay/key.pem
 #   kubectl -n vtt create secret generic vtt-tls-learner --from-file=ca.pem --from-file=cert.pem=learner/cert.pem --from-file=key.pem=learner/key.pem
 #   kubectl -n vtt create secret generic vtt-tls-actor   --from-file=ca.pem --from-file=cert.pem=actor/cert.pem   --from-file=key.pem=actor/key.pem
+# and the key the learner signs its weights with, which every actor checks:
+#   vtt weights-key new weights.key
+#   kubectl -n vtt create secret generic vtt-weights-key --from-file=weights.key
 #   kubectl kustomize --load-restrictor LoadRestrictionsNone deploy/k8s/overlays/tls | kubectl apply -f -
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
@@ -22,6 +25,7 @@ configMapGenerator:
 patches:
   - path: router-tls.yaml
   - path: client-certs.yaml
+  - path: weights-key.yaml
   # every client reads the client side of TLS (its certificate at /etc/vtt/tls/client/)
   - target: { kind: StatefulSet, name: vtt-replay }
     patch: &zenoh-config |-
@@ -35,3 +39,14 @@ patches:
     patch: *zenoh-config
   - target: { kind: Deployment, name: vtt-actor }
     patch: *zenoh-config
+  # the learner signs its weights, the actors check them (weights-key.yaml mounts the key)
+  - target: { kind: Deployment, name: vtt-learner }
+    patch: &weights-key |-
+      - op: add
+        path: /spec/template/spec/containers/0/args/-
+        value: --weights-key
+      - op: add
+        path: /spec/template/spec/containers/0/args/-
+        value: /etc/vtt/weights/weights.key
+  - target: { kind: Deployment, name: vtt-actor }
+    patch: *weights-key

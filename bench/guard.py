@@ -1,0 +1,201 @@
+"""`vtt bench guard`: how well the vision-touch guard detects each injected sensor fault.
+
+Runs `--episodes` clean episodes of the checkpoint and, on the same reset seeds, the same
+number with each fault of `vtt.faults` starting at step `--fault-start`, and records every
+step's guard score (vtt/guard.py; the policy's mean action, as an evaluation). The threshold
+comes from `--calibration FILE` (`vtt guard calibrate`) or, without one, is calibrated here
+on `--calibration-episodes` clean episodes of other seeds for `--false-alarm-rate`.
+`--untrained` runs the checkpoint's config with freshly initialised weights instead.
+
+Per fault:
+- `auc`: ROC AUC of the smoothed score at steps from the fault's start on, faulty episodes
+  against the clean episodes' same steps (0.5: no better than chance); `auc_step` the same on
+  the unsmoothed step score, `auc_contact` with the contact term weighted 0.5;
+- `detected`: the share of faulty episodes in which the rule (threshold, k) trips at or after
+  the fault's start; `delay_steps`: the median steps from the start to the trip (None if none
+  tripped);
+- and for the clean episodes `false_alarm_rate`: the share of clean steps at which the rule
+  would fire (the calibration's measure) and `false_alarm_episodes`.
+
+The last line of stdout is one JSON object (`--json`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+COMMAND = ("bench", "guard")
+OMP_PASSIVE = True
+HELP = "detection AUC, delay and false alarms of the vision-touch guard per injected fault"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from services.builder import positive_int
+
+    p.add_argument("--checkpoint", required=True, help="a checkpoint file or a run folder")
+    p.add_argument("--which", choices=("best", "latest"), default=None)
+    p.add_argument("--task", default=None, help="default: the checkpoint's task")
+    p.add_argument("--episodes", type=positive_int, default=4, help="per condition")
+    p.add_argument("--seed", type=int, default=40_000, help="reset seed of the first episode")
+    p.add_argument("--max-steps", type=positive_int, default=80, help="steps per episode")
+    p.add_argument("--fault-start", type=int, default=20, help="step at which faults start")
+    p.add_argument("--faults", default=None,
+                   help="comma-separated subset of the faults (default: all of vtt.faults)")
+    p.add_argument("--calibration", default=None, help="a `vtt guard calibrate` file")
+    p.add_argument("--calibration-episodes", type=positive_int, default=4)
+    p.add_argument("--false-alarm-rate", type=float, default=1e-3)
+    p.add_argument("--k", type=positive_int, default=5)
+    p.add_argument("--window", type=positive_int, default=5)
+    p.add_argument("--untrained", action="store_true",
+                   help="the checkpoint's config with freshly initialised weights instead of "
+                        "its trained ones (the baseline of what training buys)")
+    p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument("--json", action="store_true", help="end with one JSON line")
+
+
+def roc_auc(positive, negative) -> float | None:
+    """P(a positive scores above a negative) + half the ties (Mann-Whitney); None if empty."""
+    import numpy as np
+
+    pos, neg = np.asarray(positive, float), np.asarray(negative, float)
+    if len(pos) == 0 or len(neg) == 0:
+        return None
+    allv = np.concatenate([pos, neg])
+    order = allv.argsort(kind="mergesort")
+    ranks = np.empty(len(allv))
+    sorted_v = allv[order]
+    i = 0
+    while i < len(allv):  # average ranks over ties
+        j = i
+        while j + 1 < len(allv) and sorted_v[j + 1] == sorted_v[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
+        i = j + 1
+    r_pos = ranks[:len(pos)].sum()
+    return float((r_pos - len(pos) * (len(pos) + 1) / 2.0) / (len(pos) * len(neg)))
+
+
+def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: int,
+                  window: int) -> dict:
+    """The per-fault figures of the module docstring from recorded episodes."""
+    import numpy as np
+
+    from vtt.guard import first_trip, smooth, step_scores
+
+    def tail(episodes, weight=0.0, smoothed=True):
+        out = []
+        for e in episodes:
+            s = step_scores(e["align"], e["contact_logit"], e["contact"], weight)
+            s = smooth(s, window) if smoothed else s
+            out.append(s[start:])
+        return np.concatenate(out) if out else np.zeros(0)
+
+    delays, detected = [], 0
+    for e in faulty:
+        m = smooth(step_scores(e["align"]), window)
+        trip = first_trip(m, threshold, k, start=start)
+        if trip is not None:
+            detected += 1
+            delays.append(trip - start)
+    steps_after = sum(max(0, e["length"] - start) for e in faulty)
+    return {
+        "auc": roc_auc(tail(faulty), tail(clean)),
+        "auc_step": roc_auc(tail(faulty, smoothed=False), tail(clean, smoothed=False)),
+        "auc_contact": roc_auc(tail(faulty, 0.5), tail(clean, 0.5)),
+        "detected": detected / len(faulty) if faulty else None,
+        "delay_steps": float(np.median(delays)) if delays else None,
+        "episodes": len(faulty), "steps_after_start": int(steps_after),
+        "mean_score_after_start": float(tail(faulty).mean()) if steps_after else None,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from services.builder import set_torch_threads
+    from services.errors import UserError
+    from vtt.faults import FAULTS
+    from vtt.guard import (
+        GuardConfig,
+        calibrate,
+        load_calibration,
+        run_minimum,
+        smooth,
+        step_scores,
+    )
+    from vtt.learning.guard_runs import guard_episodes, load_actor
+
+    set_torch_threads(args.threads)
+    t0 = time.monotonic()
+    faults = FAULTS if args.faults is None else tuple(f.strip() for f in args.faults.split(","))
+    try:
+        for f in faults:
+            if f not in FAULTS:
+                raise ValueError(f"unknown fault {f!r}; known: {', '.join(FAULTS)}")
+        if not 0 <= args.fault_start < args.max_steps:
+            raise ValueError(f"--fault-start must be in 0..{args.max_steps - 1}")
+        GuardConfig(k=args.k, window=args.window)
+        cfg, weights, meta = load_actor(args.checkpoint, args.which)
+        if args.untrained:
+            from vtt.agent import SlacAgent
+
+            weights = SlacAgent(cfg).actor_weights()
+            meta["env_steps"] = 0
+        task = args.task or meta["task"]
+        if not task:
+            raise ValueError(f"checkpoint {meta['checkpoint']} names no task; pass --task")
+        base = dict(meta["env_overrides"])
+
+        def episodes(seed0, n, **fault):
+            return guard_episodes(cfg, weights, task, range(seed0, seed0 + n),
+                                  {**base, **fault}, args.max_steps)
+
+        if args.calibration:
+            cal = load_calibration(args.calibration)
+            threshold, k, window = cal["threshold"], int(cal["k"]), int(cal["window"])
+            cal_source = args.calibration
+        else:
+            cal_eps = episodes(args.seed + 10_000, args.calibration_episodes)
+            cal = calibrate([step_scores(e["align"]) for e in cal_eps], args.false_alarm_rate,
+                            args.k, args.window)
+            threshold, k, window = cal["threshold"], args.k, args.window
+            cal_source = f"{args.calibration_episodes} clean episodes from seed {args.seed + 10_000}"
+        print(f"bench guard: threshold {threshold:.4f} (k={k}, window {window}) from "
+              f"{cal_source}", file=sys.stderr, flush=True)
+        clean = episodes(args.seed, args.episodes)
+        per_fault = {}
+        for f in faults:
+            faulty = episodes(args.seed, args.episodes, fault=f, fault_start=args.fault_start)
+            per_fault[f] = fault_figures(clean, faulty, args.fault_start, threshold, k, window)
+            r = per_fault[f]
+            auc = "n/a" if r["auc"] is None else f"{r['auc']:.3f}"
+            print(f"bench guard: {f:13s} auc {auc} detected {r['detected']:.2f} delay "
+                  f"{r['delay_steps']} steps ({time.monotonic() - t0:.0f}s)", file=sys.stderr,
+                  flush=True)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UserError(str(exc)) from exc
+    runs = [run_minimum(smooth(step_scores(e["align"]), window), k) for e in clean]
+    clean_steps = sum(len(r) for r in runs)
+    alarms = sum(int((r > threshold).sum()) for r in runs)
+    result = {
+        "task": task, "checkpoint": meta["checkpoint"], "checkpoint_env_steps": meta["env_steps"],
+        "fusion": cfg.fusion.name, "untrained": bool(args.untrained), "episodes": args.episodes, "seed": args.seed,
+        "max_steps": args.max_steps, "fault_start": args.fault_start,
+        "threshold": threshold, "k": k, "window": window, "calibration": cal_source,
+        "false_alarm_rate": alarms / clean_steps if clean_steps else None,
+        "false_alarm_episodes": sum(bool((r > threshold).any()) for r in runs),
+        "clean_steps": clean_steps,
+        "clean_mean_score": float(np.mean(np.concatenate([step_scores(e["align"])
+                                                          for e in clean]))),
+        "faults": per_fault, "wall_s": round(time.monotonic() - t0, 1),
+    }
+    print(f"bench guard: false alarms {result['false_alarm_rate']:.4f} per clean step "
+          f"({result['false_alarm_episodes']}/{args.episodes} episodes), {result['wall_s']}s",
+          file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
+    return 0

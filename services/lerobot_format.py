@@ -1,0 +1,380 @@
+"""LeRobot datasets (codebase v2.1, the per-episode parquet layout) written from and read back
+into whole episodes (`services/episodes.py`).
+
+    info = write_dataset(episodes, "out/reach_lerobot", task="reach", fps=20)
+    is_dataset(folder)                       # meta/info.json is there
+    manifest = read_manifest(folder)         # the metadata only, as services/demos.py's
+    manifest, chunks = read_dataset(folder)  # every episode cut into StepChunks
+
+The folder, as LeRobot writes it (huggingface/lerobot, lerobot/common/datasets/utils.py):
+`meta/info.json` (codebase_version, fps, features with dtype/shape/names, totals,
+chunks_size, data_path, video_path, splits; written last: a folder without it is an
+unfinished export), `meta/episodes.jsonl` (episode_index, tasks, length), `meta/tasks.jsonl`
+(task_index, task), `meta/episodes_stats.jsonl` (per episode and feature: min, max, mean,
+std, count; images per channel in [0, 1]) and `data/chunk-000/episode_000000.parquet`, one
+row per frame, with Hugging Face `datasets` feature metadata so LeRobot decodes the images.
+
+Frames. An episode of T steps is T+1 frames: frame t (t < T) holds the observation o_t
+(o_0 the reset observation), the action a_t taken at it, `next.reward` r_{t+1} and
+`next.done` (true at t = T-1 when the episode ended there); frame T holds the last
+observation o_T, a zero action, `next.reward` 0 and `next.done` as frame T-1's. Images are
+`image` features: lossless PNG in the parquet, so the round trip is exact. episodes.jsonl
+also carries, per episode, `success` (null where the source does not record it), how it
+ended (`terminated`, `truncated`) and `source` (the actor and episode ids it had).
+
+Reading any v2.x dataset: an episode of N frames becomes N-1 steps, step t the action and
+`next.reward` of frame t and the observation of frame t+1; the last frame's action and
+reward are dropped (in our exports they are the padding above). The end: episodes.jsonl's
+`terminated`/`truncated` where present, else terminated when any frame is `next.done`, else
+truncated. Needed: one task, `observation.image` (or the only camera feature; `image` or
+`video`, RGB of the run's size), `observation.wrench` (6), `action`, `next.reward`;
+`observation.contact` is optional (false without it). pyarrow reads and writes the parquet.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from services.episodes import Episode, cut
+from services.errors import DemoError
+
+CODEBASE_VERSION = "v2.1"
+CHUNKS_SIZE = 1000
+INFO = "meta/info.json"
+EPISODES = "meta/episodes.jsonl"
+TASKS = "meta/tasks.jsonl"
+EPISODES_STATS = "meta/episodes_stats.jsonl"
+DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+FORMAT = "lerobot/v2.1"  # the `format` of the manifest read_manifest makes
+IMAGE, WRENCH, CONTACT = "observation.image", "observation.wrench", "observation.contact"
+WRENCH_NAMES = ["fx", "fy", "fz", "tx", "ty", "tz"]
+_INDEX_FEATURES = {  # LeRobot's DEFAULT_FEATURES
+    "timestamp": {"dtype": "float32", "shape": [1], "names": None},
+    "frame_index": {"dtype": "int64", "shape": [1], "names": None},
+    "episode_index": {"dtype": "int64", "shape": [1], "names": None},
+    "index": {"dtype": "int64", "shape": [1], "names": None},
+    "task_index": {"dtype": "int64", "shape": [1], "names": None},
+}
+
+
+def _pa():
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError as exc:  # the `lerobot` extra
+        raise DemoError("LeRobot datasets need pyarrow: pip install 'vtt-slac[lerobot]'") from exc
+    return pa, pq
+
+
+def features(action_dim: int, image_shape: tuple[int, ...]) -> dict:
+    """info.json's `features` of an export (images as LeRobot's cameras: height, width,
+    channels)."""
+    c, h, w = image_shape
+    return {
+        IMAGE: {"dtype": "image", "shape": [h, w, c], "names": ["height", "width", "channels"]},
+        WRENCH: {"dtype": "float32", "shape": [6], "names": WRENCH_NAMES},
+        CONTACT: {"dtype": "bool", "shape": [1], "names": None},
+        "action": {"dtype": "float32", "shape": [int(action_dim)], "names": None},
+        "next.reward": {"dtype": "float32", "shape": [1], "names": None},
+        "next.done": {"dtype": "bool", "shape": [1], "names": None},
+        "next.success": {"dtype": "bool", "shape": [1], "names": None},
+        **_INDEX_FEATURES,
+    }
+
+
+def _hf_feature(ft: dict) -> dict:
+    """The Hugging Face `datasets` feature of one LeRobot feature (its parquet metadata)."""
+    if ft["dtype"] == "image":
+        return {"_type": "Image"}
+    value = {"dtype": ft["dtype"], "_type": "Value"}
+    if list(ft["shape"]) == [1]:
+        return value
+    return {"feature": value, "length": int(ft["shape"][0]), "_type": "Sequence"}
+
+
+def _png(frame_chw: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(frame_chw.transpose(1, 2, 0))).save(
+        buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def _columns(ep: Episode, index0: int, episode_index: int, fps: int) -> dict[str, np.ndarray]:
+    """The frame columns of one episode (images as uint8 (n, 3, H, W))."""
+    n, t = ep.steps + 1, ep.steps
+    action = np.zeros((n, ep.action.shape[1]), np.float32)
+    action[:t] = ep.action
+    reward = np.zeros(n, np.float32)
+    reward[:t] = ep.reward
+    done = np.zeros(n, bool)
+    if ep.ended:
+        done[t - 1:] = True
+    success = np.zeros(n, bool)
+    success[-1] = bool(ep.success)
+    frame = np.arange(n, dtype=np.int64)
+    return {IMAGE: ep.rgb, WRENCH: ep.wrench.astype(np.float32),
+            CONTACT: ep.contact.astype(bool), "action": action, "next.reward": reward,
+            "next.done": done, "next.success": success,
+            "timestamp": (frame / fps).astype(np.float32), "frame_index": frame,
+            "episode_index": np.full(n, episode_index, np.int64),
+            "index": index0 + frame, "task_index": np.zeros(n, np.int64)}
+
+
+def _table(cols: dict[str, np.ndarray], feats: dict):
+    pa, _ = _pa()
+    arrays, names = [], []
+    for key, ft in feats.items():
+        col = cols[key]
+        if ft["dtype"] == "image":
+            arr = pa.StructArray.from_arrays(
+                [pa.array([_png(f) for f in col], pa.binary()),
+                 pa.array([None] * len(col), pa.string())], ["bytes", "path"])
+        elif list(ft["shape"]) == [1]:
+            arr = pa.array(col.reshape(-1))
+        else:
+            arr = pa.FixedSizeListArray.from_arrays(pa.array(col.reshape(-1)), int(ft["shape"][0]))
+        arrays.append(arr)
+        names.append(key)
+    hf = {"info": {"features": {k: _hf_feature(ft) for k, ft in feats.items()}}}
+    return pa.Table.from_arrays(arrays, names=names,
+                                metadata={"huggingface": json.dumps(hf)})
+
+
+def _stats(cols: dict[str, np.ndarray], feats: dict) -> dict:
+    """LeRobot's per-episode stats (compute_stats.compute_episode_stats): min, max, mean, std
+    over the frames, images per channel scaled to [0, 1]."""
+    out = {}
+    for key, ft in feats.items():
+        x = cols[key]
+        if ft["dtype"] == "image":
+            x = x.astype(np.float64) / 255.0
+            s = {f: getattr(np, f)(x, axis=(0, 2, 3), keepdims=True)[0]
+                 for f in ("min", "max", "mean", "std")}
+        else:
+            x = x.astype(np.float64).reshape(len(x), -1)
+            s = {f: getattr(np, f)(x, axis=0) for f in ("min", "max", "mean", "std")}
+        out[key] = {f: v.tolist() for f, v in s.items()} | {"count": [len(x)]}
+    return out
+
+
+def _jsonl(path: Path, rows: list[dict]) -> None:
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def write_dataset(episodes: list[Episode], out, task: str, fps: int,
+                  robot_type: str = "franka_panda") -> dict:
+    """Write `episodes` (of one task, one action size) as a LeRobot v2.1 dataset in the new
+    folder `out`; returns info.json's content."""
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise DemoError(f"{out} is not empty; choose a new folder")
+    if not episodes:
+        raise DemoError("no whole episode to export")
+    dims = {ep.action.shape[1] for ep in episodes}
+    if len(dims) != 1 or {ep.task for ep in episodes} != {task}:
+        raise DemoError(f"episodes of several tasks or action sizes: {sorted(dims)}")
+    _, pq = _pa()
+    feats = features(dims.pop(), tuple(episodes[0].rgb.shape[1:]))
+    (out / "meta").mkdir(parents=True, exist_ok=True)
+    rows, stats, total = [], [], 0
+    for k, ep in enumerate(episodes):
+        cols = _columns(ep, total, k, fps)
+        path = out / DATA_PATH.format(episode_chunk=k // CHUNKS_SIZE, episode_index=k)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(_table(cols, feats), path)
+        n = ep.steps + 1
+        rows.append({"episode_index": k, "tasks": [task], "length": n, "success": ep.success,
+                     "terminated": ep.terminated, "truncated": ep.truncated,
+                     "source": ep.source})
+        stats.append({"episode_index": k, "stats": _stats(cols, feats)})
+        total += n
+    _jsonl(out / EPISODES, rows)
+    _jsonl(out / EPISODES_STATS, stats)
+    _jsonl(out / TASKS, [{"task_index": 0, "task": task}])
+    info = {
+        "codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
+        "total_episodes": len(episodes), "total_frames": total, "total_tasks": 1,
+        "total_videos": 0, "total_chunks": math.ceil(len(episodes) / CHUNKS_SIZE),
+        "chunks_size": CHUNKS_SIZE, "fps": int(fps), "splits": {"train": f"0:{len(episodes)}"},
+        "data_path": DATA_PATH, "video_path": None, "features": feats,
+    }
+    tmp = out / (INFO + ".tmp")
+    tmp.write_text(json.dumps(info, indent=4))
+    os.replace(tmp, out / INFO)
+    return info
+
+
+def is_dataset(folder) -> bool:
+    return (Path(folder) / INFO).is_file()
+
+
+def _load(folder: Path) -> tuple[dict, list[dict], dict[int, str]]:
+    where = f"--demos {folder}"
+    try:
+        info = json.loads((folder / INFO).read_text())
+        episodes = [json.loads(line) for line in (folder / EPISODES).read_text().splitlines()
+                    if line.strip()]
+        tasks = {int(r["task_index"]): r["task"] for r in
+                 (json.loads(line) for line in (folder / TASKS).read_text().splitlines()
+                  if line.strip())}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DemoError(f"{where}: not a readable LeRobot dataset: {exc}") from exc
+    version = str(info.get("codebase_version", ""))
+    if not version.startswith("v2."):
+        raise DemoError(f"{where}: LeRobot codebase {version or '?'} is not read; "
+                        f"this reads v2.0 and v2.1 (per-episode parquet files)")
+    return info, sorted(episodes, key=lambda r: int(r["episode_index"])), tasks
+
+
+def _camera(info: dict, where: str) -> tuple[str, tuple[int, int, int]]:
+    """The image feature's key and its (C, H, W)."""
+    feats = info.get("features", {})
+    cams = [k for k, ft in feats.items() if ft.get("dtype") in ("image", "video")]
+    key = IMAGE if IMAGE in cams else (cams[0] if len(cams) == 1 else None)
+    if key is None:
+        raise DemoError(f"{where}: no {IMAGE} feature (cameras: {cams or 'none'})")
+    shape = [int(v) for v in feats[key]["shape"]]
+    names = feats[key].get("names") or []
+    chw = shape if (names and names[0] in ("channel", "channels")) or shape[0] == 3 else None
+    c, h, w = chw if chw else (shape[2], shape[0], shape[1])
+    return key, (c, h, w)
+
+
+def _need(info: dict, key: str, shape: list[int] | None, where: str, why: str) -> None:
+    ft = info.get("features", {}).get(key)
+    if ft is None or (shape is not None and [int(v) for v in ft["shape"]] != shape):
+        got = "none" if ft is None else f"shape {ft['shape']}"
+        raise DemoError(f"{where}: needs a {key} feature{' of shape ' + str(shape) if shape else ''}"
+                        f" ({why}); it has {got}")
+
+
+def read_manifest(folder, chunk_steps: int | None = None) -> dict:
+    """services/demos.py's manifest of a LeRobot dataset, from its metadata only."""
+    from services.builder import CHUNK_STEPS
+
+    folder = Path(folder)
+    where = f"--demos {folder}"
+    _pa()  # the episodes are read later (the replay's table): say now that pyarrow is missing
+    info, episodes, tasks = _load(folder)
+    names = sorted({t for r in episodes for t in r.get("tasks", [])} or set(tasks.values()))
+    if len(names) != 1:
+        raise DemoError(f"{where}: holds {len(names)} tasks {names}; a set is of one task")
+    _, image_shape = _camera(info, where)
+    _need(info, WRENCH, [6], where, "the wrist wrench fx..tz")
+    _need(info, "action", None, where, "the actions")
+    _need(info, "next.reward", [1], where, "the reward after each action")
+    k = int(chunk_steps or CHUNK_STEPS)
+    records = []
+    for r in episodes:
+        steps = int(r["length"]) - 1
+        if steps < 1:
+            raise DemoError(f"{where}: episode {r['episode_index']} has {r['length']} frame: "
+                            f"no step")
+        records.append({"episode": int(r["episode_index"]), "seed": None,
+                        "success": bool(r.get("success")), "return": None, "length": steps,
+                        "chunks": math.ceil(steps / k), "end": None})
+    return {
+        "format": FORMAT, "task": names[0], "source": {"lerobot": str(folder)},
+        "env_overrides": {}, "policy": "lerobot", "seed": None,
+        "action_dim": int(info["features"]["action"]["shape"][0]),
+        "image_shape": list(image_shape), "chunk_steps": k, "episodes": records,
+        "success_rate": sum(r["success"] for r in records) / max(len(records), 1),
+        "steps": sum(r["length"] for r in records), "chunks": sum(r["chunks"] for r in records),
+        "fps": info.get("fps"),
+    }
+
+
+def _images(table, key: str, ft: dict, folder: Path, info: dict, episode: int,
+            n: int, where: str) -> np.ndarray:
+    """uint8 (n, 3, H, W) of one episode's camera feature."""
+    from PIL import Image
+
+    if ft["dtype"] == "image":
+        data = table.column(key).combine_chunks().field("bytes").to_pylist()
+        frames = [np.asarray(Image.open(io.BytesIO(b)).convert("RGB")) for b in data]
+    else:
+        import av
+
+        path = folder / info["video_path"].format(
+            episode_chunk=episode // int(info.get("chunks_size", CHUNKS_SIZE)),
+            video_key=key, episode_index=episode)
+        with av.open(str(path)) as box:
+            frames = [f.to_ndarray(format="rgb24") for f in box.decode(video=0)][:n]
+        if len(frames) != n:
+            raise DemoError(f"{where}: {path} has {len(frames)} frames, the episode {n}")
+    return np.stack(frames).transpose(0, 3, 1, 2)
+
+
+def _vector(table, key: str, n: int, dtype) -> np.ndarray:
+    col = table.column(key).combine_chunks()
+    flat = col.flatten() if hasattr(col, "flatten") else col
+    return np.asarray(flat.to_numpy(zero_copy_only=False), dtype).reshape(n, -1)
+
+
+def read_episodes(folder, manifest: dict) -> list[Episode]:
+    """Every episode of the dataset (frames to steps as the module docstring says)."""
+    _, pq = _pa()
+    folder = Path(folder)
+    where = f"--demos {folder}"
+    info, episodes, _ = _load(folder)
+    key, _ = _camera(info, where)
+    feats = info["features"]
+    out = []
+    for r in episodes:
+        k, n = int(r["episode_index"]), int(r["length"])
+        path = folder / info["data_path"].format(
+            episode_chunk=k // int(info.get("chunks_size", CHUNKS_SIZE)), episode_index=k)
+        try:
+            table = pq.read_table(path)
+        except (OSError, ValueError) as exc:
+            raise DemoError(f"{where}: cannot read {path}: {exc}") from exc
+        if table.num_rows != n:
+            raise DemoError(f"{where}: {path} has {table.num_rows} frames, episodes.jsonl "
+                            f"says {n}")
+        order = np.argsort(table.column("frame_index").to_numpy()) if (
+            "frame_index" in table.column_names) else np.arange(n)
+        table = table.take(order)
+        done = (_vector(table, "next.done", n, bool)[:, 0] if "next.done" in table.column_names
+                else np.zeros(n, bool))
+        terminated = bool(r.get("terminated", done.any()))
+        truncated = bool(r.get("truncated", not terminated))
+        contact = (_vector(table, CONTACT, n, bool)[:, 0] if CONTACT in table.column_names
+                   else np.zeros(n, bool))
+        if "success" in r:
+            success = r["success"]
+        elif "next.success" in table.column_names:
+            success = bool(_vector(table, "next.success", n, bool).any())
+        else:
+            success = None
+        out.append(Episode(
+            task=manifest["task"],
+            rgb=np.ascontiguousarray(_images(table, key, feats[key], folder, info, k, n, where)),
+            wrench=_vector(table, WRENCH, n, np.float32),
+            contact=contact, action=_vector(table, "action", n, np.float32)[:-1],
+            reward=_vector(table, "next.reward", n, np.float32)[:-1, 0],
+            terminated=terminated, truncated=truncated,
+            source=r.get("source") or {"lerobot_episode": k}, success=success))
+    return out
+
+
+def read_dataset(folder, chunk_steps: int | None = None, run: str = "demos"):
+    """The manifest and the StepChunks of every episode (actor "demo", episode ids 0..N-1),
+    as services/demos.read_demos gives a recorded set."""
+    manifest = read_manifest(folder, chunk_steps)
+    k = manifest["chunk_steps"]
+    chunks = []
+    for n, ep in enumerate(read_episodes(folder, manifest)):
+        rec = manifest["episodes"][n]
+        rec["return"] = round(float(ep.reward.sum()), 4)
+        rec["end"] = ("success" if ep.success else "terminated" if ep.terminated
+                      else "truncated")
+        chunks += cut(ep, k, n, len(chunks), manifest["task"], run)
+    return manifest, chunks

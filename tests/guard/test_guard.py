@@ -1,0 +1,134 @@
+"""The guard's score, smoothing, rule and calibration (vtt/guard.py), the policy's heads, and
+one-line errors for what a user gets wrong. The hold itself: tests/robot/test_robot_guard.py."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.guard.guard_support import constant_actor, fit_alignment, tiny_config
+from vtt.acting import ActorCore, ChunkList
+from vtt.envs.robot import RobotConfig
+from vtt.guard import (
+    Guard,
+    GuardConfig,
+    GuardError,
+    calibrate,
+    check_fusion,
+    first_trip,
+    load_calibration,
+    save_calibration,
+    smooth,
+    step_scores,
+)
+from vtt.policy import Policy
+
+
+def two_scenes(n: int = 4):
+    """Frames of two scenes told apart by the image (bright or dark) and by the wrench
+    (+50 N or -50 N on z), with a little noise."""
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 40, (2 * n, 3, 84, 84), dtype=np.uint8)
+    rgb[:n] += 200
+    wrench = rng.normal(0, 2.0, (2 * n, 6)).astype(np.float32)
+    wrench[:n, 2] += 50.0
+    wrench[n:, 2] -= 50.0
+    return rgb, wrench, np.repeat([0, 1], n)
+
+
+def test_score_is_in_unit_interval_and_tells_aligned_from_swapped_pairs():
+    cfg = tiny_config()
+    rgb, wrench, group = two_scenes()
+    weights = fit_alignment(cfg, rgb, wrench, group, steps=40)
+    policy = Policy(cfg, num_envs=len(rgb))
+    policy.load_weights(weights | constant_actor(cfg, [0.0, 0.0, 0.0]))
+    policy.act({"rgb": rgb, "wrench": wrench}, explore=False)
+    aligned = step_scores(policy.heads()[0])
+    swapped = np.concatenate([wrench[len(rgb) // 2:], wrench[:len(rgb) // 2]])
+    policy.act({"rgb": rgb, "wrench": swapped}, explore=False)
+    misaligned = step_scores(policy.heads()[0])
+    for s in (aligned, misaligned):
+        assert s.shape == (len(rgb),) and np.all((s >= 0) & (s <= 1))
+    assert aligned.max() < 0.3 < 0.7 < misaligned.min(), (aligned, misaligned)
+    with_contact = step_scores(policy.heads()[0], policy.heads()[1], np.ones(len(rgb)), 0.5)
+    assert np.all((with_contact >= 0) & (with_contact <= 1))
+
+
+def test_fusions_without_an_alignment_head_report_none_and_refuse_the_guard():
+    for fusion in ("concat", "poe"):
+        cfg = tiny_config(fusion)
+        policy = Policy(cfg)
+        policy.act({"rgb": np.zeros((1, 3, 84, 84), np.uint8),
+                    "wrench": np.zeros((1, 6), np.float32)}, explore=False)
+        assert policy.heads() is None
+        with pytest.raises(GuardError, match=f"fusion '{fusion}' has none") as err:
+            check_fusion(fusion)
+        assert "\n" not in str(err.value)
+        with pytest.raises(GuardError, match="alignment head"):
+            ActorCore([], cfg, ChunkList(), guard=GuardConfig(threshold=0.5))
+    check_fusion("vtt")
+    check_fusion("mult")
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, 1.5, -0.1, float("nan"), "0.5", True])
+def test_a_bad_threshold_is_a_one_line_error(bad):
+    with pytest.raises(GuardError, match="threshold must be a number in \\(0, 1\\)") as err:
+        GuardConfig(threshold=bad)
+    assert "\n" not in str(err.value)
+
+
+def test_bad_guard_configs_and_calibration_files_are_one_line_errors(tmp_path):
+    for kwargs, match in (({"k": 0}, "k and window"), ({"window": 0}, "k and window"),
+                          ({"contact_weight": 2.0}, "contact_weight"),
+                          ({"calibration": str(tmp_path / "none.json")}, "does not exist")):
+        with pytest.raises(GuardError, match=match):
+            GuardConfig(**kwargs)
+    (tmp_path / "junk.json").write_text("{")
+    (tmp_path / "other.json").write_text(json.dumps({"threshold": 0.5}))
+    for name, match in (("junk.json", "not readable JSON"), ("other.json", "not a guard")):
+        with pytest.raises(GuardError, match=match):
+            load_calibration(tmp_path / name)
+    with pytest.raises(ValueError, match="unknown guard config key"):
+        RobotConfig.from_dict({"guard": {"threshhold": 0.5}})
+    with pytest.raises(GuardError, match="threshold must be"):
+        RobotConfig.from_dict({"guard": {"threshold": 3}})
+
+
+def test_smoothing_rule_and_calibration():
+    np.testing.assert_allclose(smooth([0, 1, 1, 1], 2), [0, 0.5, 1, 1])
+    assert first_trip([0.9, 0.9, 0.1, 0.9, 0.9, 0.9], 0.5, 3) == 5
+    assert first_trip([0.9, 0.9, 0.9], 0.5, 3, start=3) is None
+    rng = np.random.default_rng(1)
+    clean = [rng.uniform(0.0, 0.4, 200) for _ in range(10)]
+    rec = calibrate(clean, false_alarm_rate=0.01, k=3, window=2)
+    assert 0.0 < rec["threshold"] < 0.4 and rec["calibration_alarm_rate"] <= 0.01
+    assert rec["steps"] == 2000 and rec["k"] == 3 and rec["window"] == 2
+    strict = calibrate(clean, false_alarm_rate=1e-4, k=3, window=2)
+    assert strict["threshold"] >= rec["threshold"]
+    with pytest.raises(GuardError, match="false-alarm rate"):
+        calibrate(clean, 0.0, 3, 2)
+
+
+def test_calibration_file_round_trip_arms_a_guard(tmp_path):
+    path = tmp_path / "guard.json"
+    save_calibration(path, {"threshold": 0.62, "k": 4, "window": 3, "contact_weight": 0.25})
+    cfg = GuardConfig(calibration=str(path))
+    assert cfg.armed and (cfg.threshold, cfg.k, cfg.window, cfg.contact_weight) == (0.62, 4, 3,
+                                                                                     0.25)
+    assert GuardConfig(calibration=str(path), k=7).k == 7  # the robot config's K wins
+    robot = RobotConfig.from_dict({"guard": {"calibration": str(path)}})
+    assert robot.guard.threshold == 0.62
+    assert not RobotConfig().guard.armed
+
+
+def test_guard_trips_after_k_smoothed_steps_and_resets_per_env():
+    g = Guard(GuardConfig(threshold=0.5, k=3, window=2), num_envs=2)
+    high, low = -4.0, 4.0  # align logits: P(aligned) ~ 0.02 and ~ 0.98
+    trips = [g.update(np.array([high, low]))[1] for _ in range(3)]
+    assert trips == [[False, False], [False, False], [True, False]]
+    g.reset(0)
+    assert g.update(np.array([high, low]))[1] == [False, False]
+    unarmed = Guard(GuardConfig(), 1)
+    assert not any(unarmed.update(np.array([high]))[1][0] for _ in range(10))

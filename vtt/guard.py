@@ -1,0 +1,225 @@
+"""The vision-touch guard: VTT's alignment (and contact) head as a live sensor-fault detector.
+
+Every policy step already runs the fusion encoder on the newest (image, wrench) pair, and a
+fusion with an alignment token also returns its alignment and contact logits (`FusionOutput`).
+From them, with no second forward pass:
+
+    step score  s_t = (1 - w) * (1 - P(aligned)) + w * |P(contact) - c_t|
+                      (c_t the measured contact label; without one, s_t = 1 - P(aligned))
+    smoothed    m_t = mean of the last `window` step scores of the episode
+    rule        trips when m_t > threshold for `k` consecutive steps
+
+`w` is `GuardConfig.contact_weight`. Scores are in [0, 1]; high means image and touch
+disagree. `Guard` keeps the per-env windows and run lengths of E envs; `calibrate` picks the
+threshold from clean episodes' step scores for a false-alarm rate per step and
+`save_calibration` / `load_calibration` write and read the file the actors take
+(`vtt guard calibrate`). The fusions without an alignment token (concat, poe: their linear
+heads on the fused vector are not the paper's alignment token) report no score
+(`has_alignment_head`), and arming a guard on one is a one-line error (`check_fusion`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+CALIBRATION_FORMAT = "vtt-guard/1"
+# the fusions whose encoder has VTT's alignment and contact tokens
+FUSIONS_WITH_ALIGNMENT = ("vtt", "mult")
+STOP_REASON = "misalignment"
+
+
+class GuardError(ValueError):
+    """A guard that cannot be armed: no alignment head, a bad threshold or calibration."""
+
+
+@dataclass
+class GuardConfig:
+    """The rule's knobs (the robot config's `guard` section; a calibration file gives the
+    threshold). `threshold` None: not armed (scores are still reported)."""
+
+    threshold: float | None = None  # smoothed score above which a step counts, in (0, 1)
+    k: int | None = None  # consecutive counted steps that stop it; None: calibration's or 5
+    window: int = 5  # steps averaged into the smoothed score
+    contact_weight: float = 0.0  # w: share of the contact disagreement in the step score
+    calibration: str | None = None  # a `vtt guard calibrate` file: threshold, window, weight
+
+    def __post_init__(self) -> None:
+        if self.calibration is not None:
+            cal = load_calibration(self.calibration)
+            if self.threshold is None:
+                self.threshold = cal["threshold"]
+            self.window = int(cal.get("window", self.window))
+            if self.k is None:
+                self.k = cal.get("k")
+            self.contact_weight = float(cal.get("contact_weight", self.contact_weight))
+        if self.k is None:
+            self.k = 5
+        check_threshold(self.threshold)
+        if isinstance(self.k, bool) or not isinstance(self.k, int) or \
+                not isinstance(self.window, int) or int(self.k) < 1 or int(self.window) < 1:
+            raise GuardError(f"guard k and window must be >= 1, got k={self.k} "
+                             f"window={self.window}")
+        if not 0.0 <= float(self.contact_weight) <= 1.0:
+            raise GuardError(f"guard contact_weight must be in [0, 1], got {self.contact_weight}")
+
+    @property
+    def armed(self) -> bool:
+        return self.threshold is not None
+
+    @classmethod
+    def from_dict(cls, data: dict) -> GuardConfig:
+        if not isinstance(data, dict):
+            raise GuardError(f"guard config must be an object, got {type(data).__name__}")
+        known = {"threshold", "k", "window", "contact_weight", "calibration"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise GuardError(f"unknown guard config key(s) {unknown}; allowed: {sorted(known)}")
+        return cls(**data)
+
+
+def check_threshold(threshold) -> None:
+    """GuardError unless `threshold` is None or a number in (0, 1)."""
+    if threshold is None:
+        return
+    if isinstance(threshold, bool) or not isinstance(threshold, int | float) or \
+            not math.isfinite(threshold) or not 0.0 < threshold < 1.0:
+        raise GuardError(f"guard threshold must be a number in (0, 1), got {threshold!r}")
+
+
+def has_alignment_head(fusion: str) -> bool:
+    return fusion in FUSIONS_WITH_ALIGNMENT
+
+
+def check_fusion(fusion: str) -> None:
+    """GuardError when `fusion` has no alignment head to guard with."""
+    if not has_alignment_head(fusion):
+        raise GuardError(f"the guard needs an alignment head: fusion {fusion!r} has none "
+                         f"(use one of {', '.join(FUSIONS_WITH_ALIGNMENT)}, or --guard off)")
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(np.asarray(x, np.float64), -60.0, 60.0)))
+
+
+def step_scores(align_logit, contact_logit=None, contact=None,
+                contact_weight: float = 0.0) -> np.ndarray:
+    """Per-step scores in [0, 1] (float64, the logits' shape); see the module docstring."""
+    score = 1.0 - sigmoid(align_logit)
+    if contact_weight > 0 and contact_logit is not None and contact is not None:
+        disagree = np.abs(sigmoid(contact_logit) - np.asarray(contact, np.float64))
+        score = (1.0 - contact_weight) * score + contact_weight * disagree
+    return np.clip(score, 0.0, 1.0)
+
+
+def smooth(scores: Sequence[float], window: int) -> np.ndarray:
+    """The smoothed series of one episode: m_t = mean(s_{max(0,t-window+1)..t})."""
+    s = np.asarray(scores, np.float64)
+    if len(s) == 0:
+        return s
+    c = np.concatenate([[0.0], np.cumsum(s)])
+    t = np.arange(1, len(s) + 1)
+    lo = np.maximum(0, t - window)
+    return (c[t] - c[lo]) / (t - lo)
+
+
+def run_minimum(smoothed: Sequence[float], k: int) -> np.ndarray:
+    """r_t = min(m_{t-k+1..t}) (-inf before k steps): the rule trips at t iff r_t > threshold."""
+    m = np.asarray(smoothed, np.float64)
+    out = np.full(len(m), -np.inf)
+    for t in range(k - 1, len(m)):
+        out[t] = m[t - k + 1:t + 1].min()
+    return out
+
+
+def first_trip(smoothed: Sequence[float], threshold: float, k: int, start: int = 0) -> int | None:
+    """The first step index >= `start` at which the rule trips, or None."""
+    run = 0
+    for t, m in enumerate(np.asarray(smoothed, np.float64)):
+        run = run + 1 if m > threshold else 0
+        if t >= start and run >= k:
+            return t
+    return None
+
+
+class Guard:
+    """Windows and run lengths of E envs; `update` after every policy step."""
+
+    def __init__(self, cfg: GuardConfig, num_envs: int = 1):
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self._scores: list[list[float]] = [[] for _ in range(num_envs)]
+        self.run = [0] * num_envs
+        self.last = [float("nan")] * num_envs  # smoothed score of the latest step
+
+    def reset(self, env_index: int | None = None) -> None:
+        for i in range(self.num_envs) if env_index is None else [env_index]:
+            self._scores[i], self.run[i], self.last[i] = [], 0, float("nan")
+
+    def update(self, align_logit, contact_logit=None, contact=None) -> tuple[np.ndarray, list[bool]]:
+        """Step scores (E,) of this step and, per env, whether the rule trips now."""
+        s = step_scores(align_logit, contact_logit, contact, self.cfg.contact_weight)
+        trips = []
+        for i in range(self.num_envs):
+            window = self._scores[i]
+            window.append(float(s[i]))
+            if len(window) > self.cfg.window:
+                del window[0]
+            self.last[i] = m = float(np.mean(window))
+            over = self.cfg.armed and m > self.cfg.threshold
+            self.run[i] = self.run[i] + 1 if over else 0
+            trips.append(bool(self.cfg.armed and self.run[i] >= self.cfg.k))
+        return s, trips
+
+
+def calibrate(episode_scores: Sequence[Sequence[float]], false_alarm_rate: float, k: int,
+              window: int) -> dict:
+    """The threshold at which the rule (window, k) fires on at most `false_alarm_rate` of the
+    clean episodes' steps: the (1 - rate) quantile of the run minima of the smoothed scores
+    (the highest one when the episodes hold fewer than 1/rate steps)."""
+    if not 0.0 < false_alarm_rate < 1.0:
+        raise GuardError(f"false-alarm rate must be in (0, 1), got {false_alarm_rate}")
+    runs = np.concatenate([run_minimum(smooth(s, window), k) for s in episode_scores
+                           if len(s)] or [np.zeros(0)])
+    finite = runs[np.isfinite(runs)]
+    if len(finite) == 0:
+        raise GuardError(f"no clean episode lasted k={k} steps: nothing to calibrate on")
+    q = float(np.quantile(finite, 1.0 - false_alarm_rate, method="higher"))
+    threshold = float(min(max(q, 1e-6), 1.0 - 1e-6))
+    fired = float(np.mean(runs > threshold))
+    return {"threshold": threshold, "k": int(k), "window": int(window),
+            "false_alarm_rate": float(false_alarm_rate), "calibration_alarm_rate": fired,
+            "steps": int(sum(len(s) for s in episode_scores)),
+            "episodes": len(episode_scores)}
+
+
+def save_calibration(path, record: dict) -> None:
+    check_threshold(record.get("threshold"))
+    Path(path).write_text(json.dumps({"format": CALIBRATION_FORMAT, **record}, indent=1) + "\n")
+
+
+def load_calibration(path) -> dict:
+    """A calibration file's record; GuardError (one line) on a missing or bad file."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise GuardError(f"guard calibration file {str(p)!r} does not exist "
+                         "(write one with `vtt guard calibrate`)") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise GuardError(f"guard calibration file {str(p)!r} is not readable JSON: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
+        raise GuardError(f"{str(p)!r} is not a guard calibration ({CALIBRATION_FORMAT}) file")
+    check_threshold(data.get("threshold"))
+    if data.get("threshold") is None:
+        raise GuardError(f"guard calibration file {str(p)!r} holds no threshold")
+    return data
+
+
+def describe(cfg: GuardConfig) -> dict:
+    return asdict(cfg)
