@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 
 from services.errors import UserError
 
@@ -67,6 +68,14 @@ def run(args: argparse.Namespace) -> int:
     finally:
         cluster.stop()
 
+    def by_label(metrics, name, label):
+        out = {}
+        for k, v in metrics.items():
+            m = re.match(rf'{name}{{.*{label}="([^"]*)"', k)
+            if m and v:
+                out[m.group(1)] = out.get(m.group(1), 0) + int(v)
+        return out
+
     def delta(a, name):
         return cluster.total(end[a], name) - cluster.total(start[a], name)
 
@@ -88,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         "resends": int(sum(cluster.total(end[a], "vtt_actor_resends_total") for a in actors)),
         "replay_steps_inserted": int(cluster.total(replay, "vtt_replay_steps_inserted_total")),
         "replay_rejected": int(cluster.total(replay, "vtt_replay_rejected_total")),
+        "replay_rejected_by_reason": by_label(replay, "vtt_replay_rejected_total", "reason"),
         "workdir": str(workdir),
     }
     print(f"system: {result['env_steps_per_s']} env steps/s over {args.actors} actors, "

@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+FLOW_CONTROL = {"busy", "rate_limited", "out_of_order"}
+
 
 @pytest.mark.slow
 def test_bench_system_reports_flow_and_weight_versions(tmp_path):
@@ -18,4 +20,8 @@ def test_bench_system_reports_flow_and_weight_versions(tmp_path):
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["env_steps_per_s"] > 0 and result["updates_per_s"] > 0
     assert all(v >= 2 for v in result["versions_received"].values()), result
-    assert result["replay_rejected"] == 0
+    # flow control may refuse a request on a loaded host (the sender retries); the replay
+    # must refuse no chunk for what it holds
+    reasons = result["replay_rejected_by_reason"]
+    assert sum(reasons.values()) == result["replay_rejected"], result
+    assert set(reasons) <= FLOW_CONTROL, result
