@@ -12,7 +12,7 @@ Stages, in order (`--stages` picks some), each a child process group killed at i
    iterations/s with the roofline fields against that peak (`--peak-json` of stage 1);
 3. `policy_fp32`, `policy_bf16`: `vtt bench policy` on the device (one env);
 4. `train`: a short distributed training (`--task`, pushing): a Zenoh router, `vtt replay`,
-   `vtt learner --device` and `--actors` CPU `vtt actor` processes (`services.cluster.Cluster`);
+   `vtt learner --device` and `--actors` CPU `vtt actor` processes (`services.launch.cluster.Cluster`);
    after the first weights reach every actor, `--train-seconds` are measured from the
    processes' /metrics: env steps/s (all actors), learner updates/s and SLAC iterations/s.
 
@@ -160,7 +160,7 @@ def train(cfg: dict) -> dict:
     cfg['seconds'] once every actor has weights. Every process is stopped at the end."""
     import time
 
-    from services.cluster import Cluster
+    from services.launch.cluster import Cluster
 
     t0 = time.monotonic()
     deadline = t0 + float(cfg.get("deadline_s", 200)) - 15.0  # leave time to stop

@@ -8,7 +8,7 @@ smaller net with --tiny) and K `vtt actor` processes, all as separate OS process
 from their /metrics endpoints: env steps/s (all actors), learner updates/s, weight versions
 received by each actor and their policy lag. The last stdout line is one JSON object.
 
-The processes are started and scraped by `services.cluster.Cluster`.
+The processes are started and scraped by `services.launch.cluster.Cluster`.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     import tempfile
     import time
 
-    from services.cluster import Cluster  # its imports stay out of `vtt --help`
+    from services.launch.cluster import Cluster  # its imports stay out of `vtt --help`
 
     if args.actors < 1 or args.seconds <= 0:
         raise UserError("--actors >= 1 and --seconds > 0 required")

@@ -221,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from proto import SampleRequest, keys
-    from services.ports import free_port
+    from services.launch.ports import free_port
     from services.replay.client import ReplayClient, ReplayUnavailable
     from services.transport import ZenohConfig, open_session
 

@@ -21,7 +21,7 @@ A command reports what the user can fix by raising `services.errors.UserError`: 
 shows its traceback instead.
 
 Run as the process's own command line, the process has `exit_watchdog.EXIT_GRACE_S` to end
-once the command has returned (`services.exit_watchdog`).
+once the command has returned (`services.launch.exit_watchdog`).
 """
 
 from __future__ import annotations
@@ -33,8 +33,9 @@ import pkgutil
 import sys
 from types import ModuleType
 
-from services import command_file, exit_watchdog, lifeline
+from services.commands import command_file
 from services.errors import EXIT_USER_ERROR, UserError
+from services.launch import exit_watchdog, lifeline
 
 COMMAND_PACKAGES = ("services.commands", "bench")
 

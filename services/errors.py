@@ -27,7 +27,7 @@ class UserError(Exception):
 
 class DemoError(ValueError):
     """A demonstration folder that is missing, unfinished, corrupt or does not fit the run
-    (services/demos.py, and the LeRobot datasets read as one: services/lerobot_format.py)."""
+    (services/data/demos.py, and the LeRobot datasets read as one: services/data/lerobot.py)."""
 
 
 def zenoh_message(exc: BaseException) -> str:

@@ -75,7 +75,7 @@ import numpy as np
 
 from services.builder import agent_config, parse_overrides
 from services.commands import local as local_command
-from services.lifeline import supervised_env
+from services.launch.lifeline import supervised_env
 from vtt.config import FUSIONS, PRESETS
 from vtt.envs import TASKS
 from vtt.learning.checkpoint import write_json
@@ -367,7 +367,7 @@ def budget_text(spec: Spec) -> str:
 
 def _child_env(jobs: int) -> dict:
     # a runner that dies (SIGKILL) stops its runs: a restarted one would resume them again
-    # while the orphans still ran (services.lifeline)
+    # while the orphans still ran (services.launch.lifeline)
     env = supervised_env()
     if jobs > 1:  # one torch/OpenMP thread per child: the children share the cores
         env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")

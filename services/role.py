@@ -24,8 +24,8 @@ import sys
 import threading
 from collections.abc import Callable
 
-from services import exit_watchdog
 from services.builder import install_stop_signals
+from services.launch import exit_watchdog
 from services.metrics import ServiceMetrics, serve_metrics
 from services.progress import start_progress
 from services.transport import ZenohConfig, open_session

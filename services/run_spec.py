@@ -2,7 +2,7 @@
 modes.
 
 Local mode (`vtt local`): the knobs of one run (`LocalConfig`) and the three role configs
-derived from them (`RunSpec.local`); `services/local_roles.py` builds the roles from those on
+derived from them (`RunSpec.local`); `services/local/roles.py` builds the roles from those on
 one session and runs them side by side:
 
     spec = RunSpec.local(cfg, agent_cfg, folder)

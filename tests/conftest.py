@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from services.ports import free_port
+from services.launch.ports import free_port
 
 # Tests that left the pytest process's main thread under a real-time scheduling policy
 # (SCHED_FIFO/RR): every process a later test starts would inherit it, and real-time

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from services import cli, command_file
+from services import cli
+from services.commands import command_file
 from tests.conftest import user_error
 
 PARSER = cli.build_parser(cli.discover())

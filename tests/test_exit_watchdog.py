@@ -6,7 +6,7 @@ import time
 
 HUNG = """
 import threading, time
-from services import exit_watchdog
+from services.launch import exit_watchdog
 exit_watchdog.enable()
 exit_watchdog.arm(1.0)
 threading.Thread(target=time.sleep, args=(120,), name="never-ends").start()
@@ -23,14 +23,14 @@ def test_a_hung_teardown_dumps_the_stacks_and_exits_1():
 
 
 def test_a_process_that_ends_in_time_exits_with_its_own_code():
-    code = "from services import exit_watchdog\nexit_watchdog.enable()\nexit_watchdog.arm(5.0)\nraise SystemExit(3)"
+    code = "from services.launch import exit_watchdog\nexit_watchdog.enable()\nexit_watchdog.arm(5.0)\nraise SystemExit(3)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 3 and "Timeout" not in proc.stderr, proc.stderr
 
 
 def test_arm_is_a_no_op_in_a_process_that_did_not_enable_it():
-    code = ("import time\nfrom services import exit_watchdog\nexit_watchdog.arm(0.5)\n"
+    code = ("import time\nfrom services.launch import exit_watchdog\nexit_watchdog.arm(0.5)\n"
             "time.sleep(2)\nprint('alive')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60)

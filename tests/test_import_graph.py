@@ -13,6 +13,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_the_project_has_no_import_circle():
     graph = import_graph(("vtt", "services", "proto", "bench"), ROOT)
-    assert "services.up" in graph and "services.run_spec" in graph["services.up"]
+    assert "services.launch.up" in graph and "services.run_spec" in graph["services.launch.up"]
     cycle = find_cycle(graph)
     assert cycle is None, " -> ".join(cycle)

@@ -23,7 +23,7 @@ import pytest
 
 from services.cli import main
 from services.errors import UserError
-from services.up import UpConfig
+from services.launch.up import UpConfig
 from tests.conftest import error_lines, free_port, user_error
 from vtt.guard import save_calibration
 from vtt.learning.checkpoint import save_checkpoint

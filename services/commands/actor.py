@@ -15,7 +15,7 @@ from services.builder import (
 )
 from services.errors import UserError
 
-TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
+TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("actor",)
 HELP = "run an actor: E envs (sim, or the real robot), batched policy, chunks to the replay"
 
@@ -74,7 +74,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "section with --env robot, not armed for sim envs)")
     p.add_argument("--record", default=None, metavar="DIR",
                    help="record demonstrations into DIR instead of acting for a replay "
-                        "(services/demos.py's format; vtt demos record for the sim)")
+                        "(services/data/demos.py's format; vtt demos record for the sim)")
     p.add_argument("--record-episodes", type=positive_int, default=20,
                    help="episodes to record with --record")
     p.add_argument("--record-policy", default="scripted", choices=("scripted", "random"),
@@ -181,7 +181,7 @@ def record(args: argparse.Namespace) -> int:
 
     from services.actor.actor import make_envs
     from services.builder import zenoh_config
-    from services.demos import DemoError, record_episodes, report_recording
+    from services.data.demos import DemoError, record_episodes, report_recording
     from services.role import RoleProcess
 
     cfg = config(args)

@@ -1,5 +1,5 @@
 """`vtt dataset export SRC OUT --format lerobot`: a demonstration set or a run's replay as a
-LeRobot dataset (`services/dataset_export.py`; the format: `services/lerobot_format.py`)."""
+LeRobot dataset (`services/data/export.py`; the format: `services/data/lerobot.py`)."""
 
 from __future__ import annotations
 
@@ -28,8 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from services.dataset_export import export
-    from services.demos import DemoError
+    from services.data.demos import DemoError
+    from services.data.export import export
 
     try:
         summary = export(args.src, args.out, args.fmt, args.task, args.fps)

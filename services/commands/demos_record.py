@@ -2,7 +2,7 @@
 
 The episodes go through the actors' env loop and chunker and are stored as the replay's own
 segment format of StepChunk messages, with a manifest (task, env options, seeds, success per
-episode): `services/demos.py` documents the format.
+episode): `services/data/demos.py` documents the format.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.demos import DemoError, record_demos, report_recording
+    from services.data.demos import DemoError, record_demos, report_recording
     from vtt.envs import parse_env_sets
 
     try:

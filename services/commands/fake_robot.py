@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from services import exit_watchdog
 from services.errors import UserError
+from services.launch import exit_watchdog
 
 COMMAND = ("fake-robot",)
 HELP = "run the pushing sim as a fake ROS 2 robot over Zenoh (rehearse and test the robot path)"

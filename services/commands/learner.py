@@ -16,7 +16,7 @@ from services.builder import (
 )
 from services.errors import UserError
 
-TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
+TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("learner",)
 HELP = "run the learner: SLAC updates from replay batches, weights to actors, checkpoints, eval"
 
@@ -150,7 +150,6 @@ def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import asdict
 
-    from services import command_file
     from services.builder import (
         agent_config,
         parse_overrides,
@@ -158,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         set_torch_threads,
         zenoh_config,
     )
+    from services.commands import command_file
     from services.errors import writable_dir
     from services.learner.learner import Learner
     from services.progress import learner_line

@@ -30,7 +30,7 @@ from services.builder import (
 from services.errors import UserError
 from vtt.config import PRESETS
 
-TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
+TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 DEFAULT_STEPS = 3000  # neither --steps nor --minutes: reach learns in ~15 min on 2 cores
@@ -138,7 +138,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def check_demos(folder: str, task: str) -> None:
     """Refuse (one line) a demonstration set that is unfinished or of another task."""
     from proto.limits import DEFAULT_LIMITS
-    from services.demos import DemoError, check_fits, read_manifest
+    from services.data.demos import DemoError, check_fits, read_manifest
     from vtt.envs import ACTION_DIMS
 
     try:
@@ -195,9 +195,9 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import sys
 
-    from services import command_file
     from services.builder import install_stop_signals
-    from services.local import run_local
+    from services.commands import command_file
+    from services.local.run import run_local
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")

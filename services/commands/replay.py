@@ -13,7 +13,7 @@ from services.builder import (
 )
 from services.errors import UserError, writable_dir
 
-TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
+TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("replay",)
 HELP = "run the replay service: ingest and ack chunks, persist them, serve batches"
 
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from services.builder import zenoh_config
-    from services.demos import DemoError
+    from services.data.demos import DemoError
     from services.progress import Rate, replay_line
     from services.replay.server import ReplayServer
     from services.role import RoleProcess

@@ -1,4 +1,4 @@
-"""`vtt up`: router, replay, learner and K actor processes on this host (services/up.py)."""
+"""`vtt up`: router, replay, learner and K actor processes on this host (services/launch/up.py)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from services.builder import (
     positive_int,
 )
 
-TAKES_CONFIG = True  # --config FILE.toml (services/command_file.py)
+TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("up",)
 HELP = ("start a router, a replay, a learner and K actors as processes on this host; one "
         "progress line, crashed actors restarted, a clean stop")
@@ -67,9 +67,9 @@ def run(args: argparse.Namespace) -> int:
     import json
     import sys
 
-    from services import command_file
     from services.builder import install_stop_signals
-    from services.up import Up, UpConfig
+    from services.commands import command_file
+    from services.launch.up import Up, UpConfig
 
     cfg = UpConfig(
         task=args.task, fusion=args.fusion, preset=args.preset, overrides=list(args.overrides),

@@ -1,4 +1,4 @@
-"""The replay's demonstration table: a recorded set (`services/demos.py`) in a store of its
+"""The replay's demonstration table: a recorded set (`services/data/demos.py`) in a store of its
 own, from which every model and SAC batch draws a fixed fraction of its windows (RLPD's
 symmetric sampling: half by default).
 
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from services.demos import check_fits, demo_summary, read_demos
+from services.data.demos import check_fits, demo_summary, read_demos
 from vtt.replay import SequenceStore, WindowSampler
 from vtt.replay.table import STORE, ReplayTable
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from services.ports import free_port
+from services.launch.ports import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 CLIENT_TLS = str(REPO / "deploy" / "zenohd" / "client-tls.json5")

@@ -9,7 +9,7 @@ import pytest
 from replay_probe import RUN
 
 from proto.messages import ErrorReply
-from services.demos import DemoError, record_demos
+from services.data.demos import DemoError, record_demos
 from services.replay.config import ReplayConfig
 from services.replay.server import ReplayServer
 from services.replay.synthetic import ChunkMaker
@@ -29,7 +29,7 @@ def _actions(batch) -> list[tuple]:
 
 
 def test_batches_hold_the_demo_fraction(sessions, probe, demo_set):
-    from services.demos import read_demos
+    from services.data.demos import read_demos
 
     _, chunks = read_demos(demo_set)
     demo_actions = {tuple(np.round(a, 6)) for c in chunks for a in c.action}

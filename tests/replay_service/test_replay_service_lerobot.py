@@ -12,8 +12,8 @@ import pytest
 from replay_probe import RUN
 
 from services.cli import main
-from services.demos import read_demos, record_demos
-from services.episodes import assemble
+from services.data.demos import read_demos, record_demos
+from services.data.episodes import assemble
 from services.replay.config import ReplayConfig
 from services.replay.server import ReplayServer
 from vtt.replay import SegmentLog

@@ -314,7 +314,7 @@ def test_scripted_pusher_solves_most_seeds(cell_factory):
 def test_the_robot_actor_records_demonstrations_against_the_fake(fake, tmp_path):
     """`vtt actor --env robot --record DIR`: the scripted pusher's episodes over Zenoh, in the
     same demonstration format as the sim's, read back whole."""
-    from services.demos import read_demos
+    from services.data.demos import read_demos
 
     path = fake.robot_config(tmp_path)
     out = tmp_path / "robot_demos"

@@ -16,7 +16,7 @@ from proto import keys
 from proto.messages import Weights
 from proto.signing import load_key, new_key_file
 from services.builder import agent_config
-from services.cluster import Cluster, scrape_port
+from services.launch.cluster import Cluster, scrape_port
 from services.learner.weights_pub import WeightsPublisher
 from services.transport import ZenohConfig, open_session
 from tests.conftest import free_port

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from services.cluster import Cluster
+from services.launch.cluster import Cluster
 
 TINY_AGENT = ["--preset", "tiny"]
 

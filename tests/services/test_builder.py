@@ -32,8 +32,8 @@ def test_agent_config_and_overrides():
 
 
 def test_replay_pacing_is_one_rule_for_local_mode_and_vtt_up(tmp_path):
+    from services.launch.up import Up, UpConfig
     from services.run_spec import LocalConfig
-    from services.up import Up, UpConfig
 
     cfg = agent_config("tiny", "vtt", "reach")
     paced = replay_pacing(cfg, 0.5, 1000, 32)

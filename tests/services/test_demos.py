@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from services.cli import main
-from services.demos import (
+from services.data.demos import (
     DemoError,
     check_fits,
     demo_summary,

@@ -14,8 +14,8 @@ import pytest
 from PIL import Image
 
 from services.cli import main
-from services.demos import DemoError, read_demos, read_manifest, record_demos
-from services.episodes import assemble
+from services.data.demos import DemoError, read_demos, read_manifest, record_demos
+from services.data.episodes import assemble
 from services.replay.demo_store import DemoStore
 
 

@@ -1,9 +1,9 @@
-"""`services.local_roles`: local mode's three roles built from a run spec and run side by side."""
+"""`services.local.roles`: local mode's three roles built from a run spec and run side by side."""
 
 from __future__ import annotations
 
 from services.builder import agent_config
-from services.local_roles import build
+from services.local.roles import build
 from services.run_spec import LocalConfig, RunSpec
 
 

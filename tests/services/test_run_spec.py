@@ -52,7 +52,7 @@ def test_each_process_builds_the_config_the_distributed_spec_holds(tmp_path):
     from services import cli
     from services.builder import CHUNK_STEPS, parse_overrides
     from services.commands import actor, learner, replay
-    from services.up import UpConfig
+    from services.launch.up import UpConfig
 
     up = UpConfig(task="pushing", preset="tiny", fusion="concat", overrides=["sac.lr=0.001"],
                   actors=3, num_envs=2, seed=5, min_steps=300, pretrain=7,

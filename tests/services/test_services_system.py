@@ -11,7 +11,7 @@ import time
 import pytest
 
 from proto import keys
-from services.cluster import Cluster
+from services.launch.cluster import Cluster
 from services.replay.client import ReplayClient
 from services.transport import ZenohConfig, open_session
 
@@ -176,7 +176,7 @@ def test_robot_actor_against_the_fake_robot_feeds_a_replay(tmp_path, port):
         try:
             fake.wait(60)
         except subprocess.TimeoutExpired:
-            from services.cluster import process_stacks
+            from services.launch.cluster import process_stacks
 
             stacks = process_stacks(fake.pid)
             fake.kill()

@@ -4,7 +4,7 @@ actor without acks and from a learner without a replay, which ends once the repl
 
 from __future__ import annotations
 
-from services.cluster import Cluster
+from services.launch.cluster import Cluster
 
 CLUSTER_RUN = "vis"  # the `cluster` fixture's run (tests/services/conftest.py)
 

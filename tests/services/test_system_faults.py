@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from services.cluster import Cluster
+from services.launch.cluster import Cluster
 from services.replay.client import ReplayClient
 from services.transport import ZenohConfig, open_session
 from tests.conftest import free_port

@@ -1,5 +1,5 @@
 """A `vtt up` supervisor that dies (SIGKILL, the OOM killer) takes its role processes with
-it: each gets SIGTERM (`services.lifeline`), so none keeps running orphaned, holding the run
+it: each gets SIGTERM (`services.launch.lifeline`), so none keeps running orphaned, holding the run
 folder and the replay's data in the way of `vtt up --resume`. A real role (`vtt router`)
 started by the real `Child`, in a supervisor process that the test kills."""
 
@@ -13,7 +13,7 @@ import textwrap
 import time
 from pathlib import Path
 
-from services import lifeline
+from services.launch import lifeline
 from tests.conftest import free_port, terminate
 
 REPO = Path(__file__).resolve().parents[2]
@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[2]
 SUPERVISOR = textwrap.dedent("""
     import sys, time
     from pathlib import Path
-    from services.up import Child
+    from services.launch.up import Child
     port, log = sys.argv[1], Path(sys.argv[2])
     role = Child("router", "router", [sys.executable, "-m", "services.cli", "router",
                  "--listen", f"tcp/127.0.0.1:{port}", "--log", "error"], log)

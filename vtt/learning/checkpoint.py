@@ -36,7 +36,7 @@ def write_json(path: str | Path, data: dict) -> None:
 
 
 def _atomic_save(state: dict[str, Any], path: Path) -> None:
-    import torch  # here, not at the top: light modules (services/up.py) import write_json
+    import torch  # here, not at the top: light modules (services/launch/up.py) import write_json
 
     tmp = path.with_name(f".{path.name}.tmp")
     try:

@@ -1,9 +1,9 @@
 """LeRobot datasets (codebase v2.1, the per-episode parquet layout) written from and read back
-into whole episodes (`services/episodes.py`).
+into whole episodes (`services/data/episodes.py`).
 
     info = write_dataset(episodes, "out/reach_lerobot", task="reach", fps=20)
     is_dataset(folder)                       # meta/info.json is there
-    manifest = read_manifest(folder)         # the metadata only, as services/demos.py's
+    manifest = read_manifest(folder)         # the metadata only, as services/data/demos.py's
     manifest, chunks = read_dataset(folder)  # every episode cut into StepChunks
 
 The folder, as LeRobot writes it (huggingface/lerobot, lerobot/common/datasets/utils.py):
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.episodes import Episode, cut
+from services.data.episodes import Episode, cut
 from services.errors import DemoError
 
 CODEBASE_VERSION = "v2.1"
@@ -257,7 +257,7 @@ def _need(info: dict, key: str, shape: list[int] | None, where: str, why: str) -
 
 
 def read_manifest(folder, chunk_steps: int | None = None) -> dict:
-    """services/demos.py's manifest of a LeRobot dataset, from its metadata only."""
+    """services/data/demos.py's manifest of a LeRobot dataset, from its metadata only."""
     from services.builder import CHUNK_STEPS
 
     folder = Path(folder)

@@ -1,9 +1,9 @@
 """`vtt dataset export`'s work: the whole episodes of a demonstration set or of a run's replay
-log, written as a dataset in a standard format (LeRobot v2.1: `services/lerobot_format.py`).
+log, written as a dataset in a standard format (LeRobot v2.1: `services/data/lerobot.py`).
 
     summary = export(src, out, fmt="lerobot")   # src: a demo set, a run folder or its replay/
 
-A demonstration set (`services/demos.py`) gives every episode with its recorded success. A
+A demonstration set (`services/data/demos.py`) gives every episode with its recorded success. A
 replay log (`<run>/replay`, the segment log of StepChunks the replay service persists) is
 read without writing to it, so a running replay may be exported: its episodes whose first
 chunk the disk bound has deleted are skipped and counted, an episode still under way is
@@ -18,8 +18,8 @@ from pathlib import Path
 from proto.errors import ProtocolError
 from proto.limits import DEFAULT_LIMITS
 from proto.messages import StepChunk
-from services import episodes as eps
-from services.demos import CHUNKS, MANIFEST, DemoError, read_demos
+from services.data import episodes as eps
+from services.data.demos import CHUNKS, MANIFEST, DemoError, read_demos
 from vtt.replay.persist import is_segment_log, read_records
 
 FORMATS = ("lerobot",)
@@ -71,7 +71,7 @@ def task_fps(task: str) -> int:
 def export(src, out, fmt: str = "lerobot", task: str | None = None,
            fps: int | None = None) -> dict:
     """Write the episodes of `src` to the new folder `out`; returns what was written."""
-    from services import lerobot_format
+    from services.data import lerobot as lerobot_format
 
     if fmt not in FORMATS:
         raise DemoError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")

@@ -13,7 +13,7 @@ A process that exits in time cancels it on the way out.
 It cannot see the last part of a normal exit: the interpreter cancels it while it
 finalizes, before the C library's exit handlers run, and a thread the kernel cannot end
 (the real-time threads of Zenoh's shared-memory transport, which `services.transport` now
-keeps off, were one) is out of its reach too; `services.cluster.process_stacks` shows such
+keeps off, were one) is out of its reach too; `services.launch.cluster.process_stacks` shows such
 a process from the outside.
 
 Only a process that `vtt` itself started arms it: `services.cli.main` calls `enable()` when

@@ -19,7 +19,7 @@ A set is a folder:
   `steps`, `chunks`.
 
 `--demos` also takes a LeRobot dataset (a folder with `meta/info.json`):
-`read_manifest` and `read_demos` then read it through `services/lerobot_format.py`, which
+`read_manifest` and `read_demos` then read it through `services/data/lerobot.py`, which
 `vtt dataset export` writes (docs/OPERATIONS.md "Bring your own data").
 
 The manifest is written last (atomically): a folder without one is an interrupted recording
@@ -39,7 +39,7 @@ import numpy as np
 
 from proto.limits import DEFAULT_LIMITS
 from proto.messages import StepChunk
-from services.episodes import chunk_message
+from services.data.episodes import chunk_message
 from services.errors import DemoError
 from vtt.acting.chunker import EpisodeChunker
 from vtt.env_loop import EnvLoop
@@ -162,10 +162,10 @@ def _end_reason(t) -> str:
 
 def read_manifest(folder) -> dict:
     """The set's manifest; DemoError when the folder holds no finished set. A LeRobot
-    dataset (meta/info.json) gives the manifest of its metadata (`services/lerobot_format.py`)."""
+    dataset (meta/info.json) gives the manifest of its metadata (`services/data/lerobot.py`)."""
     folder = Path(folder)
     if (folder / LEROBOT_INFO).is_file():
-        from services import lerobot_format
+        from services.data import lerobot as lerobot_format
 
         return lerobot_format.read_manifest(folder)
     path = folder / MANIFEST
@@ -200,7 +200,7 @@ def read_demos(folder, limits=DEFAULT_LIMITS) -> tuple[dict, list[StepChunk]]:
     folder = Path(folder)
     if (folder / LEROBOT_INFO).is_file():
         from proto.errors import ProtocolError
-        from services import lerobot_format
+        from services.data import lerobot as lerobot_format
 
         manifest, made = lerobot_format.read_dataset(folder, run=DEMO_RUN)
         try:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
-from services.ports import free_port
+from services.launch.ports import free_port
 
 
 class Cluster:

@@ -19,7 +19,7 @@ seed stream so that it does not replay its scenes. A router that exits is starte
 once on the same endpoint (every client session reconnects by itself: docs/OPERATIONS.md,
 "Faults of the whole system"); the replay or the learner exiting ends the run (their
 restarts are the orchestrator's job: compose, Kubernetes); a supervisor that dies takes the
-roles with it (`services.lifeline`: each gets SIGTERM).
+roles with it (`services.launch.lifeline`: each gets SIGTERM).
 The run stops after `minutes`, or on SIGINT/SIGTERM: the actors and the learner first (the
 learner checkpoints), then the replay, then the router; a process that does not exit in
 `stop_timeout_s` is killed. The summary (per-actor env steps and restarts, the learner's
@@ -57,8 +57,8 @@ from services.commands import actor as actor_command
 from services.commands import learner as learner_command
 from services.commands import replay as replay_command
 from services.errors import UserError, writable_dir
-from services.lifeline import supervised_env
-from services.ports import free_port
+from services.launch.lifeline import supervised_env
+from services.launch.ports import free_port
 from services.progress import parse_line
 from services.run_spec import RunSpec, UpConfig
 from vtt.learning.checkpoint import write_json

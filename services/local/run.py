@@ -3,7 +3,7 @@
     summary = run_local(LocalConfig(task="reach", env_steps=3000))
 
 The roles' configs come from the run spec (`services/run_spec.py`: `LocalConfig`,
-`RunSpec.local`); `services/local_roles.py` builds the roles (`build`) and `Roles.train` runs
+`RunSpec.local`); `services/local/roles.py` builds the roles (`build`) and `Roles.train` runs
 them: the actor's env loop in a thread, the
 learner's schedule in the calling thread, a progress line on stderr every few seconds. All
 three share one in-process Zenoh session (`open_session()` with the default config: no
@@ -22,7 +22,7 @@ not overlap the periodic evaluation's seeds), beside the random policy on the sa
 and writes `final_eval.json` (each episode's record too: `vtt viz outcomes` draws them);
 its figures become the summary's `final_eval_*` keys (without it those are the last periodic
 evaluation's). What the summary holds, and the final evaluation, are
-`services/local_summary.py`'s.
+`services/local/summary.py`'s.
 
 Resume: the replay persists its chunks in `<run_dir>/replay/` (a segment log, acked only once
 fsynced), so a run stopped by SIGTERM or killed outright continues with `--resume`: the
@@ -30,7 +30,7 @@ learner from its latest checkpoint (every `checkpoint_every` iterations and at s
 the replay from every chunk it acked, its rate limiter counting the reloaded steps as
 already trained on (no burst of updates on old data). The budget spans the segments: with
 `minutes`, the run's wall time at its last checkpoint counts against it. Which folder a run
-takes, and whether it may resume there, is `services/local_folder.py`'s.
+takes, and whether it may resume there, is `services/local/folder.py`'s.
 
 Memory stays bounded: the replay holds at most `replay_capacity` steps (FIFO eviction of whole
 episodes), the actor's outbox at most `outbox_capacity` chunks, every prefetch queue a few
@@ -48,9 +48,9 @@ from pathlib import Path
 
 from services.builder import agent_config, set_torch_threads
 from services.errors import writable_dir
-from services.local_folder import choose_folder
-from services.local_roles import build
-from services.local_summary import final_evaluation, output_paths, training_summary
+from services.local.folder import choose_folder
+from services.local.roles import build
+from services.local.summary import final_evaluation, output_paths, training_summary
 from services.metrics import ServiceMetrics, serve_metrics
 from services.progress import Rate, local_line
 from services.run_spec import LocalConfig, RunSpec
