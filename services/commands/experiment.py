@@ -1,6 +1,6 @@
 """`vtt experiment SPEC.toml`: a grid of `vtt local` runs at one budget (env steps or minutes), then its table and figure.
 
-The spec (TOML; format in `services/experiment.py`, examples in `experiments/`) names tasks,
+The spec (TOML; format in `services/experiment/__init__.py`, examples in `experiments/`) names tasks,
 fusions, seeds, ablation variants and a budget. The runs go to `<out>/runs/`, `--jobs` at a
 time (each child with one torch thread when jobs > 1); finished runs (with final_eval.json)
 are skipped on a restart. Then `<out>/table.md`, `table.json` and `success_vs_steps.png`
@@ -46,7 +46,9 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from services.experiment import Interrupted, SpecError, load_spec, plan, report, run_grid
+    from services.experiment.grid import Interrupted, run_grid
+    from services.experiment.report import report
+    from services.experiment.spec import SpecError, load_spec, plan
 
     try:
         spec = load_spec(args.spec)

@@ -10,20 +10,17 @@ from pathlib import Path
 
 import pytest
 
-from services.experiment import (
-    SpecError,
+from services.experiment.report import (
     collect,
     figure_baseline,
-    load_spec,
     mark_steps,
     mean_curve,
     mean_success,
-    parse_spec,
-    plan,
     report,
     steps_to,
     success_at,
 )
+from services.experiment.spec import SpecError, load_spec, parse_spec, plan
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -388,7 +385,7 @@ def test_a_signal_stops_the_children_and_a_restart_runs_them_again(tmp_path):
 def test_stop_children_kills_a_child_that_ignores_sigterm():
     import time
 
-    from services.experiment import stop_children
+    from services.experiment.grid import stop_children
 
     ignore = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); " \
              "print('ready', flush=True); time.sleep(120)"
