@@ -39,13 +39,10 @@ resume then owes no random steps the run already took, and counts the segment's 
 
 from __future__ import annotations
 
-import contextlib
-import json
 import logging
 import math
 import os
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -57,164 +54,16 @@ from services.commands import actor as actor_command
 from services.commands import learner as learner_command
 from services.commands import replay as replay_command
 from services.errors import UserError, writable_dir
-from services.launch.lifeline import supervised_env
+from services.launch.children import Child, describe_exit
 from services.launch.ports import free_port
-from services.progress import parse_line
+from services.launch.up_resume import previous_launch
 from services.run_spec import RunSpec, UpConfig
 from vtt.learning.checkpoint import write_json
 
 log = logging.getLogger("vtt.up")
 
 BACKOFF_FIRST_S, BACKOFF_MAX_S, BACKOFF_RESET_S = 1.0, 30.0, 60.0
-READY = {"router": "vtt router: up", "replay": "replay ready", "learner": "learner ready",
-         "actor": "actor ready"}
-# UpConfig fields a resumed run may change: the launch's resources and timings, not the run.
 SNAPSHOT_EVERY_S = 10.0  # up.json's running summary, when progress lines are off or rarer
-RESUME_FREE = frozenset({
-    "actors", "num_envs", "minutes", "run_root", "run_dir", "resume", "threads",
-    "progress_every_s", "stop_timeout_s", "ready_timeout_s", "router_port"})
-
-
-def _alive_supervisor(pid: object) -> bool:
-    """Whether `pid` is a running `vtt up` (up.json's writer) other than this process."""
-    if not isinstance(pid, int) or pid == os.getpid():
-        return False
-    try:
-        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-    except OSError:
-        return False
-    return b"up" in cmdline and any(b"vtt" in part or b"services.cli" in part
-                                    for part in cmdline)
-
-
-def previous_launch(folder: Path, cfg: UpConfig) -> dict:
-    """up.json of the run `cfg.resume` continues; UserError when there is none, it is still
-    running, or it was started with other values of the fields outside RESUME_FREE."""
-    path = folder / "up.json"
-    if not path.exists():
-        raise UserError(f"--resume: {folder} holds no vtt up run (no up.json)")
-    try:
-        launch = json.loads(path.read_text())
-        saved = launch["config"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"--resume: cannot read {path}: {exc}") from exc
-    finished = "summary" in launch and not launch["summary"].get("running", False)
-    if _alive_supervisor(launch.get("pid")) and not finished:
-        raise UserError(f"--resume: the run in {folder} is still running (vtt up pid "
-                        f"{launch['pid']}): stop it first")
-    now = json.loads(json.dumps(asdict(cfg)))  # tuples as lists, as up.json holds them
-    diffs = [f"{k}={saved[k]!r} (now {v!r})" for k, v in now.items()
-             if k not in RESUME_FREE and k in saved and saved[k] != v]
-    if diffs:
-        raise UserError(f"--resume: {folder} was started with " + ", ".join(diffs)
-                        + "; repeat the run's own flags (e.g. --config "
-                        f"{folder / 'command.toml'}); only --actors, --num-envs, --minutes, "
-                        "--threads, the timings and --router-port may change")
-    return launch
-
-
-class Child:
-    """One `vtt <role>` process: its log file, its last progress line, its summary line."""
-
-    def __init__(self, name: str, role: str, argv: list[str], log_path: Path):
-        self.name, self.role, self.argv, self.log_path = name, role, argv, log_path
-        self.proc: subprocess.Popen | None = None
-        self.ready = threading.Event()
-        self.progress: dict | None = None  # the last progress line, parsed
-        self.summaries: list[dict] = []  # the --json line of each run of the process
-        self.last_line = ""
-        self.started_at = 0.0
-        self.runs = 0
-        self.banked_steps = 0  # env steps of earlier runs that ended without a summary line
-        self._summaries_before = 0  # summaries seen before the current run began
-        self._readers: list[threading.Thread] = []
-        self._lock = threading.Lock()
-
-    def start(self, argv: list[str] | None = None) -> None:
-        self.argv = argv or self.argv
-        self.ready.clear()
-        if self.runs and len(self.summaries) == self._summaries_before and self.progress:
-            self.banked_steps += int(self.progress["fields"].get("steps", 0))  # killed run
-        self._summaries_before = len(self.summaries)
-        self.progress = None
-        self.runs += 1
-        self.started_at = time.monotonic()
-        # its own session: a Ctrl-C on the terminal reaches the supervisor only, which stops
-        # the roles in order
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, bufsize=1, start_new_session=True,
-                                     env=supervised_env({**os.environ,
-                                                         "PYTHONUNBUFFERED": "1"}))
-        with self.log_path.open("a") as f:
-            f.write(f"# {time.strftime('%H:%M:%S')} start {self.runs}: {' '.join(self.argv)}\n")
-        self._readers = [threading.Thread(target=self._read, args=(stream, is_out), daemon=True,
-                                          name=f"{self.name}-{'out' if is_out else 'err'}")
-                         for stream, is_out in ((self.proc.stdout, True),
-                                                (self.proc.stderr, False))]
-        for t in self._readers:
-            t.start()
-
-    def _read(self, stream, is_stdout: bool) -> None:
-        with self.log_path.open("a") as f:
-            for line in stream:
-                f.write(line)
-                f.flush()
-                line = line.rstrip("\n")
-                if is_stdout and line.startswith("{"):
-                    with contextlib.suppress(ValueError):  # a line that only looks like JSON
-                        self.summaries.append(json.loads(line))
-                    continue
-                if line.strip():
-                    self.last_line = line
-                if line.startswith(READY[self.role]):
-                    self.ready.set()
-                parsed = parse_line(line)
-                if parsed is not None:
-                    with self._lock:
-                        self.progress = parsed
-
-    def env_steps(self) -> int:
-        """Env steps of every run of this (actor) process: the summaries of the runs that
-        printed one, the last progress line of those killed before they could, and the
-        running one's last progress line."""
-        steps = self.banked_steps + sum(int(s.get("env_steps", 0)) for s in self.summaries)
-        if len(self.summaries) == self._summaries_before and self.progress is not None:
-            steps += int(self.progress["fields"].get("steps", 0))
-        return steps
-
-    def poll(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
-
-    @property
-    def pid(self) -> int | None:
-        return None if self.proc is None else self.proc.pid
-
-    def signal(self, sig: int) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(sig)
-
-    def wait(self, timeout: float) -> int | None:
-        """The exit status, SIGKILL after `timeout` s; then the readers drain the pipes."""
-        if self.proc is None:
-            return None
-        try:
-            code = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            log.warning("%s did not stop in %.0f s: killed", self.name, timeout)
-            self.proc.kill()
-            code = self.proc.wait()
-        for t in self._readers:
-            t.join(timeout=10)
-        return code
-
-
-def describe_exit(code: int) -> str:
-    if code < 0:
-        try:
-            return f"signal {signal.Signals(-code).name}"
-        except ValueError:
-            return f"signal {-code}"
-    return f"status {code}"
 
 
 class Up:

@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[2]
 SUPERVISOR = textwrap.dedent("""
     import sys, time
     from pathlib import Path
-    from services.launch.up import Child
+    from services.launch.children import Child
     port, log = sys.argv[1], Path(sys.argv[2])
     role = Child("router", "router", [sys.executable, "-m", "services.cli", "router",
                  "--listen", f"tcp/127.0.0.1:{port}", "--log", "error"], log)
