@@ -11,8 +11,9 @@
 # http://localhost:9090. Knobs (environment or a .env file beside this one): VTT_RUN,
 # VTT_TASK, VTT_IMAGE, VTT_VARIANT (cuda builds the CUDA image; give the learner the GPU with
 # VTT_LEARNER_DEVICE=cuda and a `gpus: all` override). The replay's --min-size equals the
-# learner's --min-steps, and --samples-per-insert is 0.05 iterations per env step x 128
-# windows per iteration (docs/OPERATIONS.md). The learner signs its weights with the key the
+# learner's --min-steps, and --samples-per-insert is the learning recipe's 0.5 iterations per
+# env step x 128 windows per iteration (services/run_spec.py's LEARN_RECIPE, with its
+# --pretrain; tests/deploy/test_deploy_manifests.py derives both from it). The learner signs its weights with the key the
 # weights-key service makes on first start (on the weights-key volume, kept across `down`)
 # and every actor acts only on weights that verify (docs/OPERATIONS.md, "Who may send
 # weights"); a robot actor outside compose needs a copy of it (`docker compose cp`).
@@ -54,7 +55,7 @@ services:
     command: ["replay", "--run", "${VTT_RUN:-r1}", "--mode", "client",
               "--connect", "tcp/router:7447", "--task", "${VTT_TASK:-reach}",
               "--data-dir", "/data/replay", "--capacity-steps", "100000",
-              "--min-size", "1000", "--samples-per-insert", "6.4",
+              "--min-size", "1000", "--samples-per-insert", "64.0",
               "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
     volumes: ["replay-data:/data"]
     depends_on:
@@ -73,7 +74,7 @@ services:
     command: ["learner", "--run", "${VTT_RUN:-r1}", "--connect", "tcp/router:7447",
               "--task", "${VTT_TASK:-reach}", "--run-dir", "/runs/${VTT_RUN:-r1}", "--resume-if-any",
               "--device", "${VTT_LEARNER_DEVICE:-cpu}", "--threads", "2",
-              "--min-steps", "1000", "--pretrain", "100", "--steps", "1000000",
+              "--min-steps", "1000", "--pretrain", "300", "--steps", "1000000",
               "--weights-key", "/keys/weights.key",
               "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
     volumes: ["learner-runs:/runs", "weights-key:/keys:ro"]

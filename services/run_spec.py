@@ -36,6 +36,27 @@ from vtt.learning.schedule import ScheduleConfig
 
 RUN = "local"  # the run id of local mode's one in-process session
 
+# The learning recipe: what `vtt local` (--recipe learn, its default) and `vtt up` take for
+# the flags left unset, and what the deploy files' pacing is checked against
+# (tests/deploy/test_deploy_manifests.py). It is docs/RESULTS.md's ("Learning
+# evidence"): half an iteration per env step, 1,000 random steps, 20 evaluation episodes
+# every 1,000 env steps, and 300 model pre-training steps: against 1,000, the same three
+# reach seeds ended at 0.44 / 0.40 / 0.56 held-out success instead of 0.17 / 0.20 / 0.32
+# in 30 minutes (the SLAC iterations train the model too, and get the time instead). Reach
+# also drops the alignment step: its scenes have no contact, the alignment logit stays at
+# chance, and the step costs ~30% of an iteration. Reach's SAC lr is 1e-3 (the cpu preset's
+# 3e-4 elsewhere): ~1,400 SAC updates in 30 minutes, and every reach run with 1e-3 (five, two
+# seeds, three arms) ended above the 3e-4 run of its seed (0.61-0.75 against 0.49 on seed 0,
+# 0.78-0.89 against 0.76 on seed 1). Reach's model batch is 16 windows (the cpu preset's 32
+# elsewhere): a SLAC iteration takes ~0.6 s instead of ~1.0, 1.5x the iterations in 30
+# minutes; the three seeds ended at 0.87 / 0.62 / 0.85 against 0.72 / 0.89 / 0.73 (the same
+# mean, two seeds at 0.8 instead of one; docs/RESULTS.md).
+# The same recipe holds the paper's dense tasks' pilots (experiments/pilot_dense.toml, with
+# SAC lr 1e-3 and a model batch of 16 given there: measured on reach only, so not defaults).
+LEARN_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
+                "eval_every": 1000, "eval_episodes": 20, "final_eval_episodes": 100}
+LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
+
 FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
 
 
@@ -117,11 +138,12 @@ class UpConfig:
     run_root: str = "runs"
     run_dir: str | None = None
     seed: int = 0
-    min_steps: int = 1000  # random steps before updates, split over the actors
-    pretrain: int = 100
-    updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's limiter)
-    eval_every: int = 2000
-    eval_episodes: int = 5
+    # the learning recipe's (LEARN_RECIPE)
+    min_steps: int = LEARN_RECIPE["min_steps"]  # random steps before updates, over the actors
+    pretrain: int = LEARN_RECIPE["pretrain"]
+    updates_per_step: float = LEARN_RECIPE["updates_per_step"]  # the replay's limiter
+    eval_every: int = LEARN_RECIPE["eval_every"]
+    eval_episodes: int = LEARN_RECIPE["eval_episodes"]
     threads: int = 1  # torch threads per process
     progress_every_s: float = 10.0
     stop_timeout_s: float = 60.0
@@ -133,6 +155,14 @@ class UpConfig:
     # the key the learner signs its weights with and the actors check them by; None: the
     # run folder's weights.key, made on the first start
     weights_key: str | None = None
+
+    @property
+    def agent_sets(self) -> list[str]:
+        """The `--set` overrides every role builds its agent from: the learning recipe's for
+        the task (LEARN_TASK_OVERRIDES), then `overrides`, so that a user's value wins."""
+        recipe = [o for o in LEARN_TASK_OVERRIDES.get(self.task, []) if o not in self.overrides]
+        return recipe + list(self.overrides)
+
 
 
 @dataclass

@@ -34,24 +34,7 @@ TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("local",)
 UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
 DEFAULT_STEPS = 3000  # neither --steps nor --minutes: reach learns in ~15 min on 2 cores
-# With --recipe learn (the default), flags left unset take the recipe of docs/RESULTS.md ("Learning
-# evidence"): half an iteration per env step, 1,000 random steps, 20 evaluation episodes
-# every 1,000 env steps, and 300 model pre-training steps: against 1,000, the same three
-# reach seeds ended at 0.44 / 0.40 / 0.56 held-out success instead of 0.17 / 0.20 / 0.32
-# in 30 minutes (the SLAC iterations train the model too, and get the time instead). Reach
-# also drops the alignment step: its scenes have no contact, the alignment logit stays at
-# chance, and the step costs ~30% of an iteration. Reach's SAC lr is 1e-3 (the cpu preset's
-# 3e-4 elsewhere): ~1,400 SAC updates in 30 minutes, and every reach run with 1e-3 (five, two
-# seeds, three arms) ended above the 3e-4 run of its seed (0.61-0.75 against 0.49 on seed 0,
-# 0.78-0.89 against 0.76 on seed 1). Reach's model batch is 16 windows (the cpu preset's 32
-# elsewhere): a SLAC iteration takes ~0.6 s instead of ~1.0, 1.5x the iterations in 30
-# minutes; the three seeds ended at 0.87 / 0.62 / 0.85 against 0.72 / 0.89 / 0.73 (the same
-# mean, two seeds at 0.8 instead of one; docs/RESULTS.md).
-# The same recipe holds the paper's dense tasks' pilots (experiments/pilot_dense.toml, with
-# SAC lr 1e-3 and a model batch of 16 given there: measured on reach only, so not defaults).
-LEARN_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
-                "eval_every": 1000, "eval_episodes": 20, "final_eval_episodes": 100}
-LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
+# --recipe learn (the default): the flags left unset take services.run_spec.LEARN_RECIPE
 RECIPES = ("learn", "smoke")
 # OpenMP threads sleep at a barrier instead of spinning (services/cli.py sets it before torch
 # loads): the learner's team shares the cores with the actor and the env workers
@@ -152,7 +135,7 @@ def config(args: argparse.Namespace):
     values (`args` is left as given: the run folder's command.toml holds the recipe's name,
     and a resume derives the same values again)."""
     from services.builder import parse_overrides
-    from services.run_spec import LocalConfig
+    from services.run_spec import LEARN_RECIPE, LEARN_TASK_OVERRIDES, LocalConfig
     from vtt.envs import parse_env_sets
 
     timed = args.minutes is not None

@@ -12,6 +12,9 @@ from services.builder import (
     positive_float,
     positive_int,
 )
+from services.run_spec import UpConfig
+
+UP = UpConfig()  # the flags' defaults: the learning recipe's (services/run_spec.py)
 
 TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("up",)
@@ -45,15 +48,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights-key", default=None, metavar="FILE",
                    help="the key the learner signs weights with and the actors check "
                         "(default: the run folder's weights.key, made on the first start)")
-    p.add_argument("--min-steps", type=non_negative_int, default=1000,
-                   help="random env steps before updates, split over the actors")
-    p.add_argument("--pretrain", type=non_negative_int, default=100,
-                   help="model pre-training updates")
-    p.add_argument("--updates-per-step", type=non_negative_float, default=0.05,
-                   help="SLAC iterations per env step, held by the replay's rate limiter")
-    p.add_argument("--eval-every", type=non_negative_int, default=2000,
+    p.add_argument("--min-steps", type=non_negative_int, default=UP.min_steps,
+                   help="random env steps before updates, split over the actors (default: "
+                        "the learning recipe's, services/run_spec.py)")
+    p.add_argument("--pretrain", type=non_negative_int, default=UP.pretrain,
+                   help="model pre-training updates (default: the learning recipe's)")
+    p.add_argument("--updates-per-step", type=non_negative_float, default=UP.updates_per_step,
+                   help="SLAC iterations per env step, held by the replay's rate limiter "
+                        "(default: the learning recipe's)")
+    p.add_argument("--eval-every", type=non_negative_int, default=UP.eval_every,
                    help="env steps between the learner's evaluations")
-    p.add_argument("--eval-episodes", type=non_negative_int, default=5)
+    p.add_argument("--eval-episodes", type=non_negative_int, default=UP.eval_episodes)
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")
     p.add_argument("--router-port", type=positive_int, default=None,
                    help="the router's TCP port on 127.0.0.1 (default 7447, or any free one)")
@@ -63,15 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds a process has to exit after SIGTERM before it is killed")
 
 
-def run(args: argparse.Namespace) -> int:
-    import json
-    import sys
-
-    from services.builder import install_stop_signals
-    from services.commands import command_file
-    from services.launch.up import Up, UpConfig
-
-    cfg = UpConfig(
+def config(args: argparse.Namespace) -> UpConfig:
+    """The UpConfig these arguments describe; with no flags, `UpConfig()` itself."""
+    return UpConfig(
         task=args.task, fusion=args.fusion, preset=args.preset, overrides=list(args.overrides),
         actors=args.actors, num_envs=args.num_envs, minutes=args.minutes, run=args.run,
         run_root=args.runs, run_dir=args.run_dir, seed=args.seed, min_steps=args.min_steps,
@@ -81,6 +80,17 @@ def run(args: argparse.Namespace) -> int:
         router_port=args.router_port, resume=args.resume, demos=args.demos,
         demo_ratio=args.demo_ratio, weights_key=args.weights_key,
     )
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from services.builder import install_stop_signals
+    from services.commands import command_file
+    from services.launch.up import Up
+
+    cfg = config(args)
     stop = install_stop_signals()
     up = Up(cfg)
     command_file.save(args, up.folder)

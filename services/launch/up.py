@@ -74,7 +74,7 @@ class Up:
             raise UserError(f"--actors must be >= 1, got {cfg.actors}")
         self.cfg, self.out = cfg, out
         self.agent_cfg = agent_config(cfg.preset, cfg.fusion, cfg.task, seed=cfg.seed,
-                                      overrides=parse_overrides(cfg.overrides))
+                                      overrides=parse_overrides(cfg.agent_sets))
         stamp = time.strftime("%Y%m%d-%H%M%S")
         if cfg.resume and not cfg.run_dir:
             raise UserError("--resume needs --run-dir (the folder holding up.json)")
@@ -138,7 +138,7 @@ class Up:
         """What the learner and every actor build the same AgentConfig from."""
         c = self.cfg
         return ["--fusion", c.fusion, "--preset", c.preset,
-                *repeated("--set", c.overrides)]
+                *repeated("--set", c.agent_sets)]
 
     def _children(self) -> list[Child]:
         c, f = self.cfg, self.folder

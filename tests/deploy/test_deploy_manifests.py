@@ -422,3 +422,34 @@ def test_dockerfile_copies_what_exists_and_the_actor_wrapper_runs():
     assert re.search(r"exec vtt actor --actor-id vtt-actor-7d9f-abcde --seed \d+ "
                      r"--seed-stream \d+ --run r1",
                      r.stderr), r.stderr
+
+
+def check_pacing_is_the_recipes(where: str, replay: list[str], learner: list[str]) -> None:
+    """The replay's limiter figures in a deploy file are what the learning recipe gives for its
+    learner's agent (services/run_spec.py's LEARN_RECIPE, services.builder.replay_pacing), so
+    nobody works them out by hand."""
+    from services.builder import CHUNK_STEPS, agent_config, parse_overrides, replay_pacing
+    from services.run_spec import LEARN_RECIPE
+
+    r, learn = parse_vtt(replay), parse_vtt(learner)
+    agent = agent_config(learn.preset, learn.fusion, learn.task,
+                         overrides=parse_overrides(learn.overrides))
+    paced = replay_pacing(agent, LEARN_RECIPE["updates_per_step"], learn.min_steps, CHUNK_STEPS)
+    assert learn.min_steps == LEARN_RECIPE["min_steps"], where
+    assert learn.pretrain == LEARN_RECIPE["pretrain"], where
+    assert (r.min_size, r.samples_per_insert) == (paced["min_size"],
+                                                  paced["samples_per_insert"]), (where, paced)
+    # with no --error-buffer the replay sizes its own (large enough for any insert)
+    assert r.error_buffer is None or r.error_buffer >= paced["error_buffer"], (where, paced)
+
+
+def test_kubernetes_pacing_is_the_learning_recipes(rendered):
+    name, objects = rendered
+    argvs = {role_of(a): a for _o, _p, _c, a in containers(objects)}
+    check_pacing_is_the_recipes(name, argvs["replay"], argvs["learner"])
+
+
+def test_compose_pacing_is_the_learning_recipes(compose):
+    services = compose["services"]
+    check_pacing_is_the_recipes("compose", compose_argv(services["replay"]),
+                                compose_argv(services["learner"]))

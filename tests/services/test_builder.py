@@ -49,7 +49,9 @@ def test_replay_pacing_is_one_rule_for_local_mode_and_vtt_up(tmp_path):
     argv = replay.argv
     flags = {k: float(argv[argv.index(k) + 1])
              for k in ("--min-size", "--samples-per-insert", "--error-buffer")}
-    expected = replay_pacing(cfg, 0.5, 3, 16 * 2 * 2)
+    # vtt up's agent takes the learning recipe's task overrides, as vtt local's does
+    assert up.agent_cfg.latent.batch_size == 16 and up.agent_cfg.alignment_loss is False
+    expected = replay_pacing(up.agent_cfg, 0.5, 3, 16 * 2 * 2)
     assert flags == {"--min-size": expected["min_size"],
                      "--samples-per-insert": expected["samples_per_insert"],
                      "--error-buffer": expected["error_buffer"]}

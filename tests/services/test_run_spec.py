@@ -135,3 +135,21 @@ def test_learner_argv_refuses_an_eval_seed_its_command_cannot_derive(tmp_path):
 
     with pytest.raises(ValueError, match="derives it from --seed"):
         learner.argv(LearnerConfig(run_dir=str(tmp_path), eval_seed=123), [], 0, [])
+
+
+def test_vtt_up_with_no_flags_is_upconfig_with_no_arguments_the_learning_recipe():
+    """`vtt up` and `UpConfig()` from Python are one run: the learning recipe's pacing, and the
+    recipe's task overrides in the agent every role builds."""
+    from services.commands import up as up_command
+    from services.run_spec import LEARN_RECIPE, LEARN_TASK_OVERRIDES, UpConfig
+
+    args = _vtt_parser().parse_args(["up"])
+    assert up_command.config(args) == UpConfig()
+    cfg = UpConfig()
+    assert (cfg.min_steps, cfg.pretrain, cfg.updates_per_step, cfg.eval_every,
+            cfg.eval_episodes) == tuple(LEARN_RECIPE[k] for k in (
+                "min_steps", "pretrain", "updates_per_step", "eval_every", "eval_episodes"))
+    assert cfg.agent_sets == LEARN_TASK_OVERRIDES["reach"]
+    mine = UpConfig(overrides=["sac.lr=3e-4"])
+    assert mine.agent_sets[-1] == "sac.lr=3e-4"  # the user's value comes last, and wins
+    assert UpConfig(task="pushing").agent_sets == []

@@ -81,6 +81,7 @@ def test_vtt_up_restarts_its_router_and_the_run_goes_on(tmp_path):
     up = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "up", "--task", "reach", "--preset", "tiny",
          "--actors", "1", "--min-steps", "100", "--pretrain", "2", "--eval-every", "0",
+         "--updates-per-step", "0.05",
          "--progress-every", "1", "--run-dir", str(folder), "--router-port", str(free_port())],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -67,7 +67,10 @@ def _run_up(argv: list[str], cwd: Path, done) -> tuple[int, str, dict]:
 
 def test_vtt_up_trains_restarts_a_killed_actor_and_stops_cleanly(tmp_path):
     router_port = free_port()
+    # the smoke pacing: the learning recipe's 0.5 iterations per env step would hold the cpu
+    # preset's actors at the learner's pace, and this test is about processes, not learning
     argv = ["--actors", "2", "--minutes", "6", "--min-steps", "60", "--pretrain", "3",
+            "--updates-per-step", "0.05",
             "--eval-every", "100000", "--progress-every", "3", "--router-port",
             str(router_port), "--runs", str(tmp_path), "--stop-timeout", "60"]
     pids: dict[str, int] = {}
@@ -135,6 +138,7 @@ def _resume(folder: Path, first: dict, router_port: int) -> None:
     first segment's updates; then SIGTERM."""
     argv = ["--resume", "--run-dir", str(folder), "--actors", "1", "--minutes", "12",
             "--min-steps", "60", "--pretrain", "3", "--eval-every", "100000",
+            "--updates-per-step", "0.05",
             "--progress-every", "3", "--router-port", str(router_port), "--stop-timeout", "60"]
     first_updates = first["learner"]["updates"]
     snapshot: dict = {}

@@ -27,7 +27,7 @@ spec:
           command: ["vtt"]
           args: ["learner", "--run", "$(VTT_RUN)", "--connect", "$(VTT_ROUTER)",
                  "--task", "$(VTT_TASK)", "--run-dir", "/runs/$(VTT_RUN)", "--resume-if-any",
-                 "--threads", "2", "--min-steps", "1000", "--pretrain", "100",
+                 "--threads", "2", "--min-steps", "1000", "--pretrain", "300",
                  "--steps", "1000000",
                  "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
           envFrom:

@@ -1,6 +1,7 @@
 # The replay: a StatefulSet, its segment log on a PersistentVolumeClaim (a restarted pod
 # reloads it; the actors resend what was not acked). --min-size equals the learner's
-# --min-steps; --samples-per-insert = 0.05 iterations per env step x 128 windows.
+# --min-steps; --samples-per-insert = the learning recipe's 0.5 iterations per env step x 128
+# windows (services/run_spec.py's LEARN_RECIPE; tests/deploy/test_deploy_manifests.py).
 apiVersion: apps/v1
 kind: StatefulSet
 metadata:
@@ -28,7 +29,7 @@ spec:
           args: ["replay", "--run", "$(VTT_RUN)", "--mode", "client", "--connect", "$(VTT_ROUTER)",
                  "--task", "$(VTT_TASK)", "--data-dir", "/data/replay",
                  "--capacity-steps", "100000", "--min-size", "1000",
-                 "--samples-per-insert", "6.4",
+                 "--samples-per-insert", "64.0",
                  "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
           envFrom:
             - configMapRef: { name: vtt-run }
