@@ -149,6 +149,8 @@ class UpConfig:
     stop_timeout_s: float = 60.0
     ready_timeout_s: float = 180.0  # a loaded 2-core machine imports torch slowly
     router_port: int | None = None  # None: 7447 if free, else any free port
+    tensorboard: bool = ScheduleConfig.tensorboard  # the learner's TensorBoard events
+    video_episodes: int = ScheduleConfig.video_episodes  # each evaluation's first, as mp4
     resume: bool = False  # continue the run in run_dir (its up.json)
     demos: str | None = None  # a demonstration set the replay mixes into every batch
     demo_ratio: float = 0.5
@@ -219,7 +221,8 @@ class RunSpec:
             run=cfg.run, task=cfg.task, run_dir=str(folder / "learner"),
             min_env_steps=cfg.min_steps, pretrain_updates=cfg.pretrain, env_steps=10**9,
             eval_every_steps=cfg.eval_every, eval_episodes=cfg.eval_episodes,
-            eval_seed=eval_seed(cfg.seed), resume=cfg.resume, weights_key=weights_key)
+            eval_seed=eval_seed(cfg.seed), resume=cfg.resume, weights_key=weights_key,
+            tensorboard=cfg.tensorboard, video_episodes=cfg.video_episodes)
         actors = [ActorConfig(run=cfg.run, actor_id=f"a{i}", task=cfg.task,
                               num_envs=cfg.num_envs, seed=cfg.seed * 100 + i,
                               seed_stream=seed_stream, chunk_steps=CHUNK_STEPS,

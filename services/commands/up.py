@@ -6,6 +6,7 @@ import argparse
 
 from services.builder import (
     add_agent_arguments,
+    add_watch_arguments,
     identifier,
     non_negative_float,
     non_negative_int,
@@ -26,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="reach",
                    choices=("reach", "pushing", "picking", "door", "peg_insertion"))
     add_agent_arguments(p)
+    add_watch_arguments(p)  # the learner's
     p.add_argument("--actors", type=positive_int, default=2, help="actor processes")
     p.add_argument("--num-envs", type=positive_int, default=1, help="envs per actor")
     p.add_argument("--minutes", type=positive_float, default=None,
@@ -79,6 +81,7 @@ def config(args: argparse.Namespace) -> UpConfig:
         progress_every_s=args.progress_every, stop_timeout_s=args.stop_timeout,
         router_port=args.router_port, resume=args.resume, demos=args.demos,
         demo_ratio=args.demo_ratio, weights_key=args.weights_key,
+        tensorboard=args.tensorboard == "on", video_episodes=args.video_episodes,
     )
 
 

@@ -14,7 +14,8 @@ from services.run_spec import UpConfig
 # UpConfig fields a resumed run may change: the launch's resources and timings, not the run.
 RESUME_FREE = frozenset({
     "actors", "num_envs", "minutes", "run_root", "run_dir", "resume", "threads",
-    "progress_every_s", "stop_timeout_s", "ready_timeout_s", "router_port"})
+    "progress_every_s", "stop_timeout_s", "ready_timeout_s", "router_port", "tensorboard",
+    "video_episodes"})
 
 
 def _alive_supervisor(pid: object) -> bool:
@@ -51,5 +52,6 @@ def previous_launch(folder: Path, cfg: UpConfig) -> dict:
         raise UserError(f"--resume: {folder} was started with " + ", ".join(diffs)
                         + "; repeat the run's own flags (e.g. --config "
                         f"{folder / 'command.toml'}); only --actors, --num-envs, --minutes, "
-                        "--threads, the timings and --router-port may change")
+                        "--threads, the timings, --router-port, --tensorboard and "
+                        "--video-episodes may change")
     return launch

@@ -56,7 +56,8 @@ def test_each_process_builds_the_config_the_distributed_spec_holds(tmp_path):
 
     up = UpConfig(task="pushing", preset="tiny", fusion="concat", overrides=["sac.lr=0.001"],
                   actors=3, num_envs=2, seed=5, min_steps=300, pretrain=7,
-                  updates_per_step=0.5, eval_every=900, eval_episodes=3, run="upx")
+                  updates_per_step=0.5, eval_every=900, eval_episodes=3, run="upx",
+                  tensorboard=False, video_episodes=1)
     agent = agent_config("tiny", "concat", "pushing", seed=5,
                          overrides=parse_overrides(up.overrides))
     spec = RunSpec.distributed(up, agent, tmp_path, random_steps_each=100, seed_stream=42)
@@ -68,6 +69,7 @@ def test_each_process_builds_the_config_the_distributed_spec_holds(tmp_path):
     assert spec.replay.seq_len == agent.seq_len and spec.replay.task == "pushing"
     assert spec.learner.eval_seed == eval_seed(5) and spec.learner.run_dir == str(
         tmp_path / "learner")
+    assert (spec.learner.tensorboard, spec.learner.video_episodes) == (False, 1)
     assert [a.actor_id for a in spec.actors] == ["a0", "a1", "a2"]
     assert [a.seed for a in spec.actors] == [500, 501, 502]
     assert {a.seed_stream for a in spec.actors} == {42}
