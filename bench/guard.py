@@ -11,6 +11,9 @@ Per fault:
 - `auc`: ROC AUC of the smoothed score at steps from the fault's start on, faulty episodes
   against the clean episodes' same steps (0.5: no better than chance); `auc_step` the same on
   the unsmoothed step score, `auc_contact` with the contact term weighted 0.5;
+  `auc_step_touching` / `auc_step_free` the step score's on the steps at which the hand truly
+  touches something / does not (None where a side has no step), `touching_share` the faulty
+  episodes' share of touching steps;
 - `detected`: the share of faulty episodes in which the rule (threshold, k) trips at or after
   the fault's start; `delay_steps`: the median steps from the start to the trip (None if none
   tripped);
@@ -84,12 +87,15 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
 
     from vtt.guard import first_trip, smooth, step_scores
 
-    def tail(episodes, weight=0.0, smoothed=True):
+    def tail(episodes, weight=0.0, smoothed=True, touching=None):
         out = []
         for e in episodes:
             s = step_scores(e["align"], e["contact_logit"], e["contact"], weight)
             s = smooth(s, window) if smoothed else s
-            out.append(s[start:])
+            s = s[start:]
+            if touching is not None:  # only the steps at which the hand (truly) touches or not
+                s = s[(np.asarray(e["contact"])[start:] > 0) == touching]
+            out.append(s)
         return np.concatenate(out) if out else np.zeros(0)
 
     delays, detected = [], 0
@@ -104,6 +110,14 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
         "auc": roc_auc(tail(faulty), tail(clean)),
         "auc_step": roc_auc(tail(faulty, smoothed=False), tail(clean, smoothed=False)),
         "auc_contact": roc_auc(tail(faulty, 0.5), tail(clean, 0.5)),
+        # the step score on steps in (true) contact, and on the others: a wrench carries the
+        # pairing only where something touches, so free-space steps may be undecidable
+        "auc_step_touching": roc_auc(tail(faulty, smoothed=False, touching=True),
+                                     tail(clean, smoothed=False, touching=True)),
+        "auc_step_free": roc_auc(tail(faulty, smoothed=False, touching=False),
+                                 tail(clean, smoothed=False, touching=False)),
+        "touching_share": (float(np.mean(np.concatenate(
+            [np.asarray(e["contact"])[start:] > 0 for e in faulty]))) if steps_after else None),
         "detected": detected / len(faulty) if faulty else None,
         "delay_steps": float(np.median(delays)) if delays else None,
         "episodes": len(faulty), "steps_after_start": int(steps_after),
@@ -172,7 +186,10 @@ def run(args: argparse.Namespace) -> int:
             faulty = episodes(args.seed, args.episodes, fault=f, fault_start=args.fault_start)
             per_fault[f] = fault_figures(clean, faulty, args.fault_start, threshold, k, window)
             r = per_fault[f]
-            auc = "n/a" if r["auc"] is None else f"{r['auc']:.3f}"
+            def fmt(v):
+                return "n/a" if v is None else f"{v:.3f}"
+            auc = (f"{fmt(r['auc'])} (step: touching {fmt(r['auc_step_touching'])}, free "
+                   f"{fmt(r['auc_step_free'])}, touching share {fmt(r['touching_share'])})")
             print(f"bench guard: {f:13s} auc {auc} detected {r['detected']:.2f} delay "
                   f"{r['delay_steps']} steps ({time.monotonic() - t0:.0f}s)", file=sys.stderr,
                   flush=True)

@@ -132,3 +132,29 @@ def test_guard_trips_after_k_smoothed_steps_and_resets_per_env():
     assert g.update(np.array([high, low]))[1] == [False, False]
     unarmed = Guard(GuardConfig(), 1)
     assert not any(unarmed.update(np.array([high]))[1][0] for _ in range(10))
+
+
+def test_bench_guard_splits_the_auc_by_whether_the_hand_touches():
+    """A fault the score sees only at contact: the touching steps' AUC is 1, the free steps'
+    chance, and the share of touching steps is what the episodes hold."""
+    import numpy as np
+
+    from bench.guard import fault_figures
+
+    contact = np.array([0.0] * 10 + [1.0] * 10)
+    rng = np.random.default_rng(0)
+
+    def episode(align):
+        return {"align": align, "contact_logit": np.zeros(20), "contact": contact,
+                "length": 20}
+
+    clean = [episode(rng.normal(3.0, 0.5, 20)) for _ in range(4)]
+    faulty = []
+    for _ in range(4):
+        align = rng.normal(3.0, 0.5, 20)
+        align[10:] = -3.0  # misaligned only where the hand touches
+        faulty.append(episode(align))
+    r = fault_figures(clean, faulty, start=0, threshold=0.5, k=3, window=1)
+    assert r["auc_step_touching"] == 1.0
+    assert 0.3 < r["auc_step_free"] < 0.7
+    assert r["touching_share"] == 0.5
