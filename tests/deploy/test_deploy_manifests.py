@@ -84,8 +84,9 @@ def kustomize(path: Path) -> list[dict]:
     kubectl = shutil.which("kubectl")
     if kubectl is None:
         pytest.skip("kubectl is not on PATH")
-    r = subprocess.run([kubectl, "kustomize", "--load-restrictor", "LoadRestrictionsNone",
-                        str(path)], capture_output=True, text=True, timeout=120)
+    # kustomize's default load restrictor, as `kubectl apply -k` uses it
+    r = subprocess.run([kubectl, "kustomize", str(path)], capture_output=True, text=True,
+                       timeout=120)
     assert r.returncode == 0, f"kubectl kustomize {path}:\n{r.stderr}"
     return [d for d in yaml.safe_load_all(r.stdout) if d]
 

@@ -1,7 +1,9 @@
-# VTT-SLAC on Kubernetes: the base of every overlay (deploy/k8s/overlays/*). Render with
-#   kubectl kustomize --load-restrictor LoadRestrictionsNone deploy/k8s/overlays/cpu
-# (the ConfigMaps are generated from deploy/zenohd/ and deploy/grafana/, outside this folder,
-# so that one file is the source of truth for compose, Kubernetes and bare hosts alike).
+# VTT-SLAC on Kubernetes: the base of every overlay (deploy/k8s/overlays/*). Render or apply
+# as it is:
+#   kubectl kustomize deploy/k8s/overlays/cpu        kubectl apply -k deploy/k8s/overlays/cpu
+# The router configs and the Grafana dashboard live in this folder (zenohd/, grafana/), which
+# kustomize's default load restrictor requires; deploy/zenohd/ and deploy/grafana/vtt-slac.json
+# are links to them, so one file is the source of truth for compose, Kubernetes and bare hosts.
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 namespace: vtt
@@ -26,13 +28,13 @@ configMapGenerator:
   # of TLS (--zenoh-config /etc/vtt/zenohd/client-tls.json5)
   - name: vtt-zenohd
     files:
-      - ../../zenohd/router.json5
-      - ../../zenohd/router-tls.json5
-      - ../../zenohd/client-tls.json5
+      - zenohd/router.json5
+      - zenohd/router-tls.json5
+      - zenohd/client-tls.json5
   # the Grafana dashboard, for Grafana's dashboard sidecar (label grafana_dashboard=1)
   - name: vtt-grafana-dashboard
     files:
-      - ../../grafana/vtt-slac.json
+      - grafana/vtt-slac.json
     options:
       labels:
         grafana_dashboard: "1"

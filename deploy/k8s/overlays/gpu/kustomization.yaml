@@ -1,6 +1,6 @@
 # The learner on one NVIDIA GPU (the CUDA image: docker build --build-arg VARIANT=cuda
 # -t vtt-slac:cuda), the actors on CPUs. Needs the NVIDIA device plugin (nvidia.com/gpu).
-#   kubectl kustomize --load-restrictor LoadRestrictionsNone deploy/k8s/overlays/gpu | kubectl apply -f -
+#   kubectl apply -k deploy/k8s/overlays/gpu   (or kubectl kustomize ... to look first)
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 resources:

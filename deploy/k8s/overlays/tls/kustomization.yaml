@@ -9,7 +9,7 @@
 # and the key the learner signs its weights with, which every actor checks:
 #   vtt weights-key new weights.key
 #   kubectl -n vtt create secret generic vtt-weights-key --from-file=weights.key
-#   kubectl kustomize --load-restrictor LoadRestrictionsNone deploy/k8s/overlays/tls | kubectl apply -f -
+#   kubectl apply -k deploy/k8s/overlays/tls   (or kubectl kustomize ... to look first)
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 resources:
