@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from services.experiment.spec import Run, Spec, budget_text
+from services.launch.children import stop_in_order
 from services.launch.lifeline import supervised_env
 
 
@@ -83,25 +84,10 @@ def stop_children(children: list[tuple[str, subprocess.Popen]], timeout_s: float
                   signals: _StopSignals | None = None, out=sys.stderr) -> dict[str, int]:
     """SIGTERM every child, wait up to `timeout_s` in all for them to exit, then SIGKILL the
     rest (at once on a further signal counted by `signals`); returns {name: exit status}."""
-    for _, proc in children:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
     seen = signals.count if signals is not None else 0
-    deadline = time.monotonic() + timeout_s
-    while any(proc.poll() is None for _, proc in children):
-        again = signals is not None and signals.count > seen
-        if again or time.monotonic() >= deadline:
-            for name, proc in children:
-                if proc.poll() is None:
-                    print(f"killing {name} (pid {proc.pid}): "
-                          f"{'a second signal' if again else f'not stopped after {timeout_s:g}s'}",
-                          file=out, flush=True)
-                    proc.kill()
-            for _, proc in children:
-                proc.wait()
-            break
-        time.sleep(0.05)
-    return {name: proc.returncode for name, proc in children}
+    return stop_in_order([children], timeout_s,
+                         kill_now=None if signals is None else lambda: signals.count > seen,
+                         say=lambda text: print(text, file=out, flush=True))
 
 
 def _mark_interrupted(run: Run, rc: int, reason: str) -> bool:

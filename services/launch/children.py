@@ -11,6 +11,7 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from services.launch.lifeline import supervised_env
@@ -103,6 +104,11 @@ class Child:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.send_signal(sig)
 
+    def drain(self) -> None:
+        """Once the process has exited: let the readers write the rest of its output."""
+        for t in self._readers:
+            t.join(timeout=10)
+
     def wait(self, timeout: float) -> int | None:
         """The exit status, SIGKILL after `timeout` s; then the readers drain the pipes."""
         if self.proc is None:
@@ -125,3 +131,34 @@ def describe_exit(code: int) -> str:
         except ValueError:
             return f"signal {-code}"
     return f"status {code}"
+
+
+def stop_in_order(groups: list[list[tuple[str, subprocess.Popen]]], timeout_s: float,
+                  kill_now: Callable[[], bool] | None = None,
+                  say: Callable[[str], None] | None = None) -> dict[str, int]:
+    """The one stop order of every supervisor here (`vtt up`, the process harness, the
+    experiment runner): group after group, SIGTERM every live member, wait up to `timeout_s`
+    for the group, then SIGKILL what is left (at once when `kill_now()` turns true: a second
+    Ctrl-C), each kill said through `say`. Returns {name: exit status}."""
+    codes: dict[str, int] = {}
+    for group in groups:
+        for _, proc in group:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        while any(proc.poll() is None for _, proc in group):
+            again = kill_now is not None and kill_now()
+            if again or time.monotonic() >= deadline:
+                for name, proc in group:
+                    if proc.poll() is None:
+                        if say is not None:
+                            say(f"killing {name} (pid {proc.pid}): "
+                                + ("a second signal" if again
+                                   else f"not stopped after {timeout_s:g}s"))
+                        proc.kill()
+                for _, proc in group:
+                    proc.wait()
+                break
+            time.sleep(0.05)
+        codes.update({name: proc.returncode for name, proc in group})
+    return codes

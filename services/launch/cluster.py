@@ -19,6 +19,7 @@ from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
+from services.launch.children import stop_in_order
 from services.launch.ports import free_port
 
 
@@ -98,18 +99,8 @@ class Cluster:
         after `timeout_s` is killed."""
         order = ["learner", "replay", "router"]
         groups = [[n for n in self.procs if n not in order]] + [[n] for n in order]
-        for group in groups:
-            procs = [self.procs[n] for n in group if n in self.procs]
-            for proc in procs:
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGTERM)
-            until = time.monotonic() + timeout_s
-            for proc in procs:
-                try:
-                    proc.wait(timeout=max(0.1, until - time.monotonic()))
-                except Exception:
-                    proc.kill()
-                    proc.wait(timeout=10)
+        stop_in_order([[(n, self.procs[n]) for n in g if n in self.procs] for g in groups],
+                      timeout_s)
         self.procs.clear()
         for log in self.logs.values():
             log.close()

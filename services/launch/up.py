@@ -42,7 +42,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import signal
 import sys
 import threading
 import time
@@ -54,7 +53,7 @@ from services.commands import actor as actor_command
 from services.commands import learner as learner_command
 from services.commands import replay as replay_command
 from services.errors import UserError, writable_dir
-from services.launch.children import Child, describe_exit
+from services.launch.children import Child, describe_exit, stop_in_order
 from services.launch.ports import free_port
 from services.launch.up_resume import previous_launch
 from services.run_spec import RunSpec, UpConfig
@@ -321,13 +320,13 @@ class Up:
 
     def stop(self) -> dict[str, int | None]:
         """SIGTERM the actors and the learner, then the replay, then the router."""
-        codes: dict[str, int | None] = {}
-        for group in (("actor", "learner"), ("replay",), ("router",)):
-            members = [c for c in self.children if c.role in group and c.proc is not None]
-            for c in members:
-                c.signal(signal.SIGTERM)
-            for c in members:
-                codes[c.name] = c.wait(self.cfg.stop_timeout_s)
+        groups = [[(c.name, c.proc) for c in self.children
+                   if c.role in group and c.proc is not None]
+                  for group in (("actor", "learner"), ("replay",), ("router",))]
+        codes: dict[str, int | None] = stop_in_order(
+            groups, self.cfg.stop_timeout_s, say=lambda text: log.warning("%s", text))
+        for c in self.children:
+            c.drain()
         self.say("stopped: " + ", ".join(f"{n} {describe_exit(c) if c is not None else '-'}"
                                           for n, c in codes.items()))
         return codes
