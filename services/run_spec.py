@@ -139,10 +139,11 @@ class UpConfig:
     run_dir: str | None = None
     seed: int = 0
     # the learning recipe's (LEARN_RECIPE)
-    min_steps: int = LEARN_RECIPE["min_steps"]  # random steps before updates, over the actors
-    pretrain: int = LEARN_RECIPE["pretrain"]
+    # (the names of LocalConfig and the learner's ScheduleConfig)
+    min_env_steps: int = LEARN_RECIPE["min_steps"]  # random steps before updates, all actors
+    pretrain_updates: int = LEARN_RECIPE["pretrain"]
     updates_per_step: float = LEARN_RECIPE["updates_per_step"]  # the replay's limiter
-    eval_every: int = LEARN_RECIPE["eval_every"]
+    eval_every_steps: int = LEARN_RECIPE["eval_every"]
     eval_episodes: int = LEARN_RECIPE["eval_episodes"]
     threads: int = 1  # torch threads per process
     progress_every_s: float = 10.0
@@ -212,15 +213,15 @@ class RunSpec:
         every actor at once, a learner in `folder/learner`, and `cfg.actors` actors (actor i
         seeded `seed * 100 + i`, from `seed_stream`, each owing `random_steps_each` random
         steps); the learner signs its weights with `weights_key` and the actors check them."""
-        pacing = replay_pacing(agent_cfg, cfg.updates_per_step, cfg.min_steps,
+        pacing = replay_pacing(agent_cfg, cfg.updates_per_step, cfg.min_env_steps,
                                CHUNK_STEPS * cfg.num_envs * cfg.actors)
         replay = ReplayConfig(run=cfg.run, task=cfg.task, seq_len=agent_cfg.seq_len,
                               data_dir=str(folder / "replay"), seed=cfg.seed,
                               demos=cfg.demos, demo_ratio=cfg.demo_ratio, **pacing)
         learner = LearnerConfig(
             run=cfg.run, task=cfg.task, run_dir=str(folder / "learner"),
-            min_env_steps=cfg.min_steps, pretrain_updates=cfg.pretrain, env_steps=10**9,
-            eval_every_steps=cfg.eval_every, eval_episodes=cfg.eval_episodes,
+            min_env_steps=cfg.min_env_steps, pretrain_updates=cfg.pretrain_updates,
+            env_steps=10**9, eval_every_steps=cfg.eval_every_steps, eval_episodes=cfg.eval_episodes,
             eval_seed=eval_seed(cfg.seed), resume=cfg.resume, weights_key=weights_key,
             tensorboard=cfg.tensorboard, video_episodes=cfg.video_episodes)
         actors = [ActorConfig(run=cfg.run, actor_id=f"a{i}", task=cfg.task,

@@ -50,15 +50,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights-key", default=None, metavar="FILE",
                    help="the key the learner signs weights with and the actors check "
                         "(default: the run folder's weights.key, made on the first start)")
-    p.add_argument("--min-steps", type=non_negative_int, default=UP.min_steps,
+    p.add_argument("--min-steps", type=non_negative_int, default=UP.min_env_steps,
                    help="random env steps before updates, split over the actors (default: "
                         "the learning recipe's, services/run_spec.py)")
-    p.add_argument("--pretrain", type=non_negative_int, default=UP.pretrain,
+    p.add_argument("--pretrain", type=non_negative_int, default=UP.pretrain_updates,
                    help="model pre-training updates (default: the learning recipe's)")
     p.add_argument("--updates-per-step", type=non_negative_float, default=UP.updates_per_step,
                    help="SLAC iterations per env step, held by the replay's rate limiter "
                         "(default: the learning recipe's)")
-    p.add_argument("--eval-every", type=non_negative_int, default=UP.eval_every,
+    p.add_argument("--eval-every", type=non_negative_int, default=UP.eval_every_steps,
                    help="env steps between the learner's evaluations")
     p.add_argument("--eval-episodes", type=non_negative_int, default=UP.eval_episodes)
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")
@@ -75,9 +75,9 @@ def config(args: argparse.Namespace) -> UpConfig:
     return UpConfig(
         task=args.task, fusion=args.fusion, preset=args.preset, overrides=list(args.overrides),
         actors=args.actors, num_envs=args.num_envs, minutes=args.minutes, run=args.run,
-        run_root=args.runs, run_dir=args.run_dir, seed=args.seed, min_steps=args.min_steps,
-        pretrain=args.pretrain, updates_per_step=args.updates_per_step,
-        eval_every=args.eval_every, eval_episodes=args.eval_episodes, threads=args.threads,
+        run_root=args.runs, run_dir=args.run_dir, seed=args.seed,
+        min_env_steps=args.min_steps, pretrain_updates=args.pretrain,
+        updates_per_step=args.updates_per_step, eval_every_steps=args.eval_every, eval_episodes=args.eval_episodes, threads=args.threads,
         progress_every_s=args.progress_every, stop_timeout_s=args.stop_timeout,
         router_port=args.router_port, resume=args.resume, demos=args.demos,
         demo_ratio=args.demo_ratio, weights_key=args.weights_key,

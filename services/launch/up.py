@@ -164,7 +164,7 @@ class Up:
 
     def random_steps_each(self) -> int:
         """Each actor's share of the random steps the run still owes."""
-        owed = max(0, self.cfg.min_steps - self.earlier_env_steps)
+        owed = max(0, self.cfg.min_env_steps - self.earlier_env_steps)
         return math.ceil(owed / self.cfg.actors)
 
     @property

@@ -43,7 +43,7 @@ def test_replay_pacing_is_one_rule_for_local_mode_and_vtt_up(tmp_path):
     # no window exists before seq_len + 1 frames; no ratio, no tolerance
     assert replay_pacing(cfg, 0.0, 2, 32) == {"min_size": cfg.seq_len + 1,
                                               "samples_per_insert": 0.0, "error_buffer": None}
-    up = Up(UpConfig(preset="tiny", run_dir=str(tmp_path / "up"), min_steps=3, actors=2,
+    up = Up(UpConfig(preset="tiny", run_dir=str(tmp_path / "up"), min_env_steps=3, actors=2,
                      num_envs=2, updates_per_step=0.5))
     (replay,) = [c for c in up.children if c.role == "replay"]
     argv = replay.argv

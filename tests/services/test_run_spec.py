@@ -55,8 +55,8 @@ def test_each_process_builds_the_config_the_distributed_spec_holds(tmp_path):
     from services.launch.up import UpConfig
 
     up = UpConfig(task="pushing", preset="tiny", fusion="concat", overrides=["sac.lr=0.001"],
-                  actors=3, num_envs=2, seed=5, min_steps=300, pretrain=7,
-                  updates_per_step=0.5, eval_every=900, eval_episodes=3, run="upx",
+                  actors=3, num_envs=2, seed=5, min_env_steps=300, pretrain_updates=7,
+                  updates_per_step=0.5, eval_every_steps=900, eval_episodes=3, run="upx",
                   tensorboard=False, video_episodes=1)
     agent = agent_config("tiny", "concat", "pushing", seed=5,
                          overrides=parse_overrides(up.overrides))
@@ -148,7 +148,7 @@ def test_vtt_up_with_no_flags_is_upconfig_with_no_arguments_the_learning_recipe(
     args = _vtt_parser().parse_args(["up"])
     assert up_command.config(args) == UpConfig()
     cfg = UpConfig()
-    assert (cfg.min_steps, cfg.pretrain, cfg.updates_per_step, cfg.eval_every,
+    assert (cfg.min_env_steps, cfg.pretrain_updates, cfg.updates_per_step, cfg.eval_every_steps,
             cfg.eval_episodes) == tuple(LEARN_RECIPE[k] for k in (
                 "min_steps", "pretrain", "updates_per_step", "eval_every", "eval_episodes"))
     assert cfg.agent_sets == LEARN_TASK_OVERRIDES["reach"]
