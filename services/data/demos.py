@@ -19,7 +19,7 @@ A set is a folder:
   `steps`, `chunks`.
 
 `--demos` also takes a LeRobot dataset (a folder with `meta/info.json`):
-`read_manifest` and `read_demos` then read it through `services/data/lerobot.py`, which
+`read_manifest` and `read_demos` then read it through `services/data/lerobot_read.py`, which
 `vtt dataset export` writes (docs/OPERATIONS.md "Bring your own data").
 
 The manifest is written last (atomically): a folder without one is an interrupted recording
@@ -162,12 +162,12 @@ def _end_reason(t) -> str:
 
 def read_manifest(folder) -> dict:
     """The set's manifest; DemoError when the folder holds no finished set. A LeRobot
-    dataset (meta/info.json) gives the manifest of its metadata (`services/data/lerobot.py`)."""
+    dataset (meta/info.json) gives the manifest of its metadata (`services/data/lerobot_read.py`)."""
     folder = Path(folder)
     if (folder / LEROBOT_INFO).is_file():
-        from services.data import lerobot as lerobot_format
+        from services.data import lerobot_read
 
-        return lerobot_format.read_manifest(folder)
+        return lerobot_read.read_manifest(folder)
     path = folder / MANIFEST
     if not path.is_file():
         what = ("an unfinished recording (no manifest.json)" if (folder / CHUNKS).exists()
@@ -200,9 +200,9 @@ def read_demos(folder, limits=DEFAULT_LIMITS) -> tuple[dict, list[StepChunk]]:
     folder = Path(folder)
     if (folder / LEROBOT_INFO).is_file():
         from proto.errors import ProtocolError
-        from services.data import lerobot as lerobot_format
+        from services.data import lerobot_read
 
-        manifest, made = lerobot_format.read_dataset(folder, run=DEMO_RUN)
+        manifest, made = lerobot_read.read_dataset(folder, run=DEMO_RUN)
         try:
             return manifest, [StepChunk.decode(c.encode(), limits, run=DEMO_RUN) for c in made]
         except ProtocolError as exc:

@@ -1,10 +1,8 @@
-"""LeRobot datasets (codebase v2.1, the per-episode parquet layout) written from and read back
-into whole episodes (`services/data/episodes.py`).
+"""LeRobot datasets (codebase v2.1, the per-episode parquet layout) written from whole
+episodes (`services/data/episodes.py`); `services/data/lerobot_read.py` reads them back, and
+LeRobot's v3.0 layout too.
 
     info = write_dataset(episodes, "out/reach_lerobot", task="reach", fps=20)
-    is_dataset(folder)                       # meta/info.json is there
-    manifest = read_manifest(folder)         # the metadata only, as services/data/demos.py's
-    manifest, chunks = read_dataset(folder)  # every episode cut into StepChunks
 
 The folder, as LeRobot writes it (huggingface/lerobot, lerobot/common/datasets/utils.py):
 `meta/info.json` (codebase_version, fps, features with dtype/shape/names, totals,
@@ -21,14 +19,6 @@ observation o_T, a zero action, `next.reward` 0 and `next.done` as frame T-1's. 
 `image` features: lossless PNG in the parquet, so the round trip is exact. episodes.jsonl
 also carries, per episode, `success` (null where the source does not record it), how it
 ended (`terminated`, `truncated`) and `source` (the actor and episode ids it had).
-
-Reading any v2.x dataset: an episode of N frames becomes N-1 steps, step t the action and
-`next.reward` of frame t and the observation of frame t+1; the last frame's action and
-reward are dropped (in our exports they are the padding above). The end: episodes.jsonl's
-`terminated`/`truncated` where present, else terminated when any frame is `next.done`, else
-truncated. Needed: one task, `observation.image` (or the only camera feature; `image` or
-`video`, RGB of the run's size), `observation.wrench` (6), `action`, `next.reward`;
-`observation.contact` is optional (false without it). pyarrow reads and writes the parquet.
 """
 
 from __future__ import annotations
@@ -41,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.data.episodes import Episode, cut
+from services.data.episodes import Episode
 from services.errors import DemoError
 
 CODEBASE_VERSION = "v2.1"
@@ -210,171 +200,3 @@ def write_dataset(episodes: list[Episode], out, task: str, fps: int,
     tmp.write_text(json.dumps(info, indent=4))
     os.replace(tmp, out / INFO)
     return info
-
-
-def is_dataset(folder) -> bool:
-    return (Path(folder) / INFO).is_file()
-
-
-def _load(folder: Path) -> tuple[dict, list[dict], dict[int, str]]:
-    where = f"--demos {folder}"
-    try:
-        info = json.loads((folder / INFO).read_text())
-        episodes = [json.loads(line) for line in (folder / EPISODES).read_text().splitlines()
-                    if line.strip()]
-        tasks = {int(r["task_index"]): r["task"] for r in
-                 (json.loads(line) for line in (folder / TASKS).read_text().splitlines()
-                  if line.strip())}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise DemoError(f"{where}: not a readable LeRobot dataset: {exc}") from exc
-    version = str(info.get("codebase_version", ""))
-    if not version.startswith("v2."):
-        raise DemoError(f"{where}: LeRobot codebase {version or '?'} is not read; "
-                        f"this reads v2.0 and v2.1 (per-episode parquet files)")
-    return info, sorted(episodes, key=lambda r: int(r["episode_index"])), tasks
-
-
-def _camera(info: dict, where: str) -> tuple[str, tuple[int, int, int]]:
-    """The image feature's key and its (C, H, W)."""
-    feats = info.get("features", {})
-    cams = [k for k, ft in feats.items() if ft.get("dtype") in ("image", "video")]
-    key = IMAGE if IMAGE in cams else (cams[0] if len(cams) == 1 else None)
-    if key is None:
-        raise DemoError(f"{where}: no {IMAGE} feature (cameras: {cams or 'none'})")
-    shape = [int(v) for v in feats[key]["shape"]]
-    names = feats[key].get("names") or []
-    chw = shape if (names and names[0] in ("channel", "channels")) or shape[0] == 3 else None
-    c, h, w = chw if chw else (shape[2], shape[0], shape[1])
-    return key, (c, h, w)
-
-
-def _need(info: dict, key: str, shape: list[int] | None, where: str, why: str) -> None:
-    ft = info.get("features", {}).get(key)
-    if ft is None or (shape is not None and [int(v) for v in ft["shape"]] != shape):
-        got = "none" if ft is None else f"shape {ft['shape']}"
-        raise DemoError(f"{where}: needs a {key} feature{' of shape ' + str(shape) if shape else ''}"
-                        f" ({why}); it has {got}")
-
-
-def read_manifest(folder, chunk_steps: int | None = None) -> dict:
-    """services/data/demos.py's manifest of a LeRobot dataset, from its metadata only."""
-    from services.builder import CHUNK_STEPS
-
-    folder = Path(folder)
-    where = f"--demos {folder}"
-    _pa()  # the episodes are read later (the replay's table): say now that pyarrow is missing
-    info, episodes, tasks = _load(folder)
-    names = sorted({t for r in episodes for t in r.get("tasks", [])} or set(tasks.values()))
-    if len(names) != 1:
-        raise DemoError(f"{where}: holds {len(names)} tasks {names}; a set is of one task")
-    _, image_shape = _camera(info, where)
-    _need(info, WRENCH, [6], where, "the wrist wrench fx..tz")
-    _need(info, "action", None, where, "the actions")
-    _need(info, "next.reward", [1], where, "the reward after each action")
-    k = int(chunk_steps or CHUNK_STEPS)
-    records = []
-    for r in episodes:
-        steps = int(r["length"]) - 1
-        if steps < 1:
-            raise DemoError(f"{where}: episode {r['episode_index']} has {r['length']} frame: "
-                            f"no step")
-        records.append({"episode": int(r["episode_index"]), "seed": None,
-                        "success": bool(r.get("success")), "return": None, "length": steps,
-                        "chunks": math.ceil(steps / k), "end": None})
-    return {
-        "format": FORMAT, "task": names[0], "source": {"lerobot": str(folder)},
-        "env_overrides": {}, "policy": "lerobot", "seed": None,
-        "action_dim": int(info["features"]["action"]["shape"][0]),
-        "image_shape": list(image_shape), "chunk_steps": k, "episodes": records,
-        "success_rate": sum(r["success"] for r in records) / max(len(records), 1),
-        "steps": sum(r["length"] for r in records), "chunks": sum(r["chunks"] for r in records),
-        "fps": info.get("fps"),
-    }
-
-
-def _images(table, key: str, ft: dict, folder: Path, info: dict, episode: int,
-            n: int, where: str) -> np.ndarray:
-    """uint8 (n, 3, H, W) of one episode's camera feature."""
-    from PIL import Image
-
-    if ft["dtype"] == "image":
-        data = table.column(key).combine_chunks().field("bytes").to_pylist()
-        frames = [np.asarray(Image.open(io.BytesIO(b)).convert("RGB")) for b in data]
-    else:
-        import av
-
-        path = folder / info["video_path"].format(
-            episode_chunk=episode // int(info.get("chunks_size", CHUNKS_SIZE)),
-            video_key=key, episode_index=episode)
-        with av.open(str(path)) as box:
-            frames = [f.to_ndarray(format="rgb24") for f in box.decode(video=0)][:n]
-        if len(frames) != n:
-            raise DemoError(f"{where}: {path} has {len(frames)} frames, the episode {n}")
-    return np.stack(frames).transpose(0, 3, 1, 2)
-
-
-def _vector(table, key: str, n: int, dtype) -> np.ndarray:
-    col = table.column(key).combine_chunks()
-    flat = col.flatten() if hasattr(col, "flatten") else col
-    return np.asarray(flat.to_numpy(zero_copy_only=False), dtype).reshape(n, -1)
-
-
-def read_episodes(folder, manifest: dict) -> list[Episode]:
-    """Every episode of the dataset (frames to steps as the module docstring says)."""
-    _, pq = _pa()
-    folder = Path(folder)
-    where = f"--demos {folder}"
-    info, episodes, _ = _load(folder)
-    key, _ = _camera(info, where)
-    feats = info["features"]
-    out = []
-    for r in episodes:
-        k, n = int(r["episode_index"]), int(r["length"])
-        path = folder / info["data_path"].format(
-            episode_chunk=k // int(info.get("chunks_size", CHUNKS_SIZE)), episode_index=k)
-        try:
-            table = pq.read_table(path)
-        except (OSError, ValueError) as exc:
-            raise DemoError(f"{where}: cannot read {path}: {exc}") from exc
-        if table.num_rows != n:
-            raise DemoError(f"{where}: {path} has {table.num_rows} frames, episodes.jsonl "
-                            f"says {n}")
-        order = np.argsort(table.column("frame_index").to_numpy()) if (
-            "frame_index" in table.column_names) else np.arange(n)
-        table = table.take(order)
-        done = (_vector(table, "next.done", n, bool)[:, 0] if "next.done" in table.column_names
-                else np.zeros(n, bool))
-        terminated = bool(r.get("terminated", done.any()))
-        truncated = bool(r.get("truncated", not terminated))
-        contact = (_vector(table, CONTACT, n, bool)[:, 0] if CONTACT in table.column_names
-                   else np.zeros(n, bool))
-        if "success" in r:
-            success = r["success"]
-        elif "next.success" in table.column_names:
-            success = bool(_vector(table, "next.success", n, bool).any())
-        else:
-            success = None
-        out.append(Episode(
-            task=manifest["task"],
-            rgb=np.ascontiguousarray(_images(table, key, feats[key], folder, info, k, n, where)),
-            wrench=_vector(table, WRENCH, n, np.float32),
-            contact=contact, action=_vector(table, "action", n, np.float32)[:-1],
-            reward=_vector(table, "next.reward", n, np.float32)[:-1, 0],
-            terminated=terminated, truncated=truncated,
-            source=r.get("source") or {"lerobot_episode": k}, success=success))
-    return out
-
-
-def read_dataset(folder, chunk_steps: int | None = None, run: str = "demos"):
-    """The manifest and the StepChunks of every episode (actor "demo", episode ids 0..N-1),
-    as services/demos.read_demos gives a recorded set."""
-    manifest = read_manifest(folder, chunk_steps)
-    k = manifest["chunk_steps"]
-    chunks = []
-    for n, ep in enumerate(read_episodes(folder, manifest)):
-        rec = manifest["episodes"][n]
-        rec["return"] = round(float(ep.reward.sum()), 4)
-        rec["end"] = ("success" if ep.success else "terminated" if ep.terminated
-                      else "truncated")
-        chunks += cut(ep, k, n, len(chunks), manifest["task"], run)
-    return manifest, chunks
