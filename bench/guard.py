@@ -10,11 +10,14 @@ on `--calibration-episodes` clean episodes of other seeds for `--false-alarm-rat
 Per fault:
 - `auc`: ROC AUC of the smoothed score at steps from the fault's start on, faulty episodes
   against the clean episodes' same steps (0.5: no better than chance); `auc_step` the same on
-  the unsmoothed step score, `auc_contact` with the contact term weighted 0.5;
+  the unsmoothed step score, `auc_contact` with the contact term weighted 0.5,
+  `auc_two_sided` that of the smoothed score's distance from the clean steps' median (what
+  a two-sided band sees: `--two-sided`);
   `auc_step_touching` / `auc_step_free` the step score's on the steps at which the hand truly
   touches something / does not (None where a side has no step), `touching_share` the faulty
   episodes' share of touching steps;
-- `detected`: the share of faulty episodes in which the rule (threshold, k) trips at or after
+- `detected`: the share of faulty episodes in which the rule (threshold, k; with
+  `--two-sided` also below `low`) trips at or after
   the fault's start; `delay_steps`: the median steps from the start to the trip (None if none
   tripped);
 - and for the clean episodes `false_alarm_rate`: the share of clean steps at which the rule
@@ -49,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", default=None, help="a `vtt guard calibrate` file")
     p.add_argument("--calibration-episodes", type=positive_int, default=4)
     p.add_argument("--false-alarm-rate", type=float, default=1e-3)
+    p.add_argument("--two-sided", action="store_true",
+                   help="calibrate a band (threshold and low, half the rate each) and detect "
+                        "scores below it too")
     p.add_argument("--k", type=positive_int, default=5)
     p.add_argument("--window", type=positive_int, default=5)
     p.add_argument("--untrained", action="store_true",
@@ -81,7 +87,7 @@ def roc_auc(positive, negative) -> float | None:
 
 
 def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: int,
-                  window: int) -> dict:
+                  window: int, low: float | None = None) -> dict:
     """The per-fault figures of the module docstring from recorded episodes."""
     import numpy as np
 
@@ -101,7 +107,7 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
     delays, detected = [], 0
     for e in faulty:
         m = smooth(step_scores(e["align"]), window)
-        trip = first_trip(m, threshold, k, start=start)
+        trip = first_trip(m, threshold, k, start=start, low=low)
         if trip is not None:
             detected += 1
             delays.append(trip - start)
@@ -110,6 +116,10 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
         "auc": roc_auc(tail(faulty), tail(clean)),
         "auc_step": roc_auc(tail(faulty, smoothed=False), tail(clean, smoothed=False)),
         "auc_contact": roc_auc(tail(faulty, 0.5), tail(clean, 0.5)),
+        # the smoothed score's distance from the clean steps' median, either way: what a
+        # two-sided band sees (a fault may make the head surer of alignment than clean steps)
+        "auc_two_sided": roc_auc(np.abs(tail(faulty) - np.median(tail(clean))),
+                                 np.abs(tail(clean) - np.median(tail(clean)))),
         # the step score on steps in (true) contact, and on the others: a wrench carries the
         # pairing only where something touches, so free-space steps may be undecidable
         "auc_step_touching": roc_auc(tail(faulty, smoothed=False, touching=True),
@@ -137,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         GuardConfig,
         calibrate,
         load_calibration,
+        run_maximum,
         run_minimum,
         smooth,
         step_scores,
@@ -171,40 +182,48 @@ def run(args: argparse.Namespace) -> int:
         if args.calibration:
             cal = load_calibration(args.calibration)
             threshold, k, window = cal["threshold"], int(cal["k"]), int(cal["window"])
+            low = cal.get("low")
             cal_source = args.calibration
         else:
             cal_eps = episodes(args.seed + 10_000, args.calibration_episodes)
             cal = calibrate([step_scores(e["align"]) for e in cal_eps], args.false_alarm_rate,
-                            args.k, args.window)
-            threshold, k, window = cal["threshold"], args.k, args.window
+                            args.k, args.window, two_sided=args.two_sided)
+            threshold, k, window, low = cal["threshold"], args.k, args.window, cal["low"]
             cal_source = f"{args.calibration_episodes} clean episodes from seed {args.seed + 10_000}"
-        print(f"bench guard: threshold {threshold:.4f} (k={k}, window {window}) from "
+        band = "" if low is None else f", low {low:.4f}"
+        print(f"bench guard: threshold {threshold:.4f}{band} (k={k}, window {window}) from "
               f"{cal_source}", file=sys.stderr, flush=True)
         clean = episodes(args.seed, args.episodes)
         per_fault = {}
         for f in faults:
             faulty = episodes(args.seed, args.episodes, fault=f, fault_start=args.fault_start)
-            per_fault[f] = fault_figures(clean, faulty, args.fault_start, threshold, k, window)
+            per_fault[f] = fault_figures(clean, faulty, args.fault_start, threshold, k, window,
+                                         low)
             r = per_fault[f]
             def fmt(v):
                 return "n/a" if v is None else f"{v:.3f}"
-            auc = (f"{fmt(r['auc'])} (step: touching {fmt(r['auc_step_touching'])}, free "
+            auc = (f"{fmt(r['auc'])} (two-sided {fmt(r['auc_two_sided'])}; step: touching "
+                   f"{fmt(r['auc_step_touching'])}, free "
                    f"{fmt(r['auc_step_free'])}, touching share {fmt(r['touching_share'])})")
             print(f"bench guard: {f:13s} auc {auc} detected {r['detected']:.2f} delay "
                   f"{r['delay_steps']} steps ({time.monotonic() - t0:.0f}s)", file=sys.stderr,
                   flush=True)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from exc
-    runs = [run_minimum(smooth(step_scores(e["align"]), window), k) for e in clean]
+    smoothed = [smooth(step_scores(e["align"]), window) for e in clean]
+    runs = [(run_minimum(m, k) > threshold) | (run_maximum(m, k) < (-np.inf if low is None
+                                                                    else low))
+            for m in smoothed]  # whether the rule fires at each clean step
     clean_steps = sum(len(r) for r in runs)
-    alarms = sum(int((r > threshold).sum()) for r in runs)
+    alarms = sum(int(r.sum()) for r in runs)
     result = {
         "task": task, "checkpoint": meta["checkpoint"], "checkpoint_env_steps": meta["env_steps"],
         "fusion": cfg.fusion.name, "untrained": bool(args.untrained), "episodes": args.episodes, "seed": args.seed,
         "max_steps": args.max_steps, "fault_start": args.fault_start,
-        "threshold": threshold, "k": k, "window": window, "calibration": cal_source,
+        "threshold": threshold, "low": low, "k": k, "window": window,
+        "calibration": cal_source,
         "false_alarm_rate": alarms / clean_steps if clean_steps else None,
-        "false_alarm_episodes": sum(bool((r > threshold).any()) for r in runs),
+        "false_alarm_episodes": sum(bool(r.any()) for r in runs),
         "clean_steps": clean_steps,
         "clean_mean_score": float(np.mean(np.concatenate([step_scores(e["align"])
                                                           for e in clean]))),

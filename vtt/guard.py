@@ -7,13 +7,17 @@ From them, with no second forward pass:
     step score  s_t = (1 - w) * (1 - P(aligned)) + w * |P(contact) - c_t|
                       (c_t the measured contact label; without one, s_t = 1 - P(aligned))
     smoothed    m_t = mean of the last `window` step scores of the episode
-    rule        trips when m_t > threshold for `k` consecutive steps
+    rule        trips when m_t > threshold (or, two-sided, m_t < low) for `k`
+                consecutive steps
 
 `w` is `GuardConfig.contact_weight`. Scores are in [0, 1]; high means image and touch
 disagree. `Guard` keeps the per-env windows and run lengths of E envs; `calibrate` picks the
 threshold from clean episodes' step scores for a false-alarm rate per step and
 `save_calibration` / `load_calibration` write and read the file the actors take
-(`vtt guard calibrate`). The fusions without an alignment token (concat, poe: their linear
+(`vtt guard calibrate`). Two-sided (`low` set; `calibrate(two_sided=True)` splits the
+false-alarm rate between the sides): a fault can also make the head *more* sure that image
+and touch agree than it is on clean steps (an occluded camera, a wrench dropout on the
+trained peg checkpoint: docs/RESULTS.md), and a band catches both directions. The fusions without an alignment token (concat, poe: their linear
 heads on the fused vector are not the paper's alignment token) report no score
 (`has_alignment_head`), and arming a guard on one is a one-line error (`check_fusion`).
 """
@@ -44,6 +48,7 @@ class GuardConfig:
     threshold). `threshold` None: not armed (scores are still reported)."""
 
     threshold: float | None = None  # smoothed score above which a step counts, in (0, 1)
+    low: float | None = None  # two-sided: smoothed score below which a step counts too
     k: int | None = None  # consecutive counted steps that stop it; None: calibration's or 5
     window: int = 5  # steps averaged into the smoothed score
     contact_weight: float = 0.0  # w: share of the contact disagreement in the step score
@@ -54,6 +59,8 @@ class GuardConfig:
             cal = load_calibration(self.calibration)
             if self.threshold is None:
                 self.threshold = cal["threshold"]
+                if self.low is None:
+                    self.low = cal.get("low")
             self.window = int(cal.get("window", self.window))
             if self.k is None:
                 self.k = cal.get("k")
@@ -61,6 +68,10 @@ class GuardConfig:
         if self.k is None:
             self.k = 5
         check_threshold(self.threshold)
+        check_threshold(self.low)
+        if self.low is not None and (self.threshold is None or self.low >= self.threshold):
+            raise GuardError(f"guard low must be below the threshold, got low={self.low} "
+                             f"threshold={self.threshold}")
         if isinstance(self.k, bool) or not isinstance(self.k, int) or \
                 not isinstance(self.window, int) or int(self.k) < 1 or int(self.window) < 1:
             raise GuardError(f"guard k and window must be >= 1, got k={self.k} "
@@ -76,7 +87,7 @@ class GuardConfig:
     def from_dict(cls, data: dict) -> GuardConfig:
         if not isinstance(data, dict):
             raise GuardError(f"guard config must be an object, got {type(data).__name__}")
-        known = {"threshold", "k", "window", "contact_weight", "calibration"}
+        known = {"threshold", "low", "k", "window", "contact_weight", "calibration"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise GuardError(f"unknown guard config key(s) {unknown}; allowed: {sorted(known)}")
@@ -137,11 +148,26 @@ def run_minimum(smoothed: Sequence[float], k: int) -> np.ndarray:
     return out
 
 
-def first_trip(smoothed: Sequence[float], threshold: float, k: int, start: int = 0) -> int | None:
+def run_maximum(smoothed: Sequence[float], k: int) -> np.ndarray:
+    """r_t = max(m_{t-k+1..t}) (+inf before k steps): the low side trips at t iff r_t < low."""
+    m = np.asarray(smoothed, np.float64)
+    out = np.full(len(m), np.inf)
+    for t in range(k - 1, len(m)):
+        out[t] = m[t - k + 1:t + 1].max()
+    return out
+
+
+def outside(m: float, threshold: float, low: float | None = None) -> bool:
+    """Whether a smoothed score counts towards a trip: above the threshold, or below `low`."""
+    return m > threshold or (low is not None and m < low)
+
+
+def first_trip(smoothed: Sequence[float], threshold: float, k: int, start: int = 0,
+               low: float | None = None) -> int | None:
     """The first step index >= `start` at which the rule trips, or None."""
     run = 0
     for t, m in enumerate(np.asarray(smoothed, np.float64)):
-        run = run + 1 if m > threshold else 0
+        run = run + 1 if outside(m, threshold, low) else 0
         if t >= start and run >= k:
             return t
     return None
@@ -171,28 +197,37 @@ class Guard:
             if len(window) > self.cfg.window:
                 del window[0]
             self.last[i] = m = float(np.mean(window))
-            over = self.cfg.armed and m > self.cfg.threshold
+            over = self.cfg.armed and outside(m, self.cfg.threshold, self.cfg.low)
             self.run[i] = self.run[i] + 1 if over else 0
             trips.append(bool(self.cfg.armed and self.run[i] >= self.cfg.k))
         return s, trips
 
 
 def calibrate(episode_scores: Sequence[Sequence[float]], false_alarm_rate: float, k: int,
-              window: int) -> dict:
+              window: int, two_sided: bool = False) -> dict:
     """The threshold at which the rule (window, k) fires on at most `false_alarm_rate` of the
     clean episodes' steps: the (1 - rate) quantile of the run minima of the smoothed scores
-    (the highest one when the episodes hold fewer than 1/rate steps)."""
+    (the highest one when the episodes hold fewer than 1/rate steps). `two_sided`: half the
+    rate for each side, and `low` the (rate / 2) quantile of the run maxima (the lowest)."""
     if not 0.0 < false_alarm_rate < 1.0:
         raise GuardError(f"false-alarm rate must be in (0, 1), got {false_alarm_rate}")
-    runs = np.concatenate([run_minimum(smooth(s, window), k) for s in episode_scores
-                           if len(s)] or [np.zeros(0)])
+    smoothed = [smooth(s, window) for s in episode_scores if len(s)]
+    runs = np.concatenate([run_minimum(m, k) for m in smoothed] or [np.zeros(0)])
     finite = runs[np.isfinite(runs)]
     if len(finite) == 0:
         raise GuardError(f"no clean episode lasted k={k} steps: nothing to calibrate on")
-    q = float(np.quantile(finite, 1.0 - false_alarm_rate, method="higher"))
-    threshold = float(min(max(q, 1e-6), 1.0 - 1e-6))
-    fired = float(np.mean(runs > threshold))
-    return {"threshold": threshold, "k": int(k), "window": int(window),
+    rate = false_alarm_rate / 2 if two_sided else false_alarm_rate
+    q = float(np.quantile(finite, 1.0 - rate, method="higher"))
+    threshold = float(min(max(q, 2e-6), 1.0 - 1e-6))
+    fired = runs > threshold
+    low = None
+    if two_sided:
+        highs = np.concatenate([run_maximum(m, k) for m in smoothed])
+        lq = float(np.quantile(highs[np.isfinite(highs)], rate, method="lower"))
+        low = float(min(max(lq, 1e-6), threshold - 1e-6))
+        fired = fired | (highs < low)
+    fired = float(np.mean(fired))
+    return {"threshold": threshold, "low": low, "k": int(k), "window": int(window),
             "false_alarm_rate": float(false_alarm_rate), "calibration_alarm_rate": fired,
             "steps": int(sum(len(s) for s in episode_scores)),
             "episodes": len(episode_scores)}
@@ -200,6 +235,7 @@ def calibrate(episode_scores: Sequence[Sequence[float]], false_alarm_rate: float
 
 def save_calibration(path, record: dict) -> None:
     check_threshold(record.get("threshold"))
+    check_threshold(record.get("low"))
     Path(path).write_text(json.dumps({"format": CALIBRATION_FORMAT, **record}, indent=1) + "\n")
 
 
@@ -216,6 +252,7 @@ def load_calibration(path) -> dict:
     if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
         raise GuardError(f"{str(p)!r} is not a guard calibration ({CALIBRATION_FORMAT}) file")
     check_threshold(data.get("threshold"))
+    check_threshold(data.get("low"))
     if data.get("threshold") is None:
         raise GuardError(f"guard calibration file {str(p)!r} holds no threshold")
     return data

@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--false-alarm-rate", type=float, default=1e-3,
                    help="alarms per clean step the threshold allows (default 1 in 1,000)")
     p.add_argument("--k", type=positive_int, default=5, help="steps above threshold that stop")
+    p.add_argument("--two-sided", action="store_true",
+                   help="also a low bound: scores below it count too (half the false-alarm "
+                        "rate for each side)")
     p.add_argument("--window", type=positive_int, default=5, help="steps in the smoothed score")
     p.add_argument("--contact-weight", type=float, default=0.0,
                    help="share of the contact-head disagreement in the score, in [0, 1]")
@@ -70,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
                                         flush=True))
         scores = [step_scores(e["align"], e["contact_logit"], e["contact"], args.contact_weight)
                   for e in episodes]
-        record = calibrate(scores, args.false_alarm_rate, args.k, args.window)
+        record = calibrate(scores, args.false_alarm_rate, args.k, args.window,
+                           two_sided=args.two_sided)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from exc
     folder = Path(args.checkpoint)
@@ -83,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         save_calibration(out, record)
     except OSError as exc:
         raise UserError(f"cannot write the calibration file {str(out)!r}: {exc}") from exc
-    print(f"guard calibrate: threshold {record['threshold']:.4f} (k={args.k}, window "
+    band = "" if record["low"] is None else f", low {record['low']:.4f}"
+    print(f"guard calibrate: threshold {record['threshold']:.4f}{band} (k={args.k}, window "
           f"{args.window}) for {args.false_alarm_rate:g} false alarms per step over "
           f"{record['steps']} clean steps of {args.episodes} episodes; wrote {out}",
           file=sys.stderr)

@@ -158,3 +158,26 @@ def test_bench_guard_splits_the_auc_by_whether_the_hand_touches():
     assert r["auc_step_touching"] == 1.0
     assert 0.3 < r["auc_step_free"] < 0.7
     assert r["touching_share"] == 0.5
+
+
+def test_a_two_sided_band_counts_scores_below_low_too(tmp_path):
+    """Calibrated two-sided, the band's both ends keep the false-alarm budget on clean
+    scores, and a fault that drives the score *down* trips it (one-sided, it never would)."""
+    rng = np.random.default_rng(2)
+    clean = [rng.uniform(0.3, 0.6, 200) for _ in range(10)]
+    one = calibrate(clean, false_alarm_rate=0.01, k=3, window=2)
+    two = calibrate(clean, false_alarm_rate=0.01, k=3, window=2, two_sided=True)
+    assert one["low"] is None and 0.3 < two["low"] < two["threshold"] < 0.6
+    assert two["threshold"] >= one["threshold"]  # half the rate on the high side
+    assert two["calibration_alarm_rate"] <= 0.01
+    sure = [0.45] * 10 + [0.05] * 10  # the fault makes the head surer of alignment
+    assert first_trip(smooth(sure, 2), one["threshold"], 3) is None
+    assert first_trip(smooth(sure, 2), two["threshold"], 3, low=two["low"]) is not None
+    path = tmp_path / "band.json"
+    save_calibration(path, two)
+    g = Guard(GuardConfig(calibration=str(path)), num_envs=1)
+    assert g.cfg.low == two["low"]
+    surest = 6.0  # align logit: score 1 - P(aligned) ~ 0.002, below the band
+    assert [g.update(np.array([surest]))[1][0] for _ in range(3)][-1]
+    with pytest.raises(GuardError, match="low must be below the threshold"):
+        GuardConfig(threshold=0.4, low=0.5)

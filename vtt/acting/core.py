@@ -237,8 +237,10 @@ class ActorCore:
                 actions[i] = 0.0
                 self.guard_stops += 1
                 self.observer.guard_stop(STOP_REASON)
-                log.warning("guard: env %d held, episode ended (%s): smoothed score %.3f > "
-                            "threshold %.3f for %d steps", i, STOP_REASON, self.guard.last[i],
+                low = self.guard.cfg.low
+                log.warning("guard: env %d held, episode ended (%s): smoothed score %.3f "
+                            "outside (%s, %.3f] for %d steps", i, STOP_REASON,
+                            self.guard.last[i], "-" if low is None else f"{low:.3f}",
                             self.guard.cfg.threshold, self.guard.cfg.k)
 
     def _act(self, obs: list[dict]) -> tuple[np.ndarray, int]:
