@@ -75,17 +75,11 @@ def example_inputs(agent_cfg, batch: int = 2) -> tuple[Tensor, Tensor, Tensor]:
 def export_policy(checkpoint, out_dir, which: str | None = None) -> dict:
     """Export a checkpoint's (a file, or a run folder: best.pt when present) actor into
     `out_dir`: the program and its contract; returns the contract."""
-    from vtt.agent import SlacAgent
-    from vtt.config import from_dict, to_dict
-    from vtt.learning.checkpoint import load_checkpoint, resolve
+    from vtt.config import to_dict
+    from vtt.learning.guard_runs import load_actor
 
-    file = resolve(checkpoint, which)
-    state = load_checkpoint(file)
-    agent_cfg = from_dict(state["config"])
-    agent_cfg.device = "cpu"
-    agent = SlacAgent(agent_cfg)
-    agent.load_state_dict(state["agent"])
-    net = history_policy(agent_cfg, agent.actor_weights())
+    agent_cfg, weights, meta = load_actor(checkpoint, which)
+    net = history_policy(agent_cfg, weights)
     batch = torch.export.Dim("batch", min=1, max=1024)
     dynamic = {"rgb": {0: batch}, "wrench": {0: batch}, "actions": {0: batch}}
     with torch.no_grad():
@@ -96,7 +90,6 @@ def export_policy(checkpoint, out_dir, which: str | None = None) -> dict:
     torch.export.save(program, str(tmp))
     tmp.replace(out / PROGRAM)
     s, a = agent_cfg.seq_len, agent_cfg.action_dim
-    learner = state.get("learner", {})
     contract = {
         "format": FORMAT,
         "program": PROGRAM,
@@ -116,12 +109,12 @@ def export_policy(checkpoint, out_dir, which: str | None = None) -> dict:
                    "meaning": "tanh of the policy's mean action (deterministic)"},
         "padding": PADDING,
         "seq_len": s, "action_dim": a, "batch": {"min": 1, "max": 1024},
-        "task": learner.get("task"), "fusion": agent_cfg.fusion.name,
-        "env_overrides": learner.get("env_overrides", {}),
-        "checkpoint": str(file),
-        "learner_step": int(state.get("counters", {}).get("learner_step", 0)),
-        "env_steps": int(state.get("env_steps", 0)),
-        "best_eval": state.get("best"),
+        "task": meta["task"], "fusion": agent_cfg.fusion.name,
+        "env_overrides": meta["env_overrides"],
+        "checkpoint": meta["checkpoint"],
+        "learner_step": meta["learner_step"],
+        "env_steps": meta["env_steps"],
+        "best_eval": meta["best_eval"],
         "agent": to_dict(agent_cfg),
     }
     (out / CONTRACT).write_text(json.dumps(contract, indent=2) + "\n")

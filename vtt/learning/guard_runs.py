@@ -40,7 +40,9 @@ def load_actor(path, which: str | None = None) -> tuple[AgentConfig, dict, dict]
     learner = state.get("learner", {})
     return cfg, agent.actor_weights(), {
         "task": learner.get("task"), "env_overrides": dict(learner.get("env_overrides", {})),
-        "checkpoint": str(file), "env_steps": int(state.get("env_steps", 0))}
+        "checkpoint": str(file), "env_steps": int(state.get("env_steps", 0)),
+        "learner_step": int(state.get("counters", {}).get("learner_step", 0)),
+        "best_eval": state.get("best")}
 
 
 def guard_episodes(cfg: AgentConfig, weights, task: str, seeds: Sequence[int],
