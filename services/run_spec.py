@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.actor.config import ActorConfig
-from services.builder import CHUNK_STEPS, eval_seed, replay_pacing
+from services.builder import CHUNK_STEPS, eval_seed, parse_overrides, replay_pacing
 from services.learner.config import LearnerConfig
 from services.replay.config import ReplayConfig
 from vtt.learning.schedule import ScheduleConfig
@@ -58,24 +58,28 @@ LEARN_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
 LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
 
 FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
+DEFAULT_STEPS = 3000  # a local run's budget unless told: reach learns in ~15 min on 2 cores
+UNLIMITED_STEPS = 10**9  # a timed run without a step budget: the clock is the budget
 
 
 @dataclass
 class LocalConfig:
-    """One `vtt local` run. The role fields take the roles' own defaults (ScheduleConfig,
-    ActorConfig) except where local mode's smaller default budget (4,000 env steps against
-    the learner's 20,000) wants its own, marked "local:" below."""
+    """One `vtt local` run. Its pacing is the learning recipe's (`LEARN_RECIPE`, as
+    `UpConfig`'s); `LocalConfig.named` adds the task's measured agent overrides, or takes
+    the smoke pacing. The other role fields take the roles' own defaults (ScheduleConfig,
+    ActorConfig) except where local mode wants its own, marked "local:" below."""
 
     task: str = "reach"
     fusion: str = "vtt"  # vtt | concat | poe | mult
     preset: str = "cpu"
-    env_steps: int = 4000  # local: budget, env steps over the run (a smoke run's size)
+    env_steps: int = DEFAULT_STEPS  # local: budget, env steps over the run
     num_envs: int = 2  # local: E envs in the actor (2 cores), inference batched across them
-    min_env_steps: int = 500  # local: initial random collection before the first update
-    pretrain_updates: int = 50  # local: model steps before the SLAC schedule
-    updates_per_step: float = 0.05  # SLAC iterations per env step (the replay's rate limiter)
-    eval_every_steps: int = 1000  # local: a few evaluations within the 4,000 steps
-    eval_episodes: int = ScheduleConfig.eval_episodes
+    # the learning recipe's (LEARN_RECIPE)
+    min_env_steps: int = LEARN_RECIPE["min_steps"]  # random collection before the first update
+    pretrain_updates: int = LEARN_RECIPE["pretrain"]  # model steps before the SLAC schedule
+    updates_per_step: float = LEARN_RECIPE["updates_per_step"]  # the replay's rate limiter
+    eval_every_steps: int = LEARN_RECIPE["eval_every"]
+    eval_episodes: int = LEARN_RECIPE["eval_episodes"]
     eval_workers: int = ScheduleConfig.eval_workers  # evaluation envs in worker processes
     video_episodes: int = ScheduleConfig.video_episodes  # each evaluation's first, as mp4
     tensorboard: bool = ScheduleConfig.tensorboard  # TensorBoard events in the run folder
@@ -97,7 +101,7 @@ class LocalConfig:
     env_overrides: dict = field(default_factory=dict)  # sim env options (--env-set), all envs
     env_workers: bool = ActorConfig.env_workers  # each actor env in a worker process (GIL)
     minutes: float | None = None  # wall-clock budget from the start (None: env_steps only)
-    final_eval_episodes: int = 0  # held-out evaluation of the best checkpoint at the end
+    final_eval_episodes: int = LEARN_RECIPE["final_eval_episodes"]  # held-out, best.pt, at the end
     final_eval_seed: int = FINAL_EVAL_SEED
     persist_replay: bool = True  # the replay's chunks in <run_dir>/replay/, reloaded on resume
     demos: str | None = None  # a demonstration set (vtt demos record) mixed into every batch
@@ -121,6 +125,54 @@ class LocalConfig:
     def eval_seed(self) -> int:
         """Reset seed of the periodic evaluation's first episode."""
         return eval_seed(self.seed)
+
+    @classmethod
+    def named(cls, name: str, **changes) -> LocalConfig:
+        """A named run (`LOCAL_PRESETS`) with `changes` on top; what `vtt local --recipe
+        NAME` builds from its flags, so `run_local(LocalConfig.named("reach-30min"))` trains
+        what `vtt local --task reach --minutes 30` does. Every preset but "smoke" takes the
+        learning recipe, the task's measured agent overrides (`LEARN_TASK_OVERRIDES`) under
+        the given `agent_overrides` (a value given wins); "smoke" takes `smoke_pacing`."""
+        if name not in LOCAL_PRESETS:
+            raise ValueError(f"unknown local preset {name!r}; known: {sorted(LOCAL_PRESETS)}")
+        knobs = {**LOCAL_PRESETS[name], **changes}
+        if name == "smoke":
+            paced = smoke_pacing(knobs.get("env_steps", DEFAULT_STEPS),
+                                 knobs.get("minutes") is not None)
+            knobs = {**paced, **knobs}
+        else:
+            recipe = parse_overrides(LEARN_TASK_OVERRIDES.get(knobs.get("task", cls.task), []))
+            knobs["agent_overrides"] = merge(recipe, knobs.get("agent_overrides", {}))
+        return cls(**knobs)
+
+
+# Named local runs (`LocalConfig.named`, `vtt local --recipe`): the learning recipe as it
+# is ("learn", README's first command: reach, 3,000 env steps), the 30-minute reach run of
+# docs/RESULTS.md ("reach-30min": the clock is the budget), and the quick check that every
+# part runs ("smoke": a twentieth of the updates, short evaluations, no held-out one; it does
+# not learn).
+LOCAL_PRESETS = {
+    "learn": {},
+    "reach-30min": {"task": "reach", "minutes": 30.0, "env_steps": UNLIMITED_STEPS},
+    "smoke": {},
+}
+
+
+def smoke_pacing(env_steps: int, timed: bool) -> dict:
+    """The smoke preset's knobs for a budget of `env_steps` (or a timed one)."""
+    return {"updates_per_step": 0.05, "min_env_steps": min(500, env_steps // 4),
+            "pretrain_updates": min(50, env_steps // 40),
+            "eval_every_steps": 1000 if timed else max(1, env_steps // 4), "eval_episodes": 5,
+            "final_eval_episodes": 0}
+
+
+def merge(base: dict, over: dict) -> dict:
+    """Nested dicts: `over`'s values on top of `base`'s (neither is changed)."""
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = (merge(out[key], value) if isinstance(value, dict)
+                    and isinstance(out.get(key), dict) else value)
+    return out
 
 
 @dataclass

@@ -10,7 +10,9 @@ random_return, env_steps, updates and best_checkpoint (also in the run folder's
 final_eval.json and summary.json). So `vtt local --task reach --minutes 30` and
 `vtt local --task door --steps 10000` alone train what docs/RESULTS.md reports.
 `--recipe smoke` is the quick check that every part runs (a twentieth of the updates, short
-evaluations, no held-out evaluation): it does not learn.
+evaluations, no held-out evaluation): it does not learn. The recipes are
+`services.run_spec.LocalConfig.named`'s: from Python, `run_local(LocalConfig.named(
+"reach-30min"))` is the run `vtt local --task reach --minutes 30` makes.
 """
 
 from __future__ import annotations
@@ -32,10 +34,10 @@ from vtt.config import PRESETS
 
 TAKES_CONFIG = True  # --config FILE.toml (services/commands/command_file.py)
 COMMAND = ("local",)
-UNLIMITED_STEPS = 10**9  # --minutes without --steps: the clock is the budget
-DEFAULT_STEPS = 3000  # neither --steps nor --minutes: reach learns in ~15 min on 2 cores
-# --recipe learn (the default): the flags left unset take services.run_spec.LEARN_RECIPE
-RECIPES = ("learn", "smoke")
+# the flags left unset take a named preset's values (services.run_spec.LOCAL_PRESETS;
+# --recipe learn, the default, is LEARN_RECIPE)
+RECIPES = ("learn", "reach-30min", "smoke")  # = LOCAL_PRESETS (a test checks; no configs load
+DEFAULT_STEPS = 3000  # here): services.run_spec.DEFAULT_STEPS
 # OpenMP threads sleep at a barrier instead of spinning (services/cli.py sets it before torch
 # loads): the learner's team shares the cores with the actor and the env workers
 OMP_PASSIVE = True
@@ -49,8 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="cpu", choices=tuple(PRESETS))
     p.add_argument("--recipe", default="learn", choices=RECIPES,
                    help="the defaults of the flags left unset: learn (the measured learning "
-                        "recipe, ending with the held-out evaluation) or smoke (every part "
-                        "runs, nothing learns)")
+                        "recipe, ending with the held-out evaluation), reach-30min (that, on "
+                        "reach, for 30 minutes) or smoke (every part runs, nothing learns)")
     p.add_argument("--steps", type=bounded(int, 100, strict=False), default=None,
                    help=f"env-step budget (default {DEFAULT_STEPS}; with --minutes: none)")
     p.add_argument("--minutes", type=positive_float, default=None,
@@ -131,47 +133,35 @@ def check_demos(folder: str, task: str) -> None:
 
 
 def config(args: argparse.Namespace):
-    """The LocalConfig these arguments describe: the flags left unset take `--recipe`'s
-    values (`args` is left as given: the run folder's command.toml holds the recipe's name,
-    and a resume derives the same values again)."""
+    """The LocalConfig these arguments describe: `LocalConfig.named(--recipe)` with the
+    flags given on top (`args` is left as given: the run folder's command.toml holds the
+    recipe's name, and a resume derives the same values again)."""
     from services.builder import parse_overrides
-    from services.run_spec import LEARN_RECIPE, LEARN_TASK_OVERRIDES, LocalConfig
+    from services.run_spec import UNLIMITED_STEPS, LocalConfig
     from vtt.envs import parse_env_sets
 
-    timed = args.minutes is not None
-    steps = args.steps if args.steps is not None else (UNLIMITED_STEPS if timed
-                                                       else DEFAULT_STEPS)
-    recipe = (dict(LEARN_RECIPE) if args.recipe == "learn" else {
-        "updates_per_step": 0.05, "min_steps": min(500, steps // 4),
-        "pretrain": min(50, steps // 40), "eval_every": max(1, steps // 4) if not timed
-        else 1000, "eval_episodes": 5, "final_eval_episodes": 0})
-    v = {name: value if getattr(args, name) is None else getattr(args, name)
-         for name, value in recipe.items()}
-    overrides = list(args.overrides)
-    if args.recipe == "learn":
-        overrides = [o for o in LEARN_TASK_OVERRIDES.get(args.task, [])
-                     if o not in overrides] + overrides
-    extra = {} if args.final_eval_seed is None else {"final_eval_seed": args.final_eval_seed}
+    given = {"env_steps": args.steps, "min_env_steps": args.min_steps,
+             "pretrain_updates": args.pretrain, "updates_per_step": args.updates_per_step,
+             "eval_every_steps": args.eval_every, "eval_episodes": args.eval_episodes,
+             "final_eval_episodes": args.final_eval_episodes,
+             "final_eval_seed": args.final_eval_seed, "minutes": args.minutes}
+    knobs = {k: v for k, v in given.items() if v is not None}
+    if args.minutes is not None and args.steps is None:
+        knobs["env_steps"] = UNLIMITED_STEPS
     try:
-        cfg = LocalConfig(
-            task=args.task, fusion=args.fusion, preset=args.preset, env_steps=steps,
+        return LocalConfig.named(
+            args.recipe, **knobs, task=args.task, fusion=args.fusion, preset=args.preset,
             num_envs=args.num_envs, env_workers=args.env_workers,
-            min_env_steps=v["min_steps"], pretrain_updates=v["pretrain"],
-            updates_per_step=v["updates_per_step"], eval_every_steps=v["eval_every"],
-            eval_episodes=v["eval_episodes"], eval_workers=args.eval_workers,
-            max_updates=args.max_updates, checkpoint_every=args.checkpoint_every,
-            run_dir=args.run_dir, run_root=args.runs, resume=args.resume,
-            metrics_port=args.metrics_port,
-            threads=args.threads, device=args.device, seed=args.seed,
-            progress_every_s=args.progress_every, agent_overrides=parse_overrides(overrides),
-            minutes=args.minutes, final_eval_episodes=v["final_eval_episodes"],
+            eval_workers=args.eval_workers, max_updates=args.max_updates,
+            checkpoint_every=args.checkpoint_every, run_dir=args.run_dir, run_root=args.runs,
+            resume=args.resume, metrics_port=args.metrics_port, threads=args.threads,
+            device=args.device, seed=args.seed, progress_every_s=args.progress_every,
+            agent_overrides=parse_overrides(args.overrides),
             env_overrides=parse_env_sets(args.task, args.env_sets),
             demos=args.demos, demo_ratio=args.demo_ratio,
-            tensorboard=args.tensorboard == "on", video_episodes=args.video_episodes, **extra,
-        )
+            tensorboard=args.tensorboard == "on", video_episodes=args.video_episodes)
     except ValueError as exc:
         raise UserError(str(exc)) from exc
-    return cfg
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,6 +1,6 @@
 """Local launch: replay, learner and one actor with E envs in ONE process, through the same code.
 
-    summary = run_local(LocalConfig(task="reach", env_steps=3000))
+    summary = run_local(LocalConfig.named("reach-30min"))   # = vtt local --minutes 30
 
 The roles' configs come from the run spec (`services/run_spec.py`: `LocalConfig`,
 `RunSpec.local`); `services/local/roles.py` builds the roles (`build`) and `Roles.train` runs

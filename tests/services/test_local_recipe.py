@@ -36,3 +36,58 @@ def test_the_smoke_recipe_and_given_flags():
                   "--set", "sac.lr=3e-4")
     assert given.updates_per_step == 0.25 and given.final_eval_episodes == 0
     assert given.min_env_steps == 1000 and given.agent_overrides["sac"]["lr"] == 3e-4
+
+
+def test_the_recipe_names_and_the_default_budget_are_the_run_configs():
+    from services.commands import local as command
+    from services.run_spec import DEFAULT_STEPS, LOCAL_PRESETS
+
+    assert tuple(LOCAL_PRESETS) == command.RECIPES
+    assert command.DEFAULT_STEPS == DEFAULT_STEPS
+
+
+def _role_configs(cfg, folder):
+    from services.builder import agent_config
+    from services.run_spec import RunSpec
+
+    agent = agent_config(cfg.preset, cfg.fusion, cfg.task, device=cfg.device, seed=cfg.seed,
+                         overrides=cfg.agent_overrides)
+    spec = RunSpec.local(cfg, agent, folder)
+    return spec.agent, spec.replay, spec.learner, spec.actors, spec.minutes
+
+
+def test_a_preset_from_python_is_the_command_lines_run(tmp_path):
+    """`run_local(LocalConfig.named("reach-30min"))` trains what `vtt local --task reach
+    --minutes 30` does: the same LocalConfig, so the same agent and role configs; likewise
+    the smoke preset and `--recipe smoke`, and the plain recipe and `vtt local --task door`."""
+    from services.run_spec import UNLIMITED_STEPS, LocalConfig
+
+    pairs = [(LocalConfig.named("reach-30min"), local("--task", "reach", "--minutes", "30")),
+             (LocalConfig.named("smoke", env_steps=800), local("--recipe", "smoke",
+                                                                "--steps", "800")),
+             (LocalConfig.named("learn", task="door", seed=2),
+              local("--task", "door", "--seed", "2"))]
+    for from_python, from_cli in pairs:
+        assert from_python == from_cli
+        assert _role_configs(from_python, tmp_path) == _role_configs(from_cli, tmp_path)
+    timed = pairs[0][0]
+    assert timed.minutes == 30 and timed.env_steps == UNLIMITED_STEPS
+    assert timed.agent_overrides["sac"] == {"lr": 1e-3}  # reach's measured overrides
+    assert pairs[1][0].updates_per_step == 0.05 and pairs[1][0].final_eval_episodes == 0
+
+
+def test_a_plain_local_config_paces_as_the_recipe_and_a_given_override_wins():
+    from services.run_spec import LEARN_RECIPE, LocalConfig
+
+    plain = LocalConfig()
+    assert (plain.updates_per_step, plain.min_env_steps, plain.pretrain_updates,
+            plain.eval_every_steps, plain.eval_episodes, plain.final_eval_episodes) == tuple(
+        LEARN_RECIPE[k] for k in ("updates_per_step", "min_steps", "pretrain", "eval_every",
+                                  "eval_episodes", "final_eval_episodes"))
+    mine = LocalConfig.named("learn", agent_overrides={"sac": {"lr": 5e-4, "batch_size": 8}})
+    assert mine.agent_overrides == {"alignment_loss": False, "latent": {"batch_size": 16},
+                                    "sac": {"lr": 5e-4, "batch_size": 8}}
+    import pytest
+
+    with pytest.raises(ValueError, match="unknown local preset 'fast'"):
+        LocalConfig.named("fast")
