@@ -14,8 +14,7 @@ import time
 from pathlib import Path
 
 from services.experiment.spec import Run, Spec, budget_text
-from services.launch.children import stop_in_order
-from services.launch.lifeline import supervised_env
+from services.launch.children import Child, stop_in_order
 
 
 class Interrupted(Exception):
@@ -30,12 +29,10 @@ class Interrupted(Exception):
 
 
 def _child_env(jobs: int) -> dict:
-    # a runner that dies (SIGKILL) stops its runs: a restarted one would resume them again
-    # while the orphans still ran (services.launch.lifeline)
-    env = supervised_env()
+    """What a run's process gets over the runner's environment."""
     if jobs > 1:  # one torch/OpenMP thread per child: the children share the cores
-        env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    return env
+        return {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    return {}
 
 
 def _last_line(path: Path) -> str:
@@ -127,7 +124,7 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
     print(f"experiment {spec.name}: {len(runs)} runs, {len(result['skipped'])} finished "
           f"(skipped), {len(pending)} to run, {jobs} at a time, {budget_text(spec)} each "
           f"-> {spec.out}", file=out, flush=True)
-    running: dict[str, tuple[Run, subprocess.Popen, object, float]] = {}
+    running: dict[str, tuple[Run, Child, float]] = {}
     t0 = time.monotonic()
     last_status = t0
     done = 0
@@ -150,19 +147,20 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
                         {"argv": ["vtt", "local", *run.argv], "task": run.task,
                          "fusion": run.fusion, "ablation": run.ablation, "seed": run.seed},
                         indent=1))
-                    log = (run.folder / "local.log").open("a" if resume else "w")
-                    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                            env=_child_env(jobs))
-                    running[run.name] = (run, proc, log, time.monotonic())
+                    # a runner that dies (SIGKILL) stops its runs (the child's lifeline): a
+                    # restarted one would resume them again while the orphans still ran
+                    child = Child(run.name, "local", cmd, run.folder / "local.log",
+                                  env=_child_env(jobs), watch=False)
+                    child.start()
+                    running[run.name] = (run, child, time.monotonic())
                     print(f"[{time.monotonic() - t0:7.0f}s] {'resume' if resume else 'start '} "
-                          f"{run.name} (pid {proc.pid}): vtt local {' '.join(argv)}", file=out,
+                          f"{run.name} (pid {child.pid}): vtt local {' '.join(argv)}", file=out,
                           flush=True)
                 signals.event.wait(0.5)
-                for name, (run, proc, log, started) in list(running.items()):
-                    rc = proc.poll()
+                for name, (run, child, started) in list(running.items()):
+                    rc = child.poll()
                     if rc is None or signals.event.is_set():  # a stopped child: see below
                         continue
-                    log.close()
                     del running[name]
                     done += 1
                     took = time.monotonic() - started
@@ -183,7 +181,7 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
                               flush=True)
                 if running and time.monotonic() - last_status >= status_every_s:
                     last_status = time.monotonic()
-                    for run, _, _, _ in running.values():
+                    for run, _, _ in running.values():
                         print(f"[{last_status - t0:7.0f}s] {run.name}: "
                               f"{_last_line(run.folder / 'local.log')}", file=out, flush=True)
         except BaseException as exc:
@@ -201,11 +199,10 @@ def run_grid(spec: Spec, runs: list[Run], jobs: int = 1, out=sys.stderr,
 def _stop_running(running: dict, timeout_s: float, signals: _StopSignals, reason: str,
                   out) -> list[str]:
     """Stop the running children; returns the names of those left unfinished."""
-    codes = stop_children([(name, proc) for name, (_, proc, _, _) in running.items()],
+    codes = stop_children([(name, child.proc) for name, (_, child, _) in running.items()],
                           timeout_s, signals, out)
     stopped = []
-    for name, (run, _, log, _) in running.items():
-        log.close()
+    for name, (run, _, _) in running.items():
         if _mark_interrupted(run, codes[name], reason):
             print(f"{name} finished before it stopped (exit 0, final_eval.json)", file=out,
                   flush=True)

@@ -1,5 +1,8 @@
-"""One role process a supervisor started: its command line, its log file, its last progress
-line and summary line, its stop; and how an exit status reads."""
+"""One process a supervisor started (`Child`): its command line, its log file, its last
+progress line and summary line, its stop; the one stop order (`stop_in_order`); and how an
+exit status reads. `vtt up` (`services/launch/up.py`), the loopback cluster of the benches
+and the multi-process tests (`services/launch/cluster.py`) and the experiment runner
+(`services/experiment/grid.py`) start and stop their processes through these."""
 
 from __future__ import annotations
 
@@ -25,10 +28,19 @@ READY = {"router": "vtt router: up", "replay": "replay ready", "learner": "learn
 
 
 class Child:
-    """One `vtt <role>` process: its log file, its last progress line, its summary line."""
+    """One `vtt <role>` process: its log file, its last progress line, its summary line.
 
-    def __init__(self, name: str, role: str, argv: list[str], log_path: Path):
-        self.name, self.role, self.argv, self.log_path = name, role, argv, log_path
+    Every child runs in a session of its own (a Ctrl-C on the terminal reaches the
+    supervisor only, which stops the children in order). `watch` (vtt up): its stdout and
+    stderr come through pipes, each line into the log and parsed (ready, progress and summary
+    lines); without it (the cluster, the experiment runner, which parse nothing) both go
+    straight to the log file. `env`: variables over this process's environment. `lifeline`:
+    the child stops when this process dies (`services.launch.lifeline`)."""
+
+    def __init__(self, name: str, role: str, argv: list[str], log_path: Path,
+                 env: dict[str, str] | None = None, watch: bool = True, lifeline: bool = True):
+        self.name, self.role, self.argv, self.log_path = name, role, argv, Path(log_path)
+        self.env, self.watch, self.lifeline = dict(env or {}), watch, lifeline
         self.proc: subprocess.Popen | None = None
         self.ready = threading.Event()
         self.progress: dict | None = None  # the last progress line, parsed
@@ -50,14 +62,19 @@ class Child:
         self.progress = None
         self.runs += 1
         self.started_at = time.monotonic()
-        # its own session: a Ctrl-C on the terminal reaches the supervisor only, which stops
-        # the roles in order
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, bufsize=1, start_new_session=True,
-                                     env=supervised_env({**os.environ,
-                                                         "PYTHONUNBUFFERED": "1"}))
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
+        env = supervised_env(env) if self.lifeline else env
         with self.log_path.open("a") as f:
             f.write(f"# {time.strftime('%H:%M:%S')} start {self.runs}: {' '.join(self.argv)}\n")
+        if not self.watch:  # the child writes its log itself
+            with self.log_path.open("ab") as log_file:
+                self.proc = subprocess.Popen(self.argv, stdout=log_file,
+                                             stderr=subprocess.STDOUT, start_new_session=True,
+                                             env=env)
+            self._readers = []
+            return
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, bufsize=1, start_new_session=True, env=env)
         self._readers = [threading.Thread(target=self._read, args=(stream, is_out), daemon=True,
                                           name=f"{self.name}-{'out' if is_out else 'err'}")
                          for stream, is_out in ((self.proc.stdout, True),

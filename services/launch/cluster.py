@@ -3,12 +3,12 @@ GPU check and the multi-process tests.
 
 `Cluster` starts a router, a replay, a learner and actors as OS processes routed over
 127.0.0.1 (free ports, one log per process under its folder), kills and stops them in order,
-and scrapes their /metrics endpoints.
+and scrapes their /metrics endpoints. Each process is a `services.launch.children.Child`,
+as `vtt up`'s are, and stops in `stop_in_order`'s order.
 """
 
 from __future__ import annotations
 
-import os
 import shutil
 import signal
 import subprocess
@@ -19,7 +19,7 @@ from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
-from services.launch.children import stop_in_order
+from services.launch.children import Child, stop_in_order
 from services.launch.ports import free_port
 
 
@@ -36,21 +36,28 @@ class Cluster:
         self.agent_args = list(agent_args or [])
         self.router_port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.router_port}"
-        self.procs: dict[str, object] = {}
+        self.children: dict[str, Child] = {}  # the running ones
         self.metrics_ports: dict[str, int] = {}
-        self.logs: dict[str, object] = {}
+        self.logs: dict[str, Path] = {}  # every process's log, the stopped ones' too
+
+    @property
+    def procs(self) -> dict[str, subprocess.Popen]:
+        """The running processes by name."""
+        return {name: child.proc for name, child in self.children.items()}
 
     # ------------------------------------------------------------------ processes
-    def spawn(self, name: str, argv: list[str], metrics: bool = True):
+    def spawn(self, name: str, argv: list[str], metrics: bool = True) -> subprocess.Popen:
         if metrics:
             port = free_port()
             self.metrics_ports[name] = port
             argv = [*argv, "--metrics-port", str(port)]
-        log = open(self.workdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in stop()
-        self.logs[name] = log
-        env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
-        return self.procs[name]
+        self.logs[name] = self.workdir / f"{name}.log"
+        # no lifeline: a test may start a process from a thread that ends before it
+        child = Child(name, name, argv, self.logs[name], env={"OMP_NUM_THREADS": "1"},
+                      watch=False, lifeline=False)
+        child.start()
+        self.children[name] = child
+        return child.proc
 
     def vtt(self, *args: str) -> list[str]:
         return [self.python, "-m", "services.cli", *args]
@@ -80,7 +87,7 @@ class Cluster:
         return self.spawn(actor_id, argv)
 
     def kill(self, name: str, sig: int | None = None) -> int:
-        proc = self.procs.pop(name)
+        proc = self.children.pop(name).proc
         proc.send_signal(signal.SIGKILL if sig is None else sig)
         try:
             return proc.wait(timeout=60)
@@ -90,20 +97,18 @@ class Cluster:
                                f"{process_stacks(proc.pid)}") from exc
 
     def alive(self, name: str) -> bool:
-        proc = self.procs.get(name)
-        return proc is not None and proc.poll() is None
+        child = self.children.get(name)
+        return child is not None and child.poll() is None
 
     def stop(self, timeout_s: float = 20.0) -> None:
         """SIGTERM everything, one group at a time: every actor at once (while the replay still
         acks), then the learner, the replay and the router; whatever a group leaves running
         after `timeout_s` is killed."""
         order = ["learner", "replay", "router"]
-        groups = [[n for n in self.procs if n not in order]] + [[n] for n in order]
-        stop_in_order([[(n, self.procs[n]) for n in g if n in self.procs] for g in groups],
-                      timeout_s)
-        self.procs.clear()
-        for log in self.logs.values():
-            log.close()
+        procs = self.procs
+        groups = [[n for n in procs if n not in order]] + [[n] for n in order]
+        stop_in_order([[(n, procs[n]) for n in g if n in procs] for g in groups], timeout_s)
+        self.children.clear()
 
     def log_tail(self, name: str, chars: int = 3000) -> str:
         path = self.workdir / f"{name}.log"
