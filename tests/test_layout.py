@@ -24,3 +24,13 @@ def test_no_services_module_is_over_400_lines():
 def test_every_services_package_says_what_it_holds():
     for init in SERVICES.rglob("__init__.py"):
         assert init.read_text().lstrip().startswith('"""'), init
+
+
+
+def test_the_services_tests_mirror_the_services_packages():
+    """tests/services/<part>/ holds the tests of services/<part>/ (tests of vtt/ live
+    outside tests/services/)."""
+    tests = SERVICES.parent / "tests" / "services"
+    folders = sorted(p.name for p in tests.iterdir() if p.is_dir() and p.name != "__pycache__")
+    assert folders, tests
+    assert [f for f in folders if not (SERVICES / f / "__init__.py").exists()] == []

@@ -1,6 +1,6 @@
 """The Grafana dashboard against a live run: every metric a panel queries is exported.
 
-A short real `vtt local` (the tiny agent of tests/services/test_services_local.py) serves
+A short real `vtt local` (the tiny agent of tests/services/local/test_services_local.py) serves
 the replay's, the learner's and the actor's registries on one /metrics endpoint; the test
 scrapes it over HTTP while the run trains, then checks each PromQL `expr` of
 deploy/grafana/vtt-slac.json: the metrics it names are exported, the labels it groups by or

@@ -22,7 +22,7 @@ from services.experiment.report import (
 )
 from services.experiment.spec import SpecError, load_spec, parse_spec, plan
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def _spec(**over) -> dict:

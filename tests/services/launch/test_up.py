@@ -23,7 +23,7 @@ from pathlib import Path
 from services.progress import parse_line
 from tests.conftest import free_port, terminate
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def _lines(stream, out: queue.Queue) -> None:

@@ -19,7 +19,7 @@ from services.replay.synthetic import ChunkMaker
 from services.transport import ZenohConfig, open_session
 
 RUN = "t1"
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def start_replay(connect_port: int, data_dir: Path, log_path: Path) -> subprocess.Popen:

@@ -16,7 +16,7 @@ from pathlib import Path
 from services.launch import lifeline
 from tests.conftest import free_port, terminate
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 SUPERVISOR = textwrap.dedent("""
     import sys, time
