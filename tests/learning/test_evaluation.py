@@ -154,9 +154,9 @@ def test_door_is_evaluated_closed_periodically_and_at_the_end(tmp_path):
                       cfg)
     try:
         learner.evaluate()
-        periodic = learner.core._evaluator
-        assert periodic.env_overrides == {"curriculum": False}
-        assert periodic.last_episodes["start"] == [{"hinge_angle": 0.0}]
+        periodic = learner.core.last_eval_answer
+        assert periodic["env_overrides"] == {"curriculum": False}
+        assert periodic["episodes"]["start"] == [{"hinge_angle": 0.0}]
         learner.checkpoint()
     finally:
         learner.close()

@@ -32,7 +32,7 @@ def _train(tmp_path, **cfg):
     learner = SlacLearner(schedule, agent_cfg, batches=batches, publisher=LatestWeights())
     learner.observe_replay_steps(40, resident=35)
     learner.run(threading.Event())
-    recorded = [r["length"] for r in learner._evaluator.last_recordings]
+    recorded = [r["length"] for r in learner.last_eval_answer["recordings"]]
     learner.close()
     return learner, recorded
 

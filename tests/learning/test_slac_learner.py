@@ -83,3 +83,41 @@ def test_the_replay_count_keeps_rising_when_the_replay_starts_over(tmp_path):
         learner.observe_replay_steps(count)
     assert learner.env_steps == 13
     learner.close(checkpoint=False, logs=False)
+
+
+def test_the_iterations_go_on_while_an_evaluation_runs_in_its_own_process(tmp_path):
+    """A periodic evaluation runs beside the updates: its row carries the env steps and
+    learner step it started at, best.pt holds the state of that moment, and the next one
+    falls due at the first mark past it; a close ends one in flight without a row."""
+    import torch
+
+    agent_cfg = agent_config("tiny", "vtt", "reach")
+    learner = _learner(tmp_path, agent_cfg, [], eval_every_steps=50, eval_episodes=2,
+                       pretrain_updates=0)
+    stop = threading.Event()
+    learner.observe_replay_steps(120)
+    while learner._eval_started is None:  # collect, then the first iteration starts it
+        assert learner.step(stop)
+    started = dict(learner._eval_started)
+    assert started["env_steps"] == 120 and learner.last_eval is None
+    worker = learner._eval_worker.pid
+    while learner.last_eval is None:
+        assert learner.step(stop)
+    steps_at_answer = learner.counters["learner_step"]
+    assert steps_at_answer > started["learner_step"]  # the updates did not wait
+    rows = (tmp_path / "eval.csv").read_text().splitlines()
+    header, row = rows[0].split(","), dict(zip(rows[0].split(","), rows[1].split(","),
+                                               strict=True))
+    assert "learner_step" in header and int(row["learner_step"]) == started["learner_step"]
+    assert int(row["env_steps"]) == 120 and learner.counters["next_eval_steps"] == 150
+    best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=True)
+    assert best["counters"]["learner_step"] == started["learner_step"]
+    assert best["best"]["learner_step"] == started["learner_step"]
+    assert (tmp_path / "baseline.json").exists()  # the random policy's, once
+
+    learner.observe_replay_steps(160)  # due again: the next evaluation starts, then a close
+    while learner._eval_started is None:
+        assert learner.step(stop)
+    assert learner._eval_worker.pid == worker  # one worker for the run
+    learner.close()
+    assert len((tmp_path / "eval.csv").read_text().splitlines()) == 2  # no row for it

@@ -10,8 +10,9 @@ episodes, a reconstruction image and its TensorBoard events.
 `vtt.learning.events.RunEvents`) writes the evaluation's scalars, each video as an animated
 GIF and `eval/reconstruction`: S+1 frames from the middle of the first recorded episode
 (top) and the latent model's posterior decoding of them (bottom), twice their size. It runs
-where the evaluation runs (the learner's thread, which the evaluation already holds), and
-returns what it cost: {"video_s", "events_s"} (also logged as `eval/video_s`,
+in the learner's thread when the evaluation's answer comes in from its worker (the
+reconstruction is the latent model of that moment, a few iterations past the evaluated
+weights), and returns what it cost: {"video_s", "events_s"} (also logged as `eval/video_s`,
 `eval/events_s`).
 """
 

@@ -22,9 +22,15 @@ prefetchers in the learner service, any iterator in a test. Weights go to `publi
 (`.version`, the newest version it ever announced; `.publish(version, learner_step,
 numpy_weights)`) every `publish_every` iterations; a checkpoint is written every
 `checkpoint_every` iterations; every `eval_every_steps` env steps a deterministic evaluation
-runs in an env of its own (`vtt.learning.evaluation`), a row of `eval.csv` and `eval.png`,
-and the best one so far is written to `best.pt` beside `latest.pt`, with the videos of its
-first `video_episodes` episodes and, with `tensorboard`, its events (`vtt.learning.eval_media`);
+of the weights of that moment starts in a process of its own (`vtt.learning.eval_worker`,
+with envs of its own: `vtt.learning.evaluation`) while the iterations go on; when its answer
+comes in, it is a row of `eval.csv` and `eval.png` under the env steps, learner step and
+weights version it was started at, and the best one so far is written to `best.pt` beside
+`latest.pt` (the learner's state as it was when that evaluation started), with the videos of
+its first `video_episodes` episodes and, with `tensorboard`, its events
+(`vtt.learning.eval_media`); one evaluation runs at a time, and the next falls due at the
+first env-step mark past the one it was started at; `evaluate()` starts one and waits for it
+(the final evaluation);
 every loss, averaged over `train_log_every` updates, goes to `train.csv` and `train.png` and,
 with `tensorboard`, to the run folder's TensorBoard events (`vtt.learning.events`). `observer` hears every update,
 loss, phase, version, step count and evaluation (the service's Prometheus metrics; default:
@@ -37,6 +43,7 @@ model loss after pre-training and the run's wall time (`wall_s`).
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import threading
@@ -57,7 +64,7 @@ from vtt.learning.checkpoint import (
 )
 from vtt.learning.curves import CurveLog
 from vtt.learning.eval_media import EvalMedia
-from vtt.learning.evaluation import EvaluationStopped, Evaluator
+from vtt.learning.eval_worker import EvalWorker
 from vtt.learning.schedule import ScheduleConfig
 from vtt.learning.train_log import TrainLog
 from vtt.weights import to_numpy
@@ -129,12 +136,16 @@ class SlacLearner:
         self._resumed_steps = 0
         self.last_losses: dict[str, float] = {}
         self.last_eval: dict | None = None
+        # the latest evaluation's episodes (`Evaluator.last_episodes`), recordings and env
+        # overrides, as its worker answered them
+        self.last_eval_answer: dict | None = None
         self.phase = "collect"
         self.checkpoint_failures = 0
         self.t_start = time.monotonic()
         self.wall_before = 0.0  # seconds the run had trained before this resume
         self.stopping = threading.Event()  # set by close(): every wait and evaluation ends
-        self._evaluator = None
+        self._eval_worker: EvalWorker | None = None
+        self._eval_started: dict | None = None  # the evaluation in flight: when, and the state
         self.baseline: dict | None = None
         self._eval_step = -1  # learner_step of the last evaluation
         self.best: dict | None = None  # the best evaluation so far, the one in best.pt
@@ -178,9 +189,10 @@ class SlacLearner:
                 log.warning("train log: %r", exc)
         if self.events is not None:
             self.events.close()
-        if self._evaluator is not None:
-            self._evaluator.close()
-            self._evaluator = None
+        if self._eval_worker is not None:  # an evaluation in flight ends without a row
+            self._eval_worker.close()
+            self._eval_worker = None
+            self._eval_started = None
 
     # ------------------------------------------------------------------ the schedule
     def run(self, stop: threading.Event | None = None) -> dict:
@@ -242,10 +254,11 @@ class SlacLearner:
             self.publish()
         if it % cfg.checkpoint_every == 0:
             self.checkpoint()
+        if self._eval_started is not None:
+            self._finish_evaluation(self._eval_worker.poll())
         if (cfg.eval_every_steps and self.env_steps >= self.counters["next_eval_steps"]
-                and self.evaluate(stop) is not None):  # an interrupted one is owed still
-            while self.counters["next_eval_steps"] <= self.env_steps:
-                self.counters["next_eval_steps"] += cfg.eval_every_steps
+                and self._eval_started is None):
+            self._start_evaluation()
         return True
 
     def _end(self, stop: threading.Event) -> bool:
@@ -253,6 +266,8 @@ class SlacLearner:
         (not a stop) ended it, the last weights and the final evaluation."""
         if self.counters["weights_version"] == 0 and not stop.is_set():
             self.publish()
+        if self._eval_started is not None:  # its row, unless the stop cancels it
+            self._finish_evaluation(self._eval_worker.wait(_AnyEvent(stop, self.stopping)))
         finished = self.budget_reached()
         if finished and not stop.is_set():
             self.publish()
@@ -364,9 +379,9 @@ class SlacLearner:
         counted, and training goes on: the previous checkpoint stays whole and loadable."""
         return self._write(save_checkpoint, "checkpoint")
 
-    def _write(self, save, what: str) -> Path | None:
+    def _write(self, save, what: str, state: dict | None = None) -> Path | None:
         try:
-            return save(self.ckpt_dir, self.state())
+            return save(self.ckpt_dir, self.state() if state is None else state)
         except OSError as exc:
             self.checkpoint_failures += 1
             log.error("%s to %s failed (%s); the previous one stays loadable, %d failed so "
@@ -374,38 +389,67 @@ class SlacLearner:
             return None
 
     def evaluate(self, stop: threading.Event | None = None) -> dict | None:
-        """Evaluate the current policy (a row of eval.csv, best.pt when it is the best);
-        None, and no row, when `stop` (or this learner's close) interrupts it."""
+        """Evaluate the current policy and wait for it (a row of eval.csv, best.pt when it is
+        the best; an evaluation already in flight gets its row first); None, and no row, when
+        `stop` (or this learner's close) interrupts it."""
         stop = _AnyEvent(stop, self.stopping)
+        if self._eval_started is not None:
+            self._finish_evaluation(self._eval_worker.wait(stop))
         if stop.is_set():
             return None
-        if self._evaluator is None:
-            self._evaluator = Evaluator(self.cfg.task, self.agent_cfg, self.cfg.eval_episodes,
-                                        self.cfg.eval_seed, env_overrides=self.cfg.env_overrides,
-                                        workers=self.cfg.eval_workers, record=self.media.record)
-        try:
-            if self.baseline is None:
-                self.baseline = self._random_baseline(stop)
-            result = self._evaluator.evaluate(self.agent.actor_weights(), stop=stop)
-        except EvaluationStopped:
+        self._start_evaluation()
+        return self._finish_evaluation(self._eval_worker.wait(stop))
+
+    def _start_evaluation(self) -> None:
+        """The current weights to the evaluation worker (started on first use), with what the
+        row and best.pt will need of this moment; the random baseline first, once per run."""
+        if self._eval_worker is None:
+            self._eval_worker = EvalWorker(
+                self.cfg.task, self.agent_cfg, episodes=self.cfg.eval_episodes,
+                seed=self.cfg.eval_seed, env_overrides=self.cfg.env_overrides,
+                workers=self.cfg.eval_workers, record=self.media.record)
+        if self.baseline is None:
+            self.baseline = self._saved_baseline()
+        self._eval_started = {"env_steps": int(self.env_steps),
+                              "learner_step": int(self.counters["learner_step"]),
+                              "weights_version": int(self.counters["weights_version"]),
+                              "wall_s": round(self.wall_s, 2),
+                              "state": copy.deepcopy(self.state())}
+        self._eval_worker.submit({"learner_step": self._eval_started["learner_step"]},
+                                 self.agent.actor_weights(), random=self.baseline is None)
+
+    def _finish_evaluation(self, done) -> dict | None:
+        """The answer of the evaluation in flight (`done`: the worker's (tag, answer), None
+        while it runs): its row, figures, media and best.pt; None while it runs or when it was
+        cancelled (no row: the evaluation is owed still)."""
+        if done is None:
+            return None
+        started, self._eval_started = self._eval_started, None
+        _tag, answer = done
+        if answer is None:
             log.info("evaluation interrupted by the stop: no row")
             return None
+        result = answer["result"]
+        self.last_eval_answer = {k: answer[k] for k in ("episodes", "recordings",
+                                                       "env_overrides")}
+        if answer["random"] is not None:
+            self.baseline = self._write_baseline(answer["random"])
         self.last_eval = result
-        self._eval_step = self.counters["learner_step"]
+        self._eval_step = started["learner_step"]
         self.observer.evaluation(result)
         self.curve.append({
-            "env_steps": self.env_steps,
-            "learner_step": self.counters["learner_step"],
-            "weights_version": self.counters["weights_version"],
+            "env_steps": started["env_steps"],
+            "learner_step": started["learner_step"],
+            "weights_version": started["weights_version"],
             "success_rate": result["success_rate"],
             "mean_return": result["mean_return"],
             "episodes": result["episodes"],
-            "wall_s": round(self.wall_s, 2),
+            "wall_s": started["wall_s"],
         })
         self.curve.plot(f"{self.cfg.task} ({self.agent_cfg.fusion.name})", self.baseline)
         try:  # videos and events must not stop the training
-            timing = self.media.write(result, self._evaluator.last_recordings, self.agent,
-                                      self.env_steps)
+            timing = self.media.write(result, answer["recordings"], self.agent,
+                                      started["env_steps"])
             log.info("evaluation media: %s", {k: round(v, 3) for k, v in timing.items()})
         except Exception as exc:
             log.warning("evaluation videos and events: %r", exc)
@@ -413,25 +457,33 @@ class SlacLearner:
         if better_eval(result, self.best):
             self.best = {"success_rate": float(result["success_rate"]),
                          "mean_return": float(result["mean_return"]),
-                         "env_steps": int(self.env_steps),
-                         "learner_step": int(self.counters["learner_step"])}
-            self._write(save_best, "best checkpoint")
+                         "env_steps": started["env_steps"],
+                         "learner_step": started["learner_step"]}
+            state = started["state"] | {"best": dict(self.best)}
+            self._write(save_best, "best checkpoint", state)
+        every = self.cfg.eval_every_steps
+        while every and self.counters["next_eval_steps"] <= started["env_steps"]:
+            self.counters["next_eval_steps"] += every
         return result
 
-    def _random_baseline(self, stop=None) -> dict:
-        """Random-policy success and return on the evaluation episodes, computed once per run
-        folder (`baseline.json`) and drawn on the learning curve."""
+    def _baseline_key(self) -> dict:
+        return {"task": self.cfg.task, "episodes": self.cfg.eval_episodes,
+                "seed": self.cfg.eval_seed}
+
+    def _saved_baseline(self) -> dict | None:
+        """The run folder's random-policy figures on the evaluation episodes
+        (`baseline.json`, drawn on the learning curve), None if it has none for them."""
         path = self.curve.run_dir / "baseline.json"
-        key = {"task": self.cfg.task, "episodes": self.cfg.eval_episodes,
-               "seed": self.cfg.eval_seed}
         if path.exists():
             saved = json.loads(path.read_text())
-            if all(saved.get(k) == v for k, v in key.items()):
+            if all(saved.get(k) == v for k, v in self._baseline_key().items()):
                 return saved
-        result = self._evaluator.evaluate_random(stop=stop)
-        saved = {**key, "policy": "uniform random",
+        return None
+
+    def _write_baseline(self, result: dict) -> dict:
+        saved = {**self._baseline_key(), "policy": "uniform random",
                  "success_rate": result["success_rate"], "mean_return": result["mean_return"]}
-        write_json(path, saved)
+        write_json(self.curve.run_dir / "baseline.json", saved)
         return saved
 
     @property
