@@ -7,13 +7,19 @@ evaluation: door's 100 + 100 held-out episodes took 575 s on one core, docs/RESU
 The key hashes those inputs with the source of the envs, the env loop and the evaluation, and
 the pybullet and numpy versions: any change to them misses the cache. Entries are JSON files
 in a folder (`held_out_evaluation` uses `.random-baseline/` beside the run folder, shared by
-the runs of one experiment or one runs/ folder).
+the runs of one experiment or one runs/ folder). `computing(folder, k, stop)` holds a lock
+file per key while a run steps the episodes, so that a second run reaching its final
+evaluation at the same moment waits for the first one's entry instead of stepping the same
+episodes beside it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
+import time
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
@@ -63,3 +69,25 @@ def save(folder: str | Path, k: str, result: dict) -> None:
     tmp = folder / f".{k}.tmp"
     tmp.write_text(json.dumps({"key": k, **result}, sort_keys=True))
     tmp.replace(folder / f"{k}.json")
+
+
+@contextlib.contextmanager
+def computing(folder: str | Path, k: str, stop=None, poll_s: float = 0.5):
+    """Hold the lock of key `k` in `folder` (waiting while another process holds it); yields
+    whether it is held: False when `stop` (an event, optional) was set while waiting."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / f".{k}.lock").open("a") as f:
+        while True:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if stop is not None and stop.is_set():
+                    yield False
+                    return
+                time.sleep(poll_s)
+        try:
+            yield True
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

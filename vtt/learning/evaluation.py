@@ -278,17 +278,24 @@ def _random_episodes(ev: Evaluator, task: str, env_overrides: dict, seed: int, e
     """The random policy on the evaluation's episodes: from `cache` when it holds them."""
     from vtt.learning import baseline_cache
 
-    k = baseline_cache.key(task, env_overrides, seed, episodes) if cache else None
-    if k is not None:
+    if not cache:
+        return _step_random(ev, seed, progress, stop) | {"random_cached": False}
+    k = baseline_cache.key(task, env_overrides, seed, episodes)
+    with baseline_cache.computing(cache, k, stop) as held:  # a run beside may be stepping them
         hit = baseline_cache.load(cache, k)
         if hit is not None:
             return {name: hit[name] for name in RANDOM_KEYS} | {"random_cached": True}
-    base = ev.evaluate_random(progress=progress, stop=stop)
-    out = {"random_success_rate": base["success_rate"], "random_return": base["mean_return"],
-           "random_episode_records": episode_records(ev.last_episodes, seed)}
-    if k is not None:
+        if not held:  # stopped while waiting for the other run
+            raise EvaluationStopped("stopped while another run stepped the random episodes")
+        out = _step_random(ev, seed, progress, stop)
         baseline_cache.save(cache, k, out)
     return out | {"random_cached": False}
+
+
+def _step_random(ev: Evaluator, seed: int, progress, stop) -> dict:
+    base = ev.evaluate_random(progress=progress, stop=stop)
+    return {"random_success_rate": base["success_rate"], "random_return": base["mean_return"],
+            "random_episode_records": episode_records(ev.last_episodes, seed)}
 
 
 RANDOM_KEYS = ("random_success_rate", "random_return", "random_episode_records")
