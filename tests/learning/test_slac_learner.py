@@ -121,3 +121,31 @@ def test_the_iterations_go_on_while_an_evaluation_runs_in_its_own_process(tmp_pa
     assert learner._eval_worker.pid == worker  # one worker for the run
     learner.close()
     assert len((tmp_path / "eval.csv").read_text().splitlines()) == 2  # no row for it
+
+
+def test_a_worker_that_dies_is_an_error_unless_the_learner_is_stopping(tmp_path):
+    import os
+    import signal
+
+    import pytest
+
+    from vtt.learning.eval_worker import EvalWorkerError
+
+    agent_cfg = agent_config("tiny", "vtt", "reach")
+    learner = _learner(tmp_path, agent_cfg, [], eval_episodes=50)
+    try:
+        for expect_error in (True, False):
+            learner._start_evaluation()
+            os.kill(learner._eval_worker.pid, signal.SIGKILL)
+            stop = threading.Event()
+            if expect_error:
+                with pytest.raises(EvalWorkerError, match="died"):
+                    learner.evaluate(stop)
+                learner._eval_worker.close()
+                learner._eval_worker, learner._eval_started = None, None
+            else:  # a signal that stops the learner killed the worker's envs too
+                stop.set()
+                assert learner.evaluate(stop) is None and learner._eval_started is None
+        assert not (tmp_path / "eval.csv").exists()
+    finally:
+        learner.close(checkpoint=False, logs=False)

@@ -17,7 +17,10 @@ uniform random policy on the same episodes first (the baseline, once per run).
 `cancel()` stops the evaluation in flight within a step (the worker checks its pipe at every
 step, as `Evaluator`'s `stop`); its answer is then `None`. An exception in the worker comes
 back as `EvalWorkerError` with the worker's traceback; a worker that dies raises it too, with
-its exit code. The worker exits when the learner closes the pipe or dies.
+its exit code. The worker exits when the learner closes the pipe or dies. It runs in a
+session of its own, with its env workers: a Ctrl-C on the terminal (or `timeout` signalling
+its process group) reaches the learner, which cancels the evaluation and closes the worker,
+instead of killing the worker's envs under it.
 """
 
 from __future__ import annotations
@@ -119,7 +122,8 @@ class EvalWorker:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "vtt.learning.eval_worker", str(to_child_r),
                  str(from_child_w)], pass_fds=(to_child_r, from_child_w),
-                stdin=subprocess.DEVNULL, stdout=_stderr_fd(), close_fds=True, env=env)
+                stdin=subprocess.DEVNULL, stdout=_stderr_fd(), close_fds=True, env=env,
+                start_new_session=True)
         finally:
             os.close(to_child_r)
             os.close(from_child_w)

@@ -64,7 +64,7 @@ from vtt.learning.checkpoint import (
 )
 from vtt.learning.curves import CurveLog
 from vtt.learning.eval_media import EvalMedia
-from vtt.learning.eval_worker import EvalWorker
+from vtt.learning.eval_worker import EvalWorker, EvalWorkerError
 from vtt.learning.schedule import ScheduleConfig
 from vtt.learning.train_log import TrainLog
 from vtt.weights import to_numpy
@@ -255,7 +255,7 @@ class SlacLearner:
         if it % cfg.checkpoint_every == 0:
             self.checkpoint()
         if self._eval_started is not None:
-            self._finish_evaluation(self._eval_worker.poll())
+            self._finish_evaluation(self._answer(stop, wait=False))
         if (cfg.eval_every_steps and self.env_steps >= self.counters["next_eval_steps"]
                 and self._eval_started is None):
             self._start_evaluation()
@@ -267,7 +267,7 @@ class SlacLearner:
         if self.counters["weights_version"] == 0 and not stop.is_set():
             self.publish()
         if self._eval_started is not None:  # its row, unless the stop cancels it
-            self._finish_evaluation(self._eval_worker.wait(_AnyEvent(stop, self.stopping)))
+            self._finish_evaluation(self._answer(stop))
         finished = self.budget_reached()
         if finished and not stop.is_set():
             self.publish()
@@ -392,13 +392,25 @@ class SlacLearner:
         """Evaluate the current policy and wait for it (a row of eval.csv, best.pt when it is
         the best; an evaluation already in flight gets its row first); None, and no row, when
         `stop` (or this learner's close) interrupts it."""
-        stop = _AnyEvent(stop, self.stopping)
         if self._eval_started is not None:
-            self._finish_evaluation(self._eval_worker.wait(stop))
-        if stop.is_set():
+            self._finish_evaluation(self._answer(stop))
+        if _AnyEvent(stop, self.stopping).is_set():
             return None
         self._start_evaluation()
-        return self._finish_evaluation(self._eval_worker.wait(stop))
+        return self._finish_evaluation(self._answer(stop))
+
+    def _answer(self, stop: threading.Event | None, wait: bool = True):
+        """The evaluation worker's answer (waiting for it, cancelling it once `stop` or this
+        learner's close is set; else None while it runs). A worker that fails while the
+        learner stops (its envs killed by the same signal, say) counts as cancelled."""
+        stopping = _AnyEvent(stop, self.stopping)
+        try:
+            return self._eval_worker.wait(stopping) if wait else self._eval_worker.poll()
+        except EvalWorkerError as exc:
+            if not stopping.is_set():
+                raise
+            log.info("evaluation ended by the stop (%s): no row", str(exc).splitlines()[0])
+            return self._eval_started, None
 
     def _start_evaluation(self) -> None:
         """The current weights to the evaluation worker (started on first use), with what the
