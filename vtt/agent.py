@@ -395,7 +395,7 @@ class SlacAgent:
         features, z, next_z = self._latent_states(b)
         x, next_x = actor_inputs_of_window(features, b["action"])
         action = b["action"][:, -1]
-        reward = b["reward"][:, -1:] * self.cfg.sac.reward_scale
+        reward = b["reward"][:, -1:]
         done = b["done"][:, -1:]
         curious = {}
         if self.touch is not None:  # the surprise of the wrench felt at t+1, then learn it

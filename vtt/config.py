@@ -68,9 +68,6 @@ class SACConfig:
     gamma: float = 0.99
     tau: float = 0.005
     init_alpha: float = 0.1  # initial temperature (the reference starts at 1.0); learned
-    # the critic's targets take reward x this (SAC's reward scale); the latent model's reward
-    # head still fits the task's own reward. 1 (default): the reference's
-    reward_scale: float = 1.0
     # False (default, as the reference code): the SAC batch is encoded once under no_grad;
     # True (as the paper says): the critic loss also trains the fusion encoder.
     critic_grad_to_encoder: bool = False

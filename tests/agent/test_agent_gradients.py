@@ -113,18 +113,3 @@ def test_chunked_encoding_computes_the_same(make_cfg, make_batch, fusion):
         # order can move an element by a few % of the lr (1e-3); a chunking bug moves many by ~lr
         torch.testing.assert_close(p, q, rtol=1e-5, atol=5e-5, msg=name)
 
-
-def test_sac_reward_scale_is_the_critics_reward_times_the_scale(make_cfg, make_batch):
-    """sac.reward_scale=k on a batch is the same SAC step as scale 1 on the batch with its
-    rewards times k; and it changes the step (the knob is live)."""
-    import numpy as np
-
-    batch = make_batch(8, 3, 3)
-    batch["reward"] = np.abs(batch["reward"]) + 1.0  # nonzero, so a scale shows
-    scaled = dict(batch, reward=batch["reward"] * 4.0)
-    cfg4, cfg1 = make_cfg(sac={"reward_scale": 4.0}), make_cfg()
-    by_knob = SlacAgent(cfg4).update_sac(batch)
-    by_hand = SlacAgent(cfg1).update_sac(scaled)
-    plain = SlacAgent(cfg1).update_sac(batch)
-    assert by_knob["critic"] == pytest.approx(by_hand["critic"], rel=1e-5)
-    assert by_knob["critic"] != pytest.approx(plain["critic"], rel=1e-3)
