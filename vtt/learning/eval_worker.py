@@ -58,6 +58,15 @@ class _PipeStop:
         return self.message is not None
 
 
+def _send(conn: Connection, message) -> bool:
+    """Send to the learner; False once it has closed its end (a close during an evaluation)."""
+    try:
+        conn.send(message)
+        return True
+    except OSError:
+        return False
+
+
 def _serve(conn_in: Connection, conn_out: Connection) -> None:
     """The worker's loop: build the evaluator, then answer evaluation requests."""
     try:
@@ -69,10 +78,11 @@ def _serve(conn_in: Connection, conn_out: Connection) -> None:
 
         task, agent_cfg, kwargs = conn_in.recv()
         evaluator = Evaluator(task, from_dict(agent_cfg), **kwargs)
-        conn_out.send(("ready", None))
     except BaseException:
-        with contextlib.suppress(OSError):
-            conn_out.send(("error", traceback.format_exc()))
+        _send(conn_out, ("error", traceback.format_exc()))
+        return
+    if not _send(conn_out, ("ready", None)):
+        evaluator.close()
         return
     from vtt.learning.evaluation import EvaluationStopped
 
@@ -94,14 +104,16 @@ def _serve(conn_in: Connection, conn_out: Connection) -> None:
             try:
                 random = evaluator.evaluate_random(stop=stop) if arg["random"] else None
                 result = evaluator.evaluate(arg["weights"], stop=stop)
-                conn_out.send(("ok", {"tag": arg["tag"], "result": result, "random": random,
-                                      "episodes": evaluator.last_episodes,
-                                      "recordings": evaluator.last_recordings,
-                                      "env_overrides": evaluator.env_overrides}))
+                answer = ("ok", {"tag": arg["tag"], "result": result, "random": random,
+                                 "episodes": evaluator.last_episodes,
+                                 "recordings": evaluator.last_recordings,
+                                 "env_overrides": evaluator.env_overrides})
             except EvaluationStopped:
-                conn_out.send(("stopped", {"tag": arg["tag"]}))
+                answer = ("stopped", {"tag": arg["tag"]})
             except Exception:
-                conn_out.send(("error", traceback.format_exc()))
+                answer = ("error", traceback.format_exc())
+            if not _send(conn_out, answer):
+                return
             if stop.message is not None and stop.message[0] != "cancel":
                 message = stop.message  # a close (or a request) that came during the run
     finally:
