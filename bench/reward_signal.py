@@ -22,13 +22,12 @@ import numpy as np
 
 COMMAND = ("bench", "reward-signal")
 HELP = "how often the random policy's reward moves, per task (is a dense reward informative?)"
-TASKS = ("reach", "pushing", "picking", "door", "peg_insertion")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from vtt.envs import add_env_set_argument
+    from vtt.envs import TASKS, add_env_set_argument
 
-    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=tuple(TASKS))
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--eps", type=float, default=1e-6,
                    help="a reward change smaller than this is no change")

@@ -87,6 +87,30 @@ def _stderr_fd() -> int:
         return 2
 
 
+def spawn_worker(module: str, env: dict[str, str] | None = None, new_session: bool = False):
+    """`python -m <module> R W` in a fresh interpreter, talking over two pipes (R: what it
+    reads, W: what it writes); its stdout goes to this process's stderr. Returns (the process,
+    the Connection that sends to it, the one that receives from it). `env`: its environment
+    (default this one's); `new_session`: a session of its own (no terminal signals)."""
+    to_child_r, to_child_w = os.pipe()
+    from_child_r, from_child_w = os.pipe()
+    try:
+        # stdout=stderr: pybullet prints on import and connect; the parent's stdout
+        # (a JSON line, for some commands) stays clean
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, str(to_child_r), str(from_child_w)],
+            pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL,
+            stdout=_stderr_fd(), close_fds=True, env=env, start_new_session=new_session)
+    except BaseException:
+        os.close(to_child_w)
+        os.close(from_child_r)
+        raise
+    finally:
+        os.close(to_child_r)
+        os.close(from_child_w)
+    return proc, Connection(to_child_w, readable=False), Connection(from_child_r, writable=False)
+
+
 class ProcessEnv:
     """Task `task` (as `vtt.envs.make(task, seed, **overrides)`) in a worker process."""
 
@@ -95,20 +119,7 @@ class ProcessEnv:
 
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; known tasks: {sorted(TASKS)}")
-        to_child_r, to_child_w = os.pipe()
-        from_child_r, from_child_w = os.pipe()
-        try:
-            # stdout=stderr: pybullet prints on import and connect; the parent's stdout
-            # (a JSON line, for some commands) stays clean
-            self._proc = subprocess.Popen(
-                [sys.executable, "-m", "vtt.envs.worker", str(to_child_r), str(from_child_w)],
-                pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL,
-                stdout=_stderr_fd(), close_fds=True)
-        finally:
-            os.close(to_child_r)
-            os.close(from_child_w)
-        self._send = Connection(to_child_w, readable=False)
-        self._conn = Connection(from_child_r, writable=False)
+        self._proc, self._send, self._conn = spawn_worker("vtt.envs.worker")
         self._pending = False
         self._closed = False
         self._send.send((task, seed, overrides))

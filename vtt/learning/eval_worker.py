@@ -125,22 +125,11 @@ class EvalWorker:
 
     def __init__(self, task: str, agent_cfg, **kwargs):
         from vtt.config import to_dict
-        from vtt.envs.worker import _stderr_fd
+        from vtt.envs.worker import spawn_worker
 
-        to_child_r, to_child_w = os.pipe()
-        from_child_r, from_child_w = os.pipe()
-        try:
-            env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-            self._proc = subprocess.Popen(
-                [sys.executable, "-m", "vtt.learning.eval_worker", str(to_child_r),
-                 str(from_child_w)], pass_fds=(to_child_r, from_child_w),
-                stdin=subprocess.DEVNULL, stdout=_stderr_fd(), close_fds=True, env=env,
-                start_new_session=True)
-        finally:
-            os.close(to_child_r)
-            os.close(from_child_w)
-        self._send = Connection(to_child_w, readable=False)
-        self._conn = Connection(from_child_r, writable=False)
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        self._proc, self._send, self._conn = spawn_worker("vtt.learning.eval_worker", env,
+                                                          new_session=True)
         self.in_flight: dict | None = None  # the tag of the evaluation running, if any
         self._ready = False
         self._send.send((task, to_dict(agent_cfg), kwargs))
@@ -173,16 +162,16 @@ class EvalWorker:
         self._ready = True
 
     def submit(self, tag: dict, weights, random: bool = False) -> None:
-        """Start evaluating `weights` ({'encoder.*', 'actor.*': tensor or array}); `tag`
-        comes back with the answer. One evaluation at a time."""
-        import numpy as np
+        """Start evaluating `weights` ({'encoder.*', 'actor.*': tensor}, as
+        `SlacAgent.actor_weights` gives them); `tag` comes back with the answer. One
+        evaluation at a time."""
+        from vtt.weights import to_numpy
 
         if self.in_flight is not None:
             raise RuntimeError(f"an evaluation is in flight already: {self.in_flight}")
         self._wait_ready()
-        arrays = {k: v if isinstance(v, np.ndarray) else v.detach().cpu().numpy()
-                  for k, v in weights.items()}
-        self._send.send(("evaluate", {"tag": dict(tag), "weights": arrays, "random": random}))
+        self._send.send(("evaluate", {"tag": dict(tag), "weights": to_numpy(weights),
+                                      "random": random}))
         self.in_flight = dict(tag)
 
     def poll(self, timeout: float = 0.0):
