@@ -305,6 +305,9 @@ class Actor:
                 keys.weights(self.cfg.run),
                 timeout=self.cfg.weights_timeout_s,
                 congestion_control=zenoh.CongestionControl.BLOCK,
+                # every reply: the default consolidation keeps one per key, which could be a
+                # forger's in place of the learner's
+                consolidation=zenoh.ConsolidationMode.NONE,
             )
             for reply in replies:
                 if reply.ok is None:
