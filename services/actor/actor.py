@@ -8,10 +8,8 @@ the latest weights, chunks of K steps) over Zenoh.
     actor.close()
 
 The core steps the envs in the calling thread and hands every chunk to this service, which
-puts it into the bounded `Outbox` and queues it for a sender thread that publishes it; the
-core's loop blocks only while the outbox is full (backpressure), never on the network: a
-publication under blocking congestion control waits while the link is congested or cut, and
-in the env loop that wait would pause stepping long before the outbox fills. A resend thread publishes chunks the replay has not
+puts it into the bounded `Outbox` before it is published; the core's loop blocks while the
+outbox is full (backpressure). A resend thread publishes chunks the replay has not
 acknowledged within `resend_after_s` (oldest first), which covers a replay restart and a
 network cut (Zenoh client sessions reconnect by themselves). A weights thread fetches the
 latest weights on start (a get on `weights`) and again on every newer `weights/announce` (and
@@ -28,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import queue
 import threading
 import time
 
@@ -113,7 +110,6 @@ class Actor:
         self.announced = 0  # newest version announced
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._to_send: queue.SimpleQueue[bytes] = queue.SimpleQueue()  # first sends, in order
         self._threads: list[threading.Thread] = []
         self._entities: list = []
         self.reject_counts: dict[str, int] = {}
@@ -145,8 +141,7 @@ class Actor:
             reliability=zenoh.Reliability.RELIABLE,
         )
         self._entities.append(self._publisher)
-        for target, name in ((self._send_loop, "send"), (self._resend_loop, "resend"),
-                             (self._weights_loop, "weights")):
+        for target, name in ((self._resend_loop, "resend"), (self._weights_loop, "weights")):
             t = threading.Thread(target=target, daemon=True, name=f"actor-{aid}-{name}")
             t.start()
             self._threads.append(t)
@@ -219,24 +214,9 @@ class Actor:
         waited = time.monotonic() - t0
         if waited > 0.01:
             self.m.blocked.inc(waited)
-        self._to_send.put(payload)
+        self._publisher.put(payload)
+        self.m.sent.inc()
         self.m.outbox.set(len(self.outbox))
-
-    def _send_loop(self) -> None:
-        """Publish each chunk `add` queued, in order; the only thread that waits on a
-        congested or cut link for a first send (a chunk it has not sent when the actor stops
-        is still in the outbox, unacknowledged, as a sent one the replay never got)."""
-        while not self._stop.is_set():
-            try:
-                payload = self._to_send.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            try:
-                self._publisher.put(payload)
-            except Exception as exc:  # the session is closing
-                log.debug("send failed: %s", exc)
-                return
-            self.m.sent.inc()
 
     # ------------------------------------------------------------------ acks and resends
     def _on_ack(self, sample: zenoh.Sample) -> None:
