@@ -19,7 +19,7 @@ METRICS = {"replay": 9101, "learner": 9102, "a1": 9110, "a2": 9111}
 LEARNER = ["--min-steps", "100", "--pretrain", "2", "--steps", "100000000", "--publish-every",
            "2", "--eval-every", "0", "--checkpoint-every", "50", "--prefetch", "1",
            "--threads", "1", "--replay-silence", "5", "--progress-every", "2"]
-STEPS = 600
+STEPS = 1200
 ACTOR = ["--max-episode-steps", "40", "--chunk-steps", "8", "--resend-after", "1",
          "--outbox", "8", "--max-steps", str(STEPS), "--drain", "120", "--json",
          "--ack-silence", "5"]
@@ -49,11 +49,14 @@ def test_partitioned_hosts_pause_and_resume_and_the_replay_counts_every_step_onc
                     "--metrics-port", str(METRICS["replay"]))
         hosts.start("learner", "learn", "learner", *common, *AGENT, *LEARNER, "--run-dir",
                     str(tmp_path / "learner"), "--metrics-port", str(METRICS["learner"]))
-        for i, (name, host) in enumerate((("a1", "act1"), ("a2", "act2"))):
+        # a2 first, a1 once the learner publishes: a1's budget is then nearly whole at the cut
+        # (started together, an actor could take all its steps before the first weights)
+        for i, (name, host) in reversed(list(enumerate((("a1", "act1"), ("a2", "act2"))))):
             hosts.start(name, host, "actor", *common, *AGENT, *ACTOR, "--actor-id", name,
                         "--seed", str(i), "--metrics-port", str(METRICS[name]))
-        hosts.wait_for(lambda: all(hosts.metric(a, "vtt_actor_weights_received_total") >= 1
-                                   for a in ("a1", "a2")), 420, "weights at both actor hosts")
+            hosts.wait_for(lambda n=name: hosts.metric(n, "vtt_actor_weights_received_total")
+                           >= 1, 420, f"weights at {name}'s host",
+                           may_exit=("a2",) if name == "a1" else ())
 
         # actor host 1 cut off: it steps until its outbox is full, then pauses
         link(net, "act1", "down")
