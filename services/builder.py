@@ -6,11 +6,7 @@ what both wirings must agree on:
 
 - `agent_config(...)`: the AgentConfig a learner trains and an actor's policy loads (same
   preset, fusion and action size, or the weights do not fit);
-- `samples_per_insert(...)`: the replay rate limiter's ratio for a wanted number of SLAC
-  iterations per env step (each iteration samples a model, a SAC and a misaligned batch);
-- `replay_pacing(...)`: the replay's min size, ratio and tolerance for a learner's schedule
-  (local mode's in-process replay and the replay process `vtt up` starts);
-- `eval_seed(seed)`: the periodic evaluation's first reset seed of a run;
+- `CHUNK_STEPS`: the steps of a StepChunk unless an actor is told otherwise;
 - `run_dir(...)`: `runs/<task>-<fusion>-<timestamp>/`;
 - `zenoh_config(args)` and `add_zenoh_arguments(parser)`: the common command-line endpoints;
 - `set_torch_threads(n)`: PyTorch's intra-op thread count, one setting for the whole process
@@ -30,7 +26,7 @@ import time
 from pathlib import Path
 
 from services.errors import UserError
-from vtt.config import PRESETS, iteration_batches
+from vtt.config import PRESETS
 
 
 def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "reach",
@@ -139,47 +135,9 @@ def add_watch_arguments(p: argparse.ArgumentParser) -> None:
                         "videos/ (default 2; 0: none)")
 
 
-def windows_per_iteration(agent_cfg) -> int:
-    """Windows one SLAC iteration samples (`vtt.config.iteration_batches`)."""
-    return sum(iteration_batches(agent_cfg).values())
-
-
-def samples_per_insert(agent_cfg, updates_per_step: float) -> float:
-    """The replay's `samples_per_insert` for `updates_per_step` SLAC iterations per env step."""
-    if updates_per_step < 0:
-        raise ValueError(f"updates_per_step must be >= 0, got {updates_per_step}")
-    return float(updates_per_step) * windows_per_iteration(agent_cfg)
-
-
-def error_buffer(agent_cfg, spi: float, insert_steps: int) -> float:
-    """A tight rate-limiter tolerance (windows) that still lets an insert of `insert_steps`
-    and any one batch proceed (the limiter's liveness condition n*spi + m <= 2*eb, doubled)."""
-    biggest = max(iteration_batches(agent_cfg).values())
-    return max(1.0, spi, spi * insert_steps + 2 * biggest)
-
-
-def replay_pacing(agent_cfg, updates_per_step: float, min_env_steps: int,
-                  insert_steps: int) -> dict:
-    """The replay's `min_size`, `samples_per_insert` and `error_buffer` (ReplayConfig's names)
-    for a learner that waits for `min_env_steps` and then runs `updates_per_step` iterations
-    per env step, with actors that insert up to `insert_steps` steps at once: one rule for
-    local mode and the replay process `vtt up` starts. The replay serves nothing before a
-    window of seq_len + 1 frames can exist."""
-    spi = samples_per_insert(agent_cfg, updates_per_step)
-    return {"min_size": max(int(min_env_steps), agent_cfg.seq_len + 1),
-            "samples_per_insert": spi,
-            "error_buffer": error_buffer(agent_cfg, spi, insert_steps) if spi else None}
-
-
-EVAL_SEED_BASE = 10_000
 # K steps per StepChunk unless an actor is told otherwise: ActorConfig's and `vtt actor`'s
 # default, and the insert size `vtt up`'s replay pacing assumes of its actors
 CHUNK_STEPS = 16
-
-
-def eval_seed(seed: int) -> int:
-    """Reset seed of a run's first periodic evaluation episode (run seed `seed`)."""
-    return EVAL_SEED_BASE + int(seed)
 
 
 def run_dir(task: str, fusion: str, root: str | Path = "runs") -> Path:

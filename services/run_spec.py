@@ -15,8 +15,8 @@ into its arguments (`services.commands.<role>.argv`) and back (`.config`), so th
 builds the very config the spec holds (tests/services/test_run_spec.py).
 
 What the roles share is derived here and nowhere else: the replay's pacing (min size,
-samples per insert, error buffer: `services.builder.replay_pacing`), its window length (the
-agent's), the periodic evaluation's seed (`services.builder.eval_seed`), the run id and
+samples per insert, error buffer: `replay_pacing`), its window length (the
+agent's), the periodic evaluation's seed (`eval_seed`), the run id and
 folders, each actor's seeds; in local mode also the replay's capacity, the wall-clock
 deadline (which spans resumed segments) and a resumed actor's seed stream (the learner's env
 steps at its checkpoint, so that it sees new scenes). Only configs load with this module (no
@@ -29,10 +29,39 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.actor.config import ActorConfig
-from services.builder import CHUNK_STEPS, eval_seed, parse_overrides, replay_pacing
+from services.builder import CHUNK_STEPS, parse_overrides
 from services.learner.config import LearnerConfig
 from services.replay.config import ReplayConfig
+from vtt.config import iteration_batches
 from vtt.learning.schedule import ScheduleConfig
+
+EVAL_SEED_BASE = 10_000
+
+
+def eval_seed(seed: int) -> int:
+    """Reset seed of a run's first periodic evaluation episode (run seed `seed`)."""
+    return EVAL_SEED_BASE + int(seed)
+
+
+def replay_pacing(agent_cfg, updates_per_step: float, min_env_steps: int,
+                  insert_steps: int) -> dict:
+    """The replay's `min_size`, `samples_per_insert` and `error_buffer` (ReplayConfig's names)
+    for a learner that waits for `min_env_steps` and then runs `updates_per_step` SLAC
+    iterations per env step (each samples the batches of `vtt.config.iteration_batches`),
+    with actors that insert up to `insert_steps` steps at once: one rule for local mode and
+    the replay process `vtt up` starts. The replay serves nothing before a window of
+    seq_len + 1 frames can exist; the error buffer is the tightest limiter tolerance that
+    still lets an insert of `insert_steps` and any one batch proceed (the limiter's liveness
+    condition n*spi + m <= 2*eb, doubled)."""
+    if updates_per_step < 0:
+        raise ValueError(f"updates_per_step must be >= 0, got {updates_per_step}")
+    batches = iteration_batches(agent_cfg)
+    spi = float(updates_per_step) * sum(batches.values())
+    return {"min_size": max(int(min_env_steps), agent_cfg.seq_len + 1),
+            "samples_per_insert": spi,
+            "error_buffer": (max(1.0, spi, spi * insert_steps + 2 * max(batches.values()))
+                             if spi else None)}
+
 
 RUN = "local"  # the run id of local mode's one in-process session
 

@@ -90,8 +90,8 @@ def resumable(folder: str, resume: bool, resume_if_any: bool) -> bool:
 def config(args: argparse.Namespace, folder: str, resume: bool):
     """The LearnerConfig these arguments describe for the run folder `folder` (`resume`: it
     continues the checkpoint there); `argv` gives the arguments back."""
-    from services.builder import eval_seed
     from services.learner.config import LearnerConfig
+    from services.run_spec import eval_seed
     from vtt.envs import parse_env_sets
 
     try:
@@ -116,7 +116,8 @@ def argv(cfg, agent: list[str], seed: int, connect: list[str], threads: int = 2,
     (--fusion, --preset, --set: what the actors take too) and the run seed `seed`: the inverse
     of `config` for the fields this command exposes. `cfg.resume` asks for `--resume-if-any`
     (a learner restarted before its first checkpoint starts afresh)."""
-    from services.builder import eval_seed, repeated
+    from services.builder import repeated
+    from services.run_spec import eval_seed
     from vtt.envs import format_env_sets
 
     if cfg.eval_seed != eval_seed(seed):

@@ -14,7 +14,7 @@ restarts), reads the replay's status every `status_every_s` (steps inserted, whe
 are held: a replay whose limiter holds inserts before the initial collection can finish is
 reported), answers the status query and keeps the Prometheus metrics. The updates-per-env-step
 ratio is held by the replay's rate limiter (`samples_per_insert`, see
-`services.builder.samples_per_insert`), not here. `stop` (SIGINT/SIGTERM in `vtt learner`)
+`services.run_spec.replay_pacing`), not here. `stop` (SIGINT/SIGTERM in `vtt learner`)
 ends the loop after the current update; `close()` then checkpoints.
 """
 

@@ -427,10 +427,10 @@ def test_dockerfile_copies_what_exists_and_the_actor_wrapper_runs():
 
 def check_pacing_is_the_recipes(where: str, replay: list[str], learner: list[str]) -> None:
     """The replay's limiter figures in a deploy file are what the learning recipe gives for its
-    learner's agent (services/run_spec.py's LEARN_RECIPE, services.builder.replay_pacing), so
+    learner's agent (services/run_spec.py's LEARN_RECIPE, services.run_spec.replay_pacing), so
     nobody works them out by hand."""
-    from services.builder import CHUNK_STEPS, agent_config, parse_overrides, replay_pacing
-    from services.run_spec import LEARN_RECIPE
+    from services.builder import CHUNK_STEPS, agent_config, parse_overrides
+    from services.run_spec import LEARN_RECIPE, replay_pacing
 
     r, learn = parse_vtt(replay), parse_vtt(learner)
     agent = agent_config(learn.preset, learn.fusion, learn.task,

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from services.builder import agent_config, eval_seed, replay_pacing
-from services.run_spec import RUN, LocalConfig, RunSpec
+import pytest
+
+from services.builder import agent_config
+from services.run_spec import RUN, LocalConfig, RunSpec, eval_seed, replay_pacing
 
 
 def test_the_three_role_configs_agree_on_what_they_share(tmp_path):
@@ -155,3 +157,32 @@ def test_vtt_up_with_no_flags_is_upconfig_with_no_arguments_the_learning_recipe(
     mine = UpConfig(overrides=["sac.lr=3e-4"])
     assert mine.agent_sets[-1] == "sac.lr=3e-4"  # the user's value comes last, and wins
     assert UpConfig(task="pushing").agent_sets == []
+
+
+def test_replay_pacing_is_one_rule_for_local_mode_and_vtt_up(tmp_path):
+    from services.launch.up import Up, UpConfig
+    from services.run_spec import LocalConfig, eval_seed
+
+    cfg = agent_config("tiny", "vtt", "reach")
+    # an iteration samples 8 + 8 + 8 windows at the tiny preset: 12 per step at 0.5; the
+    # tolerance lets an insert of 32 steps (384 windows) and the biggest batch (8) through
+    assert replay_pacing(cfg, 0.5, 1000, 32) == {"min_size": 1000, "samples_per_insert": 12.0,
+                                                 "error_buffer": 12.0 * 32 + 2 * 8}
+    # no window exists before seq_len + 1 frames; no ratio, no tolerance
+    assert replay_pacing(cfg, 0.0, 2, 32) == {"min_size": cfg.seq_len + 1,
+                                              "samples_per_insert": 0.0, "error_buffer": None}
+    up = Up(UpConfig(preset="tiny", run_dir=str(tmp_path / "up"), min_env_steps=3, actors=2,
+                     num_envs=2, updates_per_step=0.5))
+    (replay,) = [c for c in up.children if c.role == "replay"]
+    argv = replay.argv
+    flags = {k: float(argv[argv.index(k) + 1])
+             for k in ("--min-size", "--samples-per-insert", "--error-buffer")}
+    # vtt up's agent takes the learning recipe's task overrides, as vtt local's does
+    assert up.agent_cfg.latent.batch_size == 16 and up.agent_cfg.alignment_loss is False
+    expected = replay_pacing(up.agent_cfg, 0.5, 3, 16 * 2 * 2)
+    assert flags == {"--min-size": expected["min_size"],
+                     "--samples-per-insert": expected["samples_per_insert"],
+                     "--error-buffer": expected["error_buffer"]}
+    assert LocalConfig(seed=3).eval_seed == eval_seed(3) == 10_003
+    with pytest.raises(ValueError, match="updates_per_step must be >= 0"):
+        replay_pacing(cfg, -0.5, 1000, 32)
