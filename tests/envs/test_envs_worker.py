@@ -87,3 +87,30 @@ def test_the_worker_exits_when_its_parent_dies():
     while _alive(pid) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _alive(pid), "the env worker outlived its parent"
+
+
+def test_a_ctrl_c_at_the_terminal_reaches_the_parent_and_not_its_env_workers():
+    """A SIGINT to the foreground process group (what a terminal's Ctrl-C sends) interrupts
+    the parent; its env still steps afterwards, so the parent can stop in order."""
+    code = (
+        "import sys, time, numpy as np\n"
+        "from vtt.envs.worker import ProcessEnv\n"
+        "e = ProcessEnv('reach', seed=0); e.reset()\n"
+        "print('ready', flush=True)\n"
+        "try:\n"
+        "    time.sleep(60)\n"
+        "except KeyboardInterrupt:\n"
+        "    e.step(np.zeros(3, np.float32)); print('stepped after ctrl-c', flush=True)\n"
+        "e.close()\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        os.killpg(proc.pid, signal.SIGINT)  # the whole group, as the terminal does
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stepped after ctrl-c" in out
+    assert "KeyboardInterrupt" not in err

@@ -16,6 +16,9 @@ physics runs on its own core and the parent waits on a pipe with the GIL release
 envs at once: the process envs' steps run in
 parallel, in-process envs (the real robot, tests) one after another.
 
+Each worker runs in a session of its own, so the terminal's signals (Ctrl-C) reach only the
+parent, which stops and closes its envs; the worker is never interrupted in a step.
+
 The worker is a fresh interpreter (`python -m vtt.envs.worker`, never a fork: the parent
 holds Zenoh and torch threads; and not multiprocessing's spawn, which re-imports the
 parent's main script) talking pickled messages over two pipes. It exits when the parent closes the pipe or dies (its `recv` ends), so no
@@ -119,7 +122,9 @@ class ProcessEnv:
 
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; known tasks: {sorted(TASKS)}")
-        self._proc, self._send, self._conn = spawn_worker("vtt.envs.worker")
+        # a session of its own: a Ctrl-C at the terminal stops the parent, which closes its
+        # envs in order, and does not kill the worker in the middle of a step
+        self._proc, self._send, self._conn = spawn_worker("vtt.envs.worker", new_session=True)
         self._pending = False
         self._closed = False
         self._send.send((task, seed, overrides))
