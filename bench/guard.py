@@ -8,9 +8,10 @@ on `--calibration-episodes` clean episodes of other seeds for `--false-alarm-rat
 `--untrained` runs the checkpoint's config with freshly initialised weights instead.
 
 Per fault:
-- `auc`: ROC AUC of the smoothed score at steps from the fault's start on, faulty episodes
-  against the clean episodes' same steps (0.5: no better than chance); `auc_step` the same on
-  the unsmoothed step score, `auc_contact` with the contact term weighted 0.5,
+- `auc`: ROC AUC of the smoothed score (with `--contact-weight`'s contact term, default 0)
+  at steps from the fault's start on, faulty episodes against the clean episodes' same steps
+  (0.5: no better than chance); `auc_step` the same on the unsmoothed step score,
+  `auc_align_only` with no contact term, `auc_contact` with the contact term weighted 0.5,
   `auc_two_sided` that of the smoothed score's distance from the clean steps' median (what
   a two-sided band sees: `--two-sided`);
   `auc_step_touching` / `auc_step_free` the step score's on the steps at which the hand truly
@@ -57,6 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "scores below it too")
     p.add_argument("--k", type=positive_int, default=5)
     p.add_argument("--window", type=positive_int, default=5)
+    p.add_argument("--contact-weight", type=float, default=0.0,
+                   help="w: the contact head's disagreement with the measured contact in the "
+                        "step score, in [0, 1] (vtt/guard.py; `vtt guard calibrate "
+                        "--contact-weight`): the rule, its calibration and `auc` use it")
     p.add_argument("--untrained", action="store_true",
                    help="the checkpoint's config with freshly initialised weights instead of "
                         "its trained ones (the baseline of what training buys)")
@@ -87,16 +92,19 @@ def roc_auc(positive, negative) -> float | None:
 
 
 def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: int,
-                  window: int, low: float | None = None) -> dict:
+                  window: int, low: float | None = None, weight: float = 0.0) -> dict:
     """The per-fault figures of the module docstring from recorded episodes."""
     import numpy as np
 
     from vtt.guard import first_trip, smooth, step_scores
 
-    def tail(episodes, weight=0.0, smoothed=True, touching=None):
+    def scores(e, w):
+        return step_scores(e["align"], e["contact_logit"], e["contact"], w)
+
+    def tail(episodes, w=weight, smoothed=True, touching=None):
         out = []
         for e in episodes:
-            s = step_scores(e["align"], e["contact_logit"], e["contact"], weight)
+            s = scores(e, w)
             s = smooth(s, window) if smoothed else s
             s = s[start:]
             if touching is not None:  # only the steps at which the hand (truly) touches or not
@@ -106,7 +114,7 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
 
     delays, detected = [], 0
     for e in faulty:
-        m = smooth(step_scores(e["align"]), window)
+        m = smooth(scores(e, weight), window)
         trip = first_trip(m, threshold, k, start=start, low=low)
         if trip is not None:
             detected += 1
@@ -115,6 +123,7 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
     return {
         "auc": roc_auc(tail(faulty), tail(clean)),
         "auc_step": roc_auc(tail(faulty, smoothed=False), tail(clean, smoothed=False)),
+        "auc_align_only": roc_auc(tail(faulty, 0.0), tail(clean, 0.0)),
         "auc_contact": roc_auc(tail(faulty, 0.5), tail(clean, 0.5)),
         # the smoothed score's distance from the clean steps' median, either way: what a
         # two-sided band sees (a fault may make the head surer of alignment than clean steps)
@@ -163,7 +172,8 @@ def run(args: argparse.Namespace) -> int:
                 raise ValueError(f"unknown fault {f!r}; known: {', '.join(FAULTS)}")
         if not 0 <= args.fault_start < args.max_steps:
             raise ValueError(f"--fault-start must be in 0..{args.max_steps - 1}")
-        GuardConfig(k=args.k, window=args.window)
+        GuardConfig(k=args.k, window=args.window, contact_weight=args.contact_weight)
+        weight = args.contact_weight
         cfg, weights, meta = load_actor(args.checkpoint, args.which)
         if args.untrained:
             from vtt.agent import SlacAgent
@@ -183,22 +193,25 @@ def run(args: argparse.Namespace) -> int:
             cal = load_calibration(args.calibration)
             threshold, k, window = cal["threshold"], int(cal["k"]), int(cal["window"])
             low = cal.get("low")
+            weight = float(cal.get("contact_weight", 0.0))
             cal_source = args.calibration
         else:
             cal_eps = episodes(args.seed + 10_000, args.calibration_episodes)
-            cal = calibrate([step_scores(e["align"]) for e in cal_eps], args.false_alarm_rate,
+            cal = calibrate([step_scores(e["align"], e["contact_logit"], e["contact"], weight)
+                             for e in cal_eps], args.false_alarm_rate,
                             args.k, args.window, two_sided=args.two_sided)
             threshold, k, window, low = cal["threshold"], args.k, args.window, cal["low"]
             cal_source = f"{args.calibration_episodes} clean episodes from seed {args.seed + 10_000}"
         band = "" if low is None else f", low {low:.4f}"
-        print(f"bench guard: threshold {threshold:.4f}{band} (k={k}, window {window}) from "
+        print(f"bench guard: threshold {threshold:.4f}{band} (k={k}, window {window}, contact "
+              f"weight {weight:g}) from "
               f"{cal_source}", file=sys.stderr, flush=True)
         clean = episodes(args.seed, args.episodes)
         per_fault = {}
         for f in faults:
             faulty = episodes(args.seed, args.episodes, fault=f, fault_start=args.fault_start)
             per_fault[f] = fault_figures(clean, faulty, args.fault_start, threshold, k, window,
-                                         low)
+                                         low, weight)
             r = per_fault[f]
             def fmt(v):
                 return "n/a" if v is None else f"{v:.3f}"
@@ -210,7 +223,9 @@ def run(args: argparse.Namespace) -> int:
                   flush=True)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from exc
-    smoothed = [smooth(step_scores(e["align"]), window) for e in clean]
+    clean_scores = [step_scores(e["align"], e["contact_logit"], e["contact"], weight)
+                    for e in clean]
+    smoothed = [smooth(s, window) for s in clean_scores]
     runs = [(run_minimum(m, k) > threshold) | (run_maximum(m, k) < (-np.inf if low is None
                                                                     else low))
             for m in smoothed]  # whether the rule fires at each clean step
@@ -220,13 +235,12 @@ def run(args: argparse.Namespace) -> int:
         "task": task, "checkpoint": meta["checkpoint"], "checkpoint_env_steps": meta["env_steps"],
         "fusion": cfg.fusion.name, "untrained": bool(args.untrained), "episodes": args.episodes, "seed": args.seed,
         "max_steps": args.max_steps, "fault_start": args.fault_start,
-        "threshold": threshold, "low": low, "k": k, "window": window,
+        "threshold": threshold, "low": low, "k": k, "window": window, "contact_weight": weight,
         "calibration": cal_source,
         "false_alarm_rate": alarms / clean_steps if clean_steps else None,
         "false_alarm_episodes": sum(bool(r.any()) for r in runs),
         "clean_steps": clean_steps,
-        "clean_mean_score": float(np.mean(np.concatenate([step_scores(e["align"])
-                                                          for e in clean]))),
+        "clean_mean_score": float(np.mean(np.concatenate(clean_scores))),
         "faults": per_fault, "wall_s": round(time.monotonic() - t0, 1),
     }
     print(f"bench guard: false alarms {result['false_alarm_rate']:.4f} per clean step "

@@ -160,6 +160,31 @@ def test_bench_guard_splits_the_auc_by_whether_the_hand_touches():
     assert r["touching_share"] == 0.5
 
 
+def test_bench_guard_with_a_contact_weight_sees_what_only_the_contact_head_sees():
+    """A fault that leaves the alignment logit as on clean steps but turns the contact head
+    against the measured contact (a wrench dropout while touching): chance without the
+    contact term, found and tripped with it."""
+    import numpy as np
+
+    from bench.guard import fault_figures
+
+    rng = np.random.default_rng(1)
+    contact = np.ones(30)
+
+    def episode(contact_logit):
+        return {"align": rng.normal(0.0, 0.3, 30), "contact_logit": contact_logit,
+                "contact": contact, "length": 30}
+
+    clean = [episode(np.full(30, 4.0)) for _ in range(4)]
+    faulty = [episode(np.r_[np.full(10, 4.0), np.full(20, -4.0)]) for _ in range(4)]
+    plain = fault_figures(clean, faulty, start=10, threshold=0.9, k=3, window=2)
+    weighted = fault_figures(clean, faulty, start=10, threshold=0.6, k=3, window=2,
+                             weight=0.5)
+    assert 0.3 < plain["auc"] < 0.7 and plain["detected"] == 0.0
+    assert weighted["auc"] == 1.0 and weighted["detected"] == 1.0
+    assert weighted["auc_align_only"] == plain["auc"]
+
+
 def test_a_two_sided_band_counts_scores_below_low_too(tmp_path):
     """Calibrated two-sided, the band's both ends keep the false-alarm budget on clean
     scores, and a fault that drives the score *down* trips it (one-sided, it never would)."""
