@@ -343,6 +343,8 @@ class Actor:
             "actor_id": self.cfg.actor_id,
             "env_steps": core["env_steps"],
             "episodes": core["episodes"],
+            "successes": core["successes"],
+            "touching_share": core["touching_share"],
             "policy_version": core["policy_version"],
             "versions_received": core["versions_received"],
             "policy_lag": max(0, self.announced - self.core.version),

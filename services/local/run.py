@@ -101,7 +101,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
         if http is not None:
             http.close()
         session.close()
-    summary = training_summary(cfg, result, roles.actor.steps)
+    summary = training_summary(cfg, result, roles.actor.core.summary())
     if cfg.resume:
         summary["replay_reloaded_steps"] = reloaded[0]
     if roles.replay.demos is not None:

@@ -26,11 +26,16 @@ def final_evaluation(cfg: LocalConfig, folder: Path, summary: dict, stop, out) -
     return {k: final[k] for k in FINAL_KEYS} | {"final_eval": str(folder / "final_eval.json")}
 
 
-def training_summary(cfg: LocalConfig, result: dict, actor_steps: int) -> dict:
-    """The summary's training part: the learner's `result` and the actor's env steps."""
+def training_summary(cfg: LocalConfig, result: dict, actor: dict) -> dict:
+    """The summary's training part: the learner's `result` and the actor core's summary
+    (`vtt.acting.ActorCore.summary`): its env steps, and what its episodes found
+    (`actor_episodes`, `actor_successes`, `actor_touching_share`: counted since this
+    process started, so a resumed run's count its last segment only)."""
     return {
         "task": cfg.task, "fusion": cfg.fusion, "preset": cfg.preset,
-        "env_steps": result["env_steps"], "actor_steps": actor_steps,
+        "env_steps": result["env_steps"], "actor_steps": actor["env_steps"],
+        "actor_episodes": actor["episodes"], "actor_successes": actor["successes"],
+        "actor_touching_share": actor["touching_share"],
         "updates": result["updates"], "iterations": result["iterations"],
         "weights_version": result["weights_version"],
         "final_eval_success": result["eval_success"], "final_eval_return": result["eval_return"],

@@ -109,3 +109,23 @@ def test_halt_and_stop_end_the_loop_with_every_step_in_a_chunk(core_parts):
     assert core.steps == 10  # halted: no more steps
     with pytest.raises(ValueError, match="random_steps"):
         ActorCore(made, cfg, adder, random_steps=-1)
+
+
+def test_the_summary_counts_successes_and_touching_steps_as_the_episodes_had_them():
+    from services.builder import agent_config
+
+    made = [envs.make("pushing", seed=i, max_episode_steps=12) for i in range(2)]
+    try:
+        adder, heard = ChunkList(), _Heard()
+        core = ActorCore(made, agent_config("tiny", "vtt", "pushing"), adder, chunk_steps=5,
+                         seed=2, observer=heard)
+        core.run(max_steps=60)
+    finally:
+        for env in made:
+            env.close()
+    summary = core.summary()
+    assert summary["successes"] == sum(ok for _, ok in heard.episodes)
+    contact = np.concatenate([c["contact"] for c, _ in adder.chunks])  # each step's observation
+    assert len(contact) == 60
+    assert 0.0 < summary["touching_share"] < 1.0  # the random hand touches something at times
+    assert summary["touching_share"] == pytest.approx(float(np.mean(contact > 0)))

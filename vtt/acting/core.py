@@ -131,6 +131,8 @@ class ActorCore:
         self._halt = threading.Event()
         self.steps = 0
         self.episodes = 0
+        self.successes = 0  # episodes that ended in success, since this core started
+        self.touching_steps = 0  # steps whose observation is in contact (info["contact"])
         self.versions_seen: list[int] = []
         self.returns: deque = deque(maxlen=20)
         self.success: deque = deque(maxlen=20)
@@ -199,6 +201,7 @@ class ActorCore:
                     truncated, ended = not t.terminated, True
                     t.info["end_reason"] = STOP_REASON
                 self._contact[i] = bool(t.info.get("contact", False))
+                self.touching_steps += self._contact[i]
                 chunk = chunkers[i].add(t.action, t.reward, t.terminated, truncated, t.obs,
                                         t.info.get("contact", False))
                 if chunk is not None:
@@ -267,6 +270,7 @@ class ActorCore:
 
     def _episode_end(self, ret: float, success: bool) -> None:
         self.episodes += 1
+        self.successes += bool(success)
         self.returns.append(ret)
         self.success.append(float(success))
         self.observer.episode(ret, success, float(np.mean(self.returns)),
@@ -276,6 +280,8 @@ class ActorCore:
         return {
             "env_steps": self.steps,
             "episodes": self.episodes,
+            "successes": self.successes,
+            "touching_share": self.touching_steps / self.steps if self.steps else None,
             "policy_version": self.version,
             "versions_received": len(self.versions_seen),
             "return_mean20": float(np.mean(self.returns)) if self.returns else None,

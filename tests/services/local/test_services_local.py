@@ -23,6 +23,8 @@ def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path)
     assert summary["completed"] and summary["env_steps"] >= 300
     assert summary["updates"] > 2 and summary["weights_version"] >= 1
     assert 0.0 <= summary["final_eval_success"] <= 1.0
+    assert summary["actor_episodes"] >= 1 and 0 <= summary["actor_successes"] <= summary["actor_episodes"]
+    assert 0.0 <= summary["actor_touching_share"] <= 1.0
     run_dir = Path(summary["run_dir"])
     assert run_dir.parent == tmp_path and run_dir.name.startswith("reach-vtt-")
     assert "env_steps" in proc.stderr and "updates" in proc.stderr  # the progress line
