@@ -146,6 +146,13 @@ def table(results: list[dict], runs: list[Run], marks: list[int] = ()) -> list[d
                 if r.get("summary", {}).get("train_wall_s") and "iterations" in r["summary"]]
         row["train_wall_s_mean"] = _mean_std(wall)[0]
         row["updates_per_s_mean"] = _mean_std(rate)[0]
+        # what the training episodes found (summary.json's actor_* keys, where the run has them)
+        found = [r.get("summary", {}) for r in rs]
+        row["training_successes_per_seed"] = [f.get("actor_successes") for f in found]
+        row["training_episodes_per_seed"] = [f.get("actor_episodes") for f in found]
+        touching = [f["actor_touching_share"] for f in found
+                    if f.get("actor_touching_share") is not None]
+        row["touching_share_mean"], row["touching_share_std"] = _mean_std(touching)
         rows.append(row)
     _steps_to_half_best(rows, groups)
     return rows
@@ -227,6 +234,17 @@ def markdown(spec: Spec, rows: list[dict], marks: list[int] = ()) -> str:
             cells += ["-" if wall is None else f"{wall / 60:.0f}",
                       "-" if rate is None else f"{rate:.2f}"]
             lines.append("| " + " | ".join(cells) + " |")
+    if any(r["touching_share_mean"] is not None for r in rows):
+        lines += ["", "What the training episodes found (the actor's own episodes, exploration "
+                  "included; summary.json's actor_* keys): successful episodes per seed, and "
+                  "the share of steps in contact (mean ± std over the seeds):", "",
+                  "| task | fusion | ablation | successful / all training episodes | "
+                  "steps in contact |", "| --- | --- | --- | --- | --- |"]
+        for r in rows:
+            per_seed = ", ".join("-" if s is None else f"{s}/{e}" for s, e in zip(
+                r["training_successes_per_seed"], r["training_episodes_per_seed"], strict=True))
+            lines.append(f"| {r['task']} | {r['fusion']} | {r['ablation']} | {per_seed} | "
+                         f"{_fmt(r['touching_share_mean'], r['touching_share_std'])} |")
     return "\n".join(lines) + "\n"
 
 

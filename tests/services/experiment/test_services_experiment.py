@@ -184,8 +184,10 @@ def test_success_at_marks_and_the_mean_success_over_the_run():
     assert mean_success(rows[:1]) is None
 
 
-def _fake_finished(run, success: float, curve: list[tuple[int, float]]) -> None:
-    """A run folder as vtt local leaves it: final_eval.json and eval.csv."""
+def _fake_finished(run, success: float, curve: list[tuple[int, float]],
+                   found: dict | None = None) -> None:
+    """A run folder as vtt local leaves it: final_eval.json, eval.csv and summary.json (with
+    `found`, what the training episodes found: the summary's actor_* keys)."""
     from vtt.learning.curves import CurveLog
 
     log = CurveLog(run.folder)
@@ -197,14 +199,16 @@ def _fake_finished(run, success: float, curve: list[tuple[int, float]]) -> None:
         "random_return": -3.0, "env_steps": curve[-1][0], "final_eval_episodes": 100,
         "updates": curve[-1][0] // 2, "train_wall_s": 600.0}))
     (run.folder / "summary.json").write_text(json.dumps({
-        "iterations": curve[-1][0] // 2, "train_wall_s": 600.0}))
+        "iterations": curve[-1][0] // 2, "train_wall_s": 600.0, **(found or {})}))
 
 
 def test_report_writes_the_table_and_the_figure(tmp_path):
     spec = parse_spec(_spec(fusions=["vtt", "concat"], out=str(tmp_path)))
     runs = {(r.fusion, r.seed): r for r in plan(spec)}
-    _fake_finished(runs["vtt", 0], 0.9, [(0, 0.1), (1000, 0.5), (2000, 0.8)])
-    _fake_finished(runs["vtt", 1], 0.7, [(0, 0.0), (1000, 0.3), (2000, 0.6)])
+    _fake_finished(runs["vtt", 0], 0.9, [(0, 0.1), (1000, 0.5), (2000, 0.8)],
+                   {"actor_episodes": 40, "actor_successes": 7, "actor_touching_share": 0.2})
+    _fake_finished(runs["vtt", 1], 0.7, [(0, 0.0), (1000, 0.3), (2000, 0.6)],
+                   {"actor_episodes": 38, "actor_successes": 3, "actor_touching_share": 0.4})
     _fake_finished(runs["concat", 0], 0.4, [(0, 0.1), (1000, 0.2), (2000, 0.4)])
     out = report(spec, list(runs.values()))  # concat seed 1 has not finished
     rows = {r["fusion"]: r for r in json.loads(Path(out["table_json"]).read_text())["rows"]}
@@ -228,6 +232,11 @@ def test_report_writes_the_table_and_the_figure(tmp_path):
                                                  "seeds": 2}
     assert rows["vtt"]["updates_per_s_mean"] == pytest.approx(1000 / 600)
     assert "| reach | vtt | full | 0.70 ± 0.14 | 10 | 1.67 |" in md  # the 2,000 mark
+    # what the training episodes found; a run without the keys (concat's) shows "-"
+    assert rows["vtt"]["training_successes_per_seed"] == [7, 3]
+    assert rows["vtt"]["touching_share_mean"] == pytest.approx(0.3)
+    assert "| reach | vtt | full | 7/40, 3/38 | 0.30 ± 0.14 |" in md
+    assert "| reach | concat | full | - | - |" in md
     # the figure's dashed line: the random policy on the periodic episodes where known
     (runs["vtt", 0].folder / "baseline.json").write_text(json.dumps({"success_rate": 0.3}))
     results = collect(list(runs.values()))
