@@ -91,20 +91,24 @@ def roc_auc(positive, negative) -> float | None:
     return float((r_pos - len(pos) * (len(pos) + 1) / 2.0) / (len(pos) * len(neg)))
 
 
+def episode_scores(e: dict, weight: float = 0.0):
+    """The step scores of one recorded episode, the contact term weighted `weight`."""
+    from vtt.guard import step_scores
+
+    return step_scores(e["align"], e["contact_logit"], e["contact"], weight)
+
+
 def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: int,
                   window: int, low: float | None = None, weight: float = 0.0) -> dict:
     """The per-fault figures of the module docstring from recorded episodes."""
     import numpy as np
 
-    from vtt.guard import first_trip, smooth, step_scores
-
-    def scores(e, w):
-        return step_scores(e["align"], e["contact_logit"], e["contact"], w)
+    from vtt.guard import first_trip, smooth
 
     def tail(episodes, w=weight, smoothed=True, touching=None):
         out = []
         for e in episodes:
-            s = scores(e, w)
+            s = episode_scores(e, w)
             s = smooth(s, window) if smoothed else s
             s = s[start:]
             if touching is not None:  # only the steps at which the hand (truly) touches or not
@@ -114,7 +118,7 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
 
     delays, detected = [], 0
     for e in faulty:
-        m = smooth(scores(e, weight), window)
+        m = smooth(episode_scores(e, weight), window)
         trip = first_trip(m, threshold, k, start=start, low=low)
         if trip is not None:
             detected += 1
@@ -159,7 +163,6 @@ def run(args: argparse.Namespace) -> int:
         run_maximum,
         run_minimum,
         smooth,
-        step_scores,
     )
     from vtt.learning.guard_runs import guard_episodes, load_actor
 
@@ -197,8 +200,7 @@ def run(args: argparse.Namespace) -> int:
             cal_source = args.calibration
         else:
             cal_eps = episodes(args.seed + 10_000, args.calibration_episodes)
-            cal = calibrate([step_scores(e["align"], e["contact_logit"], e["contact"], weight)
-                             for e in cal_eps], args.false_alarm_rate,
+            cal = calibrate([episode_scores(e, weight) for e in cal_eps], args.false_alarm_rate,
                             args.k, args.window, two_sided=args.two_sided)
             threshold, k, window, low = cal["threshold"], args.k, args.window, cal["low"]
             cal_source = f"{args.calibration_episodes} clean episodes from seed {args.seed + 10_000}"
@@ -223,8 +225,7 @@ def run(args: argparse.Namespace) -> int:
                   flush=True)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from exc
-    clean_scores = [step_scores(e["align"], e["contact_logit"], e["contact"], weight)
-                    for e in clean]
+    clean_scores = [episode_scores(e, weight) for e in clean]
     smoothed = [smooth(s, window) for s in clean_scores]
     runs = [(run_minimum(m, k) > threshold) | (run_maximum(m, k) < (-np.inf if low is None
                                                                     else low))

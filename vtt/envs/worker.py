@@ -90,11 +90,12 @@ def _stderr_fd() -> int:
         return 2
 
 
-def spawn_worker(module: str, env: dict[str, str] | None = None, new_session: bool = False):
+def spawn_worker(module: str, env: dict[str, str] | None = None):
     """`python -m <module> R W` in a fresh interpreter, talking over two pipes (R: what it
     reads, W: what it writes); its stdout goes to this process's stderr. Returns (the process,
     the Connection that sends to it, the one that receives from it). `env`: its environment
-    (default this one's); `new_session`: a session of its own (no terminal signals)."""
+    (default this one's). It runs in a session of its own: a terminal's signals (Ctrl-C)
+    reach only this process, which closes it."""
     to_child_r, to_child_w = os.pipe()
     from_child_r, from_child_w = os.pipe()
     try:
@@ -103,7 +104,7 @@ def spawn_worker(module: str, env: dict[str, str] | None = None, new_session: bo
         proc = subprocess.Popen(
             [sys.executable, "-m", module, str(to_child_r), str(from_child_w)],
             pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL,
-            stdout=_stderr_fd(), close_fds=True, env=env, start_new_session=new_session)
+            stdout=_stderr_fd(), close_fds=True, env=env, start_new_session=True)
     except BaseException:
         os.close(to_child_w)
         os.close(from_child_r)
@@ -122,9 +123,7 @@ class ProcessEnv:
 
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; known tasks: {sorted(TASKS)}")
-        # a session of its own: a Ctrl-C at the terminal stops the parent, which closes its
-        # envs in order, and does not kill the worker in the middle of a step
-        self._proc, self._send, self._conn = spawn_worker("vtt.envs.worker", new_session=True)
+        self._proc, self._send, self._conn = spawn_worker("vtt.envs.worker")
         self._pending = False
         self._closed = False
         self._send.send((task, seed, overrides))

@@ -128,8 +128,7 @@ class EvalWorker:
         from vtt.envs.worker import spawn_worker
 
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        self._proc, self._send, self._conn = spawn_worker("vtt.learning.eval_worker", env,
-                                                          new_session=True)
+        self._proc, self._send, self._conn = spawn_worker("vtt.learning.eval_worker", env)
         self.in_flight: dict | None = None  # the tag of the evaluation running, if any
         self._ready = False
         self._send.send((task, to_dict(agent_cfg), kwargs))
