@@ -87,7 +87,7 @@ LEARN_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
 LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
 
 FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
-DEFAULT_STEPS = 3000  # a local run's budget unless told: reach learns in ~15 min on 2 cores
+DEFAULT_STEPS = 5000  # a local run's budget unless told: reach learns in ~15 min on 2 cores
 UNLIMITED_STEPS = 10**9  # a timed run without a step budget: the clock is the budget
 
 
@@ -176,7 +176,7 @@ class LocalConfig:
 
 
 # Named local runs (`LocalConfig.named`, `vtt local --recipe`): the learning recipe as it
-# is ("learn", README's first command: reach, 3,000 env steps), the 30-minute reach run of
+# is ("learn", README's first command: reach, 5,000 env steps), the 30-minute reach run of
 # docs/RESULTS.md ("reach-30min": the clock is the budget), and the quick check that every
 # part runs ("smoke": a twentieth of the updates, short evaluations, no held-out one; it does
 # not learn).

@@ -1,6 +1,6 @@
 """`vtt local`: replay, learner and actor envs in one process (one in-process Zenoh session).
 
-The budget is `--steps N` env steps (default 3000) or `--minutes M` of wall clock (from the
+The budget is `--steps N` env steps (default 5000) or `--minutes M` of wall clock (from the
 start, collection and pre-training included). Either way the flags left unset take a named
 recipe, `--recipe learn` by default: the measured learning recipe of docs/RESULTS.md
 ("Learning evidence"), which ends by evaluating the best checkpoint over
@@ -37,7 +37,7 @@ COMMAND = ("local",)
 # the flags left unset take a named preset's values (services.run_spec.LOCAL_PRESETS;
 # --recipe learn, the default, is LEARN_RECIPE)
 RECIPES = ("learn", "reach-30min", "smoke")  # = LOCAL_PRESETS (a test checks; no configs load
-DEFAULT_STEPS = 3000  # here): services.run_spec.DEFAULT_STEPS
+DEFAULT_STEPS = 5000  # here): services.run_spec.DEFAULT_STEPS
 # OpenMP threads sleep at a barrier instead of spinning (services/cli.py sets it before torch
 # loads): the learner's team shares the cores with the actor and the env workers
 OMP_PASSIVE = True

@@ -21,8 +21,8 @@ def test_a_step_budget_takes_the_learning_recipe_like_a_timed_one():
                 cfg.eval_every_steps, cfg.eval_episodes, cfg.final_eval_episodes) \
             == (0.5, 1000, 300, 1000, 20, 100)
     assert door.env_steps == 10000 and door.agent_overrides == {}
-    reach = local()  # README's first command: reach, its measured overrides, 3,000 steps
-    assert reach.task == "reach" and reach.env_steps == 3000
+    reach = local()  # README's first command: reach, its measured overrides, 5,000 steps
+    assert reach.task == "reach" and reach.env_steps == 5000
     assert reach.agent_overrides == {"alignment_loss": False, "sac": {"lr": 1e-3},
                                      "latent": {"batch_size": 16}}
 
