@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         return time.perf_counter() - start, time.process_time() - cpu_start
 
     parts = {"model": agent.update_model, "sac": agent.update_sac,
-             "alignment": agent.update_alignment}
+             "alignment": lambda b: agent.update_alignment(b, model_batch)}
     batches = {"model": model_batch, "sac": sac_batch, "alignment": misaligned}
     for _ in range(args.warmup):
         for name, fn in parts.items():

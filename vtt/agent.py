@@ -6,9 +6,11 @@ target), the temperature and the optimisers; one method per update, as slac.pyto
     agent.update_model(batch)            KL + image NLL + reward NLL + l_VTT, one Adam step on
                                          the encoder and the latent model (lr 1e-4)
     agent.update_sac(batch)              critic, actor and temperature steps on the latent state
-    agent.update_alignment(misaligned)   BCE(align logit, 0) on misaligned pairs; steps the
-                                         encoder only (through the model optimiser, as the
-                                         reference does)
+    agent.update_alignment(misaligned, aligned)   BCE(align logit, 0) on misaligned pairs;
+                                         steps the encoder only, through the model optimiser
+                                         as the reference does (`cfg.alignment_step` "shared"),
+                                         or, with "own", a balanced BCE with half the frames
+                                         from `aligned` and an Adam of its own
     agent.iteration(model_batch, sac_batch, misaligned_batch)   the three above, in that order
 
 Batches are the numpy dicts of the shared contract (rgb uint8 (B, S+1, 3, 84, 84), wrench
@@ -52,6 +54,8 @@ from vtt.models.curiosity import TouchPredictor
 from vtt.models.latent import LatentModel
 from vtt.models.sac import TanhGaussianActor, TwinQ, actor_inputs_of_window, soft_update
 from vtt.spec import BATCH_KEYS, IMAGE_SHAPE, WRENCH_DIM, batch_shapes
+
+ALIGNMENT_STEPS = ("shared", "own")  # cfg.alignment_step: see AgentConfig and update_alignment
 
 
 def resolve_device(name: str) -> torch.device:
@@ -195,6 +199,11 @@ class SlacAgent:
 
         enc_params = list(self.encoder.parameters())
         self.optim_model = adam(enc_params + list(self.latent.parameters()), cfg.latent.lr)
+        if cfg.alignment_step not in ALIGNMENT_STEPS:
+            raise ValueError(f"alignment_step must be one of {ALIGNMENT_STEPS}, "
+                             f"got {cfg.alignment_step!r}")
+        self.optim_align = (adam(enc_params, cfg.latent.lr)
+                            if cfg.alignment_loss and cfg.alignment_step == "own" else None)
         critic_params = list(self.critic.parameters())
         if cfg.sac.critic_grad_to_encoder:
             critic_params += enc_params
@@ -230,7 +239,8 @@ class SlacAgent:
             "optim_critic": self.optim_critic,
             "optim_actor": self.optim_actor,
             "optim_alpha": self.optim_alpha,
-        } | ({"optim_touch": self.optim_touch} if self.optim_touch is not None else {})
+        } | ({"optim_touch": self.optim_touch} if self.optim_touch is not None else {}) | (
+            {"optim_align": self.optim_align} if self.optim_align is not None else {})
 
     @property
     def alpha(self) -> Tensor:
@@ -323,7 +333,8 @@ class SlacAgent:
             decoder_autocast=self._decoder_autocast(),
         )
         # l_VTT: every frame of a window is aligned; contact from the batch label
-        losses |= l_vtt(out.align_logit if self.cfg.alignment_loss else None, aligned=True,
+        in_model_step = self.cfg.alignment_loss and self.optim_align is None
+        losses |= l_vtt(out.align_logit if in_model_step else None, aligned=True,
                         contact_logit=out.contact_logit if self.cfg.contact_loss else None,
                         contact=b["contact"])
         total = sum(losses.values())
@@ -419,25 +430,41 @@ class SlacAgent:
 
     # -- the alignment step ----------------------------------------------------------------
 
-    def update_alignment(self, misaligned: Mapping[str, np.ndarray]) -> dict[str, float]:
-        """BCE(align logit, 0) on misaligned pairs; only the encoder receives gradient."""
+    def update_alignment(self, misaligned: Mapping[str, np.ndarray],
+                         aligned: Mapping[str, np.ndarray] | None = None) -> dict[str, float]:
+        """The alignment step; only the encoder receives gradient. "shared": BCE(align logit,
+        0) on the misaligned pairs, with the model's Adam. "own": BCE against 0 on the first
+        ceil(B/2) misaligned windows and against 1 on the last floor(B/2) windows of
+        `aligned` (the model batch), the same frame count, with the step's own Adam."""
         if not self.cfg.alignment_loss:
             return {}
         b = self.to_device(misaligned)
-        rgb = b["rgb"].reshape(-1, *IMAGE_SHAPE)
-        wrench = b["wrench"].reshape(-1, WRENCH_DIM)
+        rgb, wrench = b["rgb"], b["wrench"]
+        optim = self.optim_model  # holds the encoder; parameters without a gradient are skipped
+        target = torch.zeros(rgb.shape[:2], device=self.device)
+        if self.optim_align is not None:
+            if aligned is None:
+                raise ValueError('alignment_step "own" needs the aligned (model) batch')
+            a = self.to_device(aligned)
+            keep = (rgb.shape[0] + 1) // 2
+            rgb = torch.cat([rgb[:keep], a["rgb"][keep:]])
+            wrench = torch.cat([wrench[:keep], a["wrench"][keep:]])
+            target[keep:] = 1.0
+            optim = self.optim_align
+        rgb = rgb.reshape(-1, *IMAGE_SHAPE)
+        wrench = wrench.reshape(-1, WRENCH_DIM)
+        target = target.reshape(-1)
         n = rgb.shape[0]
-        # The model optimiser holds the encoder; parameters without a gradient are skipped.
-        self.optim_model.zero_grad(set_to_none=True)
+        optim.zero_grad(set_to_none=True)
         loss = torch.zeros((), device=self.device)
         # mean BCE over all frames = sum over chunks of (chunk's BCE sum / n): gradients are
         # accumulated chunk by chunk (cache-sized pieces on the CPU), the same gradient.
         for piece in self._chunks(n):
             logit = self.encode(rgb[piece], wrench[piece]).align_logit
-            part = l_vtt(logit, aligned=False, reduction="sum")["align"] / n
+            part = F.binary_cross_entropy_with_logits(logit, target[piece], reduction="sum") / n
             part.backward()
             loss += part.detach()
-        self.optim_model.step()
+        optim.step()
         self.steps["alignment"] += 1
         return self._floats({"align": loss})
 
@@ -452,12 +479,13 @@ class SlacAgent:
         """Model, SAC and alignment steps; losses as 'model/...', 'sac/...', 'alignment/...'
         and the seconds each part took as 'time/...'."""
         out: dict[str, float] = {}
-        parts = [("model", self.update_model, model_batch), ("sac", self.update_sac, sac_batch)]
+        parts = [("model", self.update_model, (model_batch,)),
+                 ("sac", self.update_sac, (sac_batch,))]
         if misaligned_batch is not None and self.cfg.alignment_loss:
-            parts.append(("alignment", self.update_alignment, misaligned_batch))
-        for name, update, batch in parts:
+            parts.append(("alignment", self.update_alignment, (misaligned_batch, model_batch)))
+        for name, update, batches in parts:
             start = time.perf_counter()
-            losses = update(batch)
+            losses = update(*batches)
             self._sync()
             out[f"time/{name}_s"] = time.perf_counter() - start
             out |= {f"{name}/{k}": v for k, v in losses.items()}

@@ -97,6 +97,11 @@ class AgentConfig:
     seq_len: int = 8  # S: frames of history; windows hold S+1 frames
     contact_loss: bool = True  # ablation: BCE on the contact token
     alignment_loss: bool = True  # ablation: BCE on the alignment token (and the misaligned step)
+    # "shared" (the reference's): the aligned frames' BCE in the model step, the misaligned
+    # pairs' in a step of the model's Adam; "own": the model step leaves the alignment token
+    # out, and the alignment step takes a balanced BCE (half aligned frames of the model
+    # batch, half misaligned pairs) with an Adam of its own on the encoder
+    alignment_step: str = "shared"
     device: str = "auto"  # "auto" picks CUDA when present, else "cpu"
     bf16: bool = False  # bfloat16 autocast of encoder + decoder (and the Policy); losses fp32
     # CPU only: frames per encoder call where a step can split its frames (the no-grad SAC

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -113,3 +114,42 @@ def test_chunked_encoding_computes_the_same(make_cfg, make_batch, fusion):
         # order can move an element by a few % of the lr (1e-3); a chunking bug moves many by ~lr
         torch.testing.assert_close(p, q, rtol=1e-5, atol=5e-5, msg=name)
 
+
+
+def test_own_alignment_step_is_balanced_with_its_own_optimiser(make_cfg, make_batch):
+    """alignment_step "own": the model step leaves the align token out; the alignment step
+    takes half misaligned pairs (target 0) and half aligned frames (target 1), steps the
+    encoder with its own Adam and leaves the model optimiser's state alone."""
+    cfg = make_cfg(alignment_step="own")
+    agent = SlacAgent(cfg)
+    assert "optim_align" in agent.optimisers
+    model_losses = agent.update_model(make_batch(4, cfg.seq_len, cfg.action_dim))
+    assert "align" not in model_losses and "contact" in model_losses
+    assert agent.encoder.readout.align_head.weight.grad is None  # the model step left it
+    moments = {id(p): s["exp_avg"].clone() for p, s in agent.optim_model.state.items()}
+    misaligned = make_batch(4, cfg.seq_len, cfg.action_dim, seed=3)
+    aligned = make_batch(4, cfg.seq_len, cfg.action_dim, seed=4)
+    before = {name: snapshot(net) for name, net in agent.networks.items()}
+    # the step's loss is the balanced BCE: its value from the logits it was computed on
+    rgb = np.concatenate([misaligned["rgb"][:2], aligned["rgb"][2:]])
+    wrench = np.concatenate([misaligned["wrench"][:2], aligned["wrench"][2:]])
+    with torch.no_grad():
+        logit = agent.encode(torch.from_numpy(rgb), torch.from_numpy(wrench)).align_logit
+    target = torch.zeros_like(logit)
+    target[2:] = 1.0
+    expected = torch.nn.functional.binary_cross_entropy_with_logits(logit, target).item()
+    losses = agent.update_alignment(misaligned, aligned)
+    assert abs(losses["align"] - expected) < 1e-5
+    assert not unchanged(agent.encoder, before["encoder"])
+    for name in ("latent", "actor", "critic", "critic_target"):
+        assert unchanged(agent.networks[name], before[name]), name
+    for p, s in agent.optim_model.state.items():  # the model's Adam did not step
+        torch.testing.assert_close(s["exp_avg"], moments[id(p)])
+    assert agent.optim_align.state  # its own did
+    with pytest.raises(ValueError, match="needs the aligned"):
+        agent.update_alignment(misaligned)
+
+
+def test_alignment_step_names_are_checked(make_cfg):
+    with pytest.raises(ValueError, match="alignment_step"):
+        SlacAgent(make_cfg(alignment_step="separate"))

@@ -238,7 +238,8 @@ class SlacLearner:
             return False
         losses = self._timed("model", self.agent.update_model, batch, "model")
         if mis is not None:
-            losses |= self._timed("alignment", self.agent.update_alignment, mis, "alignment")
+            losses |= self._timed("alignment", lambda m: self.agent.update_alignment(m, batch),
+                                  mis, "alignment")
         self.counters["pretrain_done"] += 1
         self._log_losses(losses)
         return True
