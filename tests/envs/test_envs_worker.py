@@ -93,7 +93,10 @@ def test_a_ctrl_c_at_the_terminal_reaches_the_parent_and_not_its_env_workers():
     """A SIGINT to the foreground process group (what a terminal's Ctrl-C sends) interrupts
     the parent; its env still steps afterwards, so the parent can stop in order."""
     code = (
-        "import sys, time, numpy as np\n"
+        "import signal, sys, time, numpy as np\n"
+        # as a process started from a terminal has it: a test run launched in the background
+        # of a non-interactive shell inherits SIGINT ignored, and Python then leaves it so
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from vtt.envs.worker import ProcessEnv\n"
         "e = ProcessEnv('reach', seed=0); e.reset()\n"
         "print('ready', flush=True)\n"

@@ -10,7 +10,7 @@ import pytest
 
 from proto import ErrorReply, SampleRequest, keys
 from services.metrics import MetricsServer
-from services.replay.client import ReplayClient, SampleError
+from services.replay.client import ReplayClient, ReplayUnavailable, SampleError
 from services.replay.synthetic import ChunkMaker
 
 RUN = "t1"  # the run of the make_replay fixture (conftest.py)
@@ -83,9 +83,20 @@ def test_unknown_episode_and_invalid_chunks_rejected_with_reason(make_replay, pr
 def test_sampling_kinds_and_errors(make_replay, probe, sessions):
     srv = make_replay(min_size=1)
     client = ReplayClient(sessions[1], RUN, slack_s=5.0)
-    with pytest.raises(SampleError) as e:
-        client.sample("model", 4, timeout=0.2)
-    assert e.value.reason in ("insufficient_data", "rate_limited")
+    # the replay's queryable reaches the client's session asynchronously: a query sent before
+    # it has arrived finds no replay (a loaded machine took longer than a first query)
+    deadline = time.monotonic() + 30.0
+    while True:
+        try:
+            client.sample("model", 4, timeout=0.2)
+        except SampleError as e:
+            assert e.reason in ("insufficient_data", "rate_limited")
+            break
+        except ReplayUnavailable:
+            assert time.monotonic() < deadline, "the replay never answered"
+            time.sleep(0.2)
+            continue
+        pytest.fail("an empty replay served a batch")
     mk = ChunkMaker(RUN, "a1", chunk_steps=8, episode_steps=24)
     for _ in range(3):
         for c in mk.episode_chunks():
