@@ -137,7 +137,7 @@ def l_vtt(align_logit: Tensor | None, aligned: bool, contact_logit: Tensor | Non
     0 for the misaligned pairs of the alignment step) and "contact" (the contact token's logit
     against the batch's contact label). A term whose logit is None is left out; `reduction`
     applies to every term. The model step takes both on its aligned windows; the alignment
-    step takes "align" alone on misaligned pairs, with the encoder only stepping."""
+    step (`update_alignment`) computes its own BCE on its frames, the encoder only stepping."""
     terms: dict[str, Tensor] = {}
     if align_logit is not None:
         target = torch.ones_like(align_logit) if aligned else torch.zeros_like(align_logit)
@@ -445,10 +445,12 @@ class SlacAgent:
         if self.optim_align is not None:
             if aligned is None:
                 raise ValueError('alignment_step "own" needs the aligned (model) batch')
-            a = self.to_device(aligned)
             keep = (rgb.shape[0] + 1) // 2
-            rgb = torch.cat([rgb[:keep], a["rgb"][keep:]])
-            wrench = torch.cat([wrench[:keep], a["wrench"][keep:]])
+            # only the half it uses goes to the device (the model step checked the batch)
+            a = {k: torch.from_numpy(np.ascontiguousarray(aligned[k][keep:])).to(self.device)
+                 for k in ("rgb", "wrench")}
+            rgb = torch.cat([rgb[:keep], a["rgb"]])
+            wrench = torch.cat([wrench[:keep], a["wrench"]])
             target[keep:] = 1.0
             optim = self.optim_align
         rgb = rgb.reshape(-1, *IMAGE_SHAPE)
