@@ -32,7 +32,9 @@ Ablation switches, each mapped onto the agent config through `vtt local --set`:
 step); `compression = N` -> `fusion.compression=N` (VTT's per-token compression d -> d/N;
 1 = none); `param_matched = true` -> `fusion.cnn_channels=<width>`, the concat / PoE CNN
 width whose encoder parameter count is closest to the VTT's at the same preset and overrides
-(`vtt.models.match_parameters`; a no-op for vtt and mult); `set = [...]` -> more overrides.
+(`vtt.models.match_parameters`; a no-op for vtt and mult); `set = [...]` -> more overrides;
+`args = [...]` -> more `vtt local` arguments for this variant's runs, after budget.args (e.g.
+`["--demos", "runs/demos/pushing20", "--demo-ratio", "0.5"]`: what is not an agent knob).
 
 Every run is a folder `<out>/runs/<task>-<fusion>-<ablation>-s<seed>/` (the `vtt local`
 run folder, with its `local.log`, the `command.json` that launched it, its TensorBoard events

@@ -16,8 +16,9 @@ from vtt.envs import TASKS
 TOP_KEYS = {"name", "out", "description", "tasks", "fusions", "seeds", "preset", "budget",
             "ablations"}
 BUDGET_KEYS = {"minutes", "steps", "marks", "final_eval_episodes", "args", "set"}
-ABLATION_KEYS = {"contact_loss", "alignment_loss", "compression", "param_matched", "set"}
-# `vtt local` options the runner sets itself, refused in budget.args
+ABLATION_KEYS = {"contact_loss", "alignment_loss", "compression", "param_matched", "set",
+                 "args"}
+# `vtt local` options the runner sets itself, refused in budget.args and an ablation's args
 RUNNER_OPTIONS = {"--task", "--fusion", "--seed", "--preset", "--minutes", "--steps",
                   "--final-eval-episodes", "--run-dir", "--runs", "--resume", "--json"}
 THRESHOLDS = (0.5, 0.8)
@@ -157,16 +158,7 @@ def parse_spec(data: dict, path: Path | None = None) -> Spec:
     marks = int(_number("budget.marks", budget.get("marks", DEFAULT_MARKS), 1, integer=True))
     episodes = _number("budget.final_eval_episodes", budget.get("final_eval_episodes", 100), 1,
                        integer=True)
-    args = budget.get("args", [])
-    if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
-        raise SpecError(f"budget.args must be a list of strings, got {args!r}")
-    for a in args:
-        if a.split("=", 1)[0] in RUNNER_OPTIONS:
-            raise SpecError(f"budget.args: {a.split('=', 1)[0]} is set by the runner from the "
-                            f"spec (tasks, fusions, seeds, preset, budget.steps or "
-                            f"budget.minutes, budget.final_eval_episodes); remove it")
-        if a in ("--set",):
-            raise SpecError("budget.args: put overrides in budget.set, not --set")
+    args = _check_args("budget", budget.get("args", []))
     sets = _check_sets("budget.set", budget.get("set", []))
 
     ablations = data.get("ablations", {"full": {}})
@@ -187,6 +179,8 @@ def parse_spec(data: dict, path: Path | None = None) -> Spec:
             _number(f"{where}.compression", switches["compression"], 1, integer=True)
         if "set" in switches:
             _check_sets(f"{where}.set", switches["set"])
+        if "args" in switches:
+            _check_args(where, switches["args"])
         checked[label] = dict(switches)
     spec = Spec(name=name, out=Path(out), tasks=tasks, fusions=fusions, seeds=seeds,
                 minutes=minutes, steps=steps, marks=marks, preset=preset, final_eval_episodes=int(episodes),
@@ -211,16 +205,37 @@ def load_spec(path: str | Path) -> Spec:
         raise SpecError(f"{path}: {exc}") from exc
 
 
+def _check_args(where: str, args) -> list[str]:
+    """`vtt local` flags of budget.args or of an ablation: strings, none the runner sets."""
+    if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
+        raise SpecError(f"{where}.args must be a list of strings, got {args!r}")
+    for a in args:
+        if a.split("=", 1)[0] in RUNNER_OPTIONS:
+            raise SpecError(f"{where}.args: {a.split('=', 1)[0]} is set by the runner from "
+                            f"the spec (tasks, fusions, seeds, preset, budget.steps or "
+                            f"budget.minutes, budget.final_eval_episodes); remove it")
+        if a in ("--set",):
+            raise SpecError(f"{where}.args: put overrides in {where}.set, not --set")
+    return list(args)
+
+
 class _RaisingParser(argparse.ArgumentParser):
+    where = "budget.args"
+
     def error(self, message: str):
-        raise SpecError(f"budget.args: vtt local refuses them: {message}")
+        raise SpecError(f"{self.where}: vtt local refuses them: {message}")
 
 
 def _check_local_args(spec: Spec) -> None:
-    """Parse budget.args with `vtt local`'s own parser, so that a typo fails now."""
+    """Parse budget.args, and them with each ablation's args, with `vtt local`'s own parser,
+    so that a typo fails now."""
     parser = _RaisingParser(prog="vtt local", add_help=False, allow_abbrev=False)
     local_command.add_arguments(parser)
     parser.parse_args(list(spec.args))
+    for label, switches in spec.ablations.items():
+        if switches.get("args"):
+            parser.where = f"ablations.{label}.args"
+            parser.parse_args(list(spec.args) + list(switches["args"]))
 
 
 # --------------------------------------------------------------------------------- the grid
@@ -269,7 +284,7 @@ def plan(spec: Spec, jobs: int = 1) -> list[Run]:
                         argv += ["--metrics-port", "-1"]
                     if jobs > 1 and "--threads" not in spec.args:
                         argv += ["--threads", "1"]
-                    argv += list(spec.args)
+                    argv += list(spec.args) + list(switches.get("args", []))
                     for s in sets:
                         argv += ["--set", s]
                     runs.append(Run(task, fusion, label, seed, folder, argv))

@@ -64,6 +64,11 @@ def _spec(**over) -> dict:
     (_spec(ablations={"a": {"contact_loss": "no"}}), "ablations.a.contact_loss must be true"),
     (_spec(ablations={"a": {"compression": 0}}), "ablations.a.compression must be >= 1"),
     (_spec(ablations={"a": 3}), "ablations.a must be a table"),
+    (_spec(ablations={"a": {"args": "--demos x"}}), "ablations.a.args must be a list"),
+    (_spec(ablations={"a": {"args": ["--seed", "3"]}}), "ablations.a.args: --seed is set by"),
+    (_spec(ablations={"a": {"args": ["--set", "x=1"]}}), "in ablations.a.set, not --set"),
+    (_spec(ablations={"a": {"args": ["--demo-ratios", "1"]}}),
+     "ablations.a.args: vtt local refuses"),
 ])
 def test_bad_specs_are_refused_naming_the_key(data, match):
     with pytest.raises(SpecError, match=match):
@@ -145,6 +150,12 @@ def test_ablation_switches_map_onto_config_overrides(tmp_path):
     assert abs(encoder_parameters(matched) - vtt) < abs(encoder_parameters(default) - vtt)
     run = runs["concat", "no_contact"]
     assert run.folder == tmp_path / "runs" / "reach-concat-no_contact-s3"
+    demo = parse_spec(_spec(budget={"minutes": 1, "args": ["--pretrain", "5"]},
+                            ablations={"plain": {}, "demos": {"args": ["--demos", "d"]}}))
+    argv = {r.ablation: r.argv for r in plan(demo)}
+    assert "--demos" not in argv["plain"]
+    assert argv["demos"][argv["demos"].index("--demos") + 1] == "d"
+    assert argv["demos"].index("--demos") > argv["demos"].index("--pretrain")  # after budget's
     assert run.argv[run.argv.index("--threads") + 1] == "1"  # jobs > 1: one thread each
 
 
