@@ -30,6 +30,13 @@ def pytest_terminal_summary(terminalreporter):
                                     f"(reset after each): {', '.join(_LEFT_REAL_TIME)}")
 
 
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    """Each test its own user cache (the random baseline's, vtt/learning/baseline_cache.py):
+    no test hits an entry another test, or an earlier run of the suite, left."""
+    monkeypatch.setenv("VTT_CACHE_DIR", str(tmp_path / "cache"))
+
+
 @pytest.fixture
 def port() -> int:
     return free_port()

@@ -174,9 +174,10 @@ def test_door_is_evaluated_closed_periodically_and_at_the_end(tmp_path):
     assert all(0.0 <= a <= 0.6 for a in angles) and max(angles) > 0.05
 
 
-def test_the_random_policys_held_out_episodes_are_reused_by_the_next_run_beside(tmp_path):
-    """Two runs in one folder: the second reads the random policy's episodes from the first's
-    cache (the same figures and records); other seeds miss it."""
+def test_the_random_policys_held_out_episodes_are_reused_by_the_next_run(tmp_path):
+    """Two runs in two folders: the second reads the random policy's episodes from the
+    user's cache, where the first left them (the same figures and records); other seeds miss
+    it."""
     import json
     import shutil
 
@@ -193,7 +194,7 @@ def test_the_random_policys_held_out_episodes_are_reused_by_the_next_run_beside(
         learner.checkpoint()
     finally:
         learner.close()
-    second = tmp_path / "runs" / "reach-s1"
+    second = tmp_path / "elsewhere" / "reach-s1"
     shutil.copytree(first, second)
     kw = {"episodes": 2, "seed": 1_000_000, "workers": 1, "video_episodes": 0}
     a = held_out_evaluation(first, "reach", **kw)
@@ -201,7 +202,23 @@ def test_the_random_policys_held_out_episodes_are_reused_by_the_next_run_beside(
     assert not a["random_cached"] and b["random_cached"]
     assert b["random_success"] == a["random_success"] and b["random_return"] == a["random_return"]
     assert b["episode_records"]["random"] == a["episode_records"]["random"]
-    assert len(list((tmp_path / "runs" / ".random-baseline").glob("*.json"))) == 1
+    assert len(list((tmp_path / "cache" / "random-baseline").glob("*.json"))) == 1
     assert json.loads((second / "final_eval.json").read_text())["random_cached"] is True
     other = held_out_evaluation(second, "reach", **{**kw, "seed": 2_000_000})
     assert not other["random_cached"]
+
+
+def test_the_random_baselines_cache_is_the_users_unless_it_cannot_be_written(tmp_path,
+                                                                            monkeypatch):
+    from vtt.learning.baseline_cache import folder_for
+
+    run = tmp_path / "runs" / "r"
+    monkeypatch.setenv("VTT_CACHE_DIR", str(tmp_path / "mine"))
+    assert folder_for(run) == tmp_path / "mine" / "random-baseline"
+    monkeypatch.delenv("VTT_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert folder_for(run) == tmp_path / "xdg" / "vtt" / "random-baseline"
+    blocked = tmp_path / "blocked"
+    blocked.write_text("a file, not a folder")
+    monkeypatch.setenv("VTT_CACHE_DIR", str(blocked))
+    assert folder_for(run) == (tmp_path / "runs" / ".random-baseline").resolve()

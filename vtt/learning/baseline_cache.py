@@ -6,8 +6,10 @@ evaluation: door's 100 + 100 held-out episodes took 575 s on one core, docs/RESU
 
 The key hashes those inputs with the source of the envs, the env loop and the evaluation, and
 the pybullet and numpy versions: any change to them misses the cache. Entries are JSON files
-in a folder (`held_out_evaluation` uses `.random-baseline/` beside the run folder, shared by
-the runs of one experiment or one runs/ folder). `computing(folder, k, stop)` holds a lock
+in a folder, `folder_for(run_folder)`: `$VTT_CACHE_DIR/random-baseline/` when that is set, else
+the user's cache (`$XDG_CACHE_HOME` or `~/.cache`, then `vtt/random-baseline/`), shared by every
+run of the user whatever folder it writes to; `.random-baseline/` beside the run folder only
+where the user's cache cannot be written. `computing(folder, k, stop)` holds a lock
 file per key while a run steps the episodes, so that a second run reaching its final
 evaluation at the same moment waits for the first one's entry instead of stepping the same
 episodes beside it.
@@ -19,6 +21,7 @@ import contextlib
 import fcntl
 import hashlib
 import json
+import os
 import time
 from functools import lru_cache
 from importlib import metadata
@@ -44,6 +47,23 @@ def code_digest() -> str:
     for package in ("pybullet", "numpy"):
         h.update(f"{package}={metadata.version(package)}".encode())
     return h.hexdigest()
+
+
+def folder_for(run_folder: str | Path) -> Path:
+    """Where the random episodes of a run writing to `run_folder` are kept (see above)."""
+    if os.environ.get("VTT_CACHE_DIR"):
+        base = Path(os.environ["VTT_CACHE_DIR"])
+    else:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "vtt"
+    folder = base / "random-baseline"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".probe-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+        return folder
+    except OSError:
+        return Path(run_folder).resolve().parent / ".random-baseline"
 
 
 def key(task: str, env_overrides: dict, seed: int, episodes: int) -> str:

@@ -60,6 +60,7 @@ from vtt.env_loop import EnvLoop
 from vtt.envs import parse_env_sets
 from vtt.envs.worker import start_envs
 from vtt.guard import GuardConfig, smooth, step_scores
+from vtt.learning import baseline_cache
 from vtt.learning.checkpoint import BEST, LATEST, load_checkpoint, resolve, write_json
 from vtt.policy import Policy
 
@@ -276,8 +277,6 @@ class Evaluator:
 def _random_episodes(ev: Evaluator, task: str, env_overrides: dict, seed: int, episodes: int,
                      cache, progress, stop) -> dict:
     """The random policy on the evaluation's episodes: from `cache` when it holds them."""
-    from vtt.learning import baseline_cache
-
     if not cache:
         return _step_random(ev, seed, progress, stop) | {"random_cached": False}
     k = baseline_cache.key(task, env_overrides, seed, episodes)
@@ -382,8 +381,8 @@ def held_out_evaluation(folder, task: str, episodes: int, seed: int, workers: in
     same ones, with progress lines on `out`. Writes and returns `<folder>/final_eval.json`
     (`record`'s fields, e.g. the run's task and budget, with the figures); None when `stop`
     interrupts it. Its first `video_episodes` episodes become `<folder>/videos/final-ep<k>.mp4`.
-    The random policy's episodes come from `<folder>/../.random-baseline/` when another run
-    beside this one already stepped the same ones (`random_cache`; baseline_cache.py)."""
+    The random policy's episodes come from the user's cache (`baseline_cache.folder_for`)
+    when an earlier run already stepped the same ones (`random_cache`; baseline_cache.py)."""
     folder = Path(folder)
     t0 = time.monotonic()
     print(f"final eval: the best checkpoint and the random policy over {episodes} episodes each "
@@ -400,7 +399,7 @@ def held_out_evaluation(folder, task: str, episodes: int, seed: int, workers: in
                                      random=True, progress=progress, workers=workers, stop=stop,
                                      video_dir=folder / "videos" if video_episodes else None,
                                      video_episodes=video_episodes, video_stem="final",
-                                     random_cache=(folder.resolve().parent / ".random-baseline"
+                                     random_cache=(baseline_cache.folder_for(folder)
                                                    if random_cache else None))
     except EvaluationStopped:
         print("final eval interrupted: no final_eval.json", file=out, flush=True)
