@@ -101,7 +101,7 @@ def figures(p_aligned, p_misaligned, disagree) -> dict:
     pairs' contact disagreement."""
     import numpy as np
 
-    from bench.guard import roc_auc
+    from vtt.guard import roc_auc
 
     eps = 1e-7
     bce = -0.5 * (np.mean(np.log(np.clip(p_aligned, eps, 1.0)))
@@ -152,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
     from services.errors import UserError
     from vtt.agent import SlacAgent
     from vtt.config import from_dict
+    from vtt.guard import has_alignment_head
     from vtt.learning.checkpoint import load_checkpoint, resolve
 
     set_torch_threads(args.threads)
@@ -161,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
         state = load_checkpoint(file)
         cfg = from_dict(state["config"])
         cfg.device = "cpu"
-        if not (cfg.fusion.name == "vtt" and cfg.alignment_loss):
+        if not (has_alignment_head(cfg.fusion.name) and cfg.alignment_loss):
             raise ValueError(f"{file}: fusion {cfg.fusion.name!r} "
                              f"(alignment_loss={cfg.alignment_loss}) has no alignment head")
         agent = SlacAgent(cfg)

@@ -69,28 +69,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="end with one JSON line")
 
 
-def roc_auc(positive, negative) -> float | None:
-    """P(a positive scores above a negative) + half the ties (Mann-Whitney); None if empty."""
-    import numpy as np
-
-    pos, neg = np.asarray(positive, float), np.asarray(negative, float)
-    if len(pos) == 0 or len(neg) == 0:
-        return None
-    allv = np.concatenate([pos, neg])
-    order = allv.argsort(kind="mergesort")
-    ranks = np.empty(len(allv))
-    sorted_v = allv[order]
-    i = 0
-    while i < len(allv):  # average ranks over ties
-        j = i
-        while j + 1 < len(allv) and sorted_v[j + 1] == sorted_v[i]:
-            j += 1
-        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
-        i = j + 1
-    r_pos = ranks[:len(pos)].sum()
-    return float((r_pos - len(pos) * (len(pos) + 1) / 2.0) / (len(pos) * len(neg)))
-
-
 def episode_scores(e: dict, weight: float = 0.0):
     """The step scores of one recorded episode, the contact term weighted `weight`."""
     from vtt.guard import step_scores
@@ -103,7 +81,7 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
     """The per-fault figures of the module docstring from recorded episodes."""
     import numpy as np
 
-    from vtt.guard import first_trip, smooth
+    from vtt.guard import first_trip, roc_auc, smooth
 
     def tail(episodes, w=weight, smoothed=True, touching=None):
         out = []

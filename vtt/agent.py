@@ -50,6 +50,7 @@ from torch.nn import functional as F
 
 from vtt import models
 from vtt.config import AgentConfig
+from vtt.guard import roc_auc
 from vtt.models.curiosity import TouchPredictor
 from vtt.models.latent import LatentModel
 from vtt.models.sac import TanhGaussianActor, TwinQ, actor_inputs_of_window, soft_update
@@ -469,6 +470,21 @@ class SlacAgent:
         optim.step()
         self.steps["alignment"] += 1
         return self._floats({"align": loss})
+
+    @torch.no_grad()
+    def alignment_auc(self, aligned: Mapping[str, np.ndarray],
+                      misaligned: Mapping[str, np.ndarray]) -> float | None:
+        """ROC AUC of the alignment head's logit, the frames of `aligned` (a model batch)
+        against those of `misaligned` (0.5: chance); None without an alignment loss. A
+        diagnostic: no gradient, no step."""
+        if not self.cfg.alignment_loss:
+            return None
+        logits = []
+        for batch in (aligned, misaligned):
+            rgb = torch.from_numpy(np.ascontiguousarray(batch["rgb"])).to(self.device)
+            wrench = torch.from_numpy(np.ascontiguousarray(batch["wrench"])).to(self.device)
+            logits.append(self.encode(rgb, wrench).align_logit.float().cpu().numpy())
+        return roc_auc(logits[0], logits[1])
 
     # -- one SLAC iteration -----------------------------------------------------------------
 

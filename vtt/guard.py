@@ -118,6 +118,21 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.clip(np.asarray(x, np.float64), -60.0, 60.0)))
 
 
+def roc_auc(positive, negative) -> float | None:
+    """P(a positive scores above a negative) + half the ties (Mann-Whitney U over the two
+    sizes); None when either side is empty."""
+    pos, neg = np.asarray(positive, float).ravel(), np.asarray(negative, float).ravel()
+    if len(pos) == 0 or len(neg) == 0:
+        return None
+    values = np.concatenate([pos, neg])
+    order = values.argsort(kind="mergesort")
+    _, first, counts = np.unique(values[order], return_index=True, return_counts=True)
+    ranks = np.empty(len(values))
+    ranks[order] = np.repeat(first + (counts + 1) / 2.0, counts)  # ties: their mean rank
+    u = ranks[:len(pos)].sum() - len(pos) * (len(pos) + 1) / 2.0
+    return float(u / (len(pos) * len(neg)))
+
+
 def step_scores(align_logit, contact_logit=None, contact=None,
                 contact_weight: float = 0.0) -> np.ndarray:
     """Per-step scores in [0, 1] (float64, the logits' shape); see the module docstring."""

@@ -153,3 +153,31 @@ def test_own_alignment_step_is_balanced_with_its_own_optimiser(make_cfg, make_ba
 def test_alignment_step_names_are_checked(make_cfg):
     with pytest.raises(ValueError, match="alignment_step"):
         SlacAgent(make_cfg(alignment_step="separate"))
+
+
+def test_alignment_auc_rises_from_chance_as_the_own_step_learns_a_separable_pairing(
+        make_cfg, make_batch):
+    """`alignment_auc` is the ROC AUC of the head's logits, aligned frames against misaligned
+    ones: at chance for a fresh head, near 1 once the own step has learnt a pairing the wrench
+    gives away; None without an alignment loss; it steps nothing."""
+    from vtt.guard import roc_auc
+
+    cfg = make_cfg(alignment_step="own")
+    agent = SlacAgent(cfg)
+    aligned = make_batch(8, cfg.seq_len, cfg.action_dim, seed=1)
+    misaligned = make_batch(8, cfg.seq_len, cfg.action_dim, seed=2)
+    aligned["wrench"][:] = 2.0  # the pairing: aligned frames feel +2, misaligned -2
+    misaligned["wrench"][:] = -2.0
+    before = snapshot(agent.encoder)
+    first = agent.alignment_auc(aligned, misaligned)
+    assert unchanged(agent.encoder, before)
+    with torch.no_grad():
+        logits = [agent.encode(torch.from_numpy(b["rgb"]), torch.from_numpy(b["wrench"]))
+                  .align_logit.numpy() for b in (aligned, misaligned)]
+    assert first == pytest.approx(roc_auc(*logits))
+    for _ in range(30):
+        agent.update_alignment(misaligned, aligned)
+    assert agent.alignment_auc(aligned, misaligned) > 0.95
+    # the same frames with their wrench swapped: the head now scores them the other way
+    assert agent.alignment_auc(misaligned, aligned) < 0.05
+    assert SlacAgent(make_cfg(alignment_loss=False)).alignment_auc(aligned, misaligned) is None

@@ -10,6 +10,7 @@ import numpy as np
 from services.builder import agent_config
 from vtt.agent import random_batch
 from vtt.learning.learner import LatestWeights, ScheduleConfig, SlacLearner
+from vtt.learning.train_log import read as read_train
 
 
 def _source(agent_cfg, seen: list):
@@ -56,6 +57,10 @@ def test_the_schedule_collects_pretrains_iterates_and_ends_with_an_evaluation(tm
     assert not learner.step(stop)
     learner.close()
     assert (tmp_path / "checkpoints" / "latest.pt").exists() and (tmp_path / "train.csv").exists()
+    # iteration 0's alignment AUC (every ALIGNMENT_AUC_EVERY iterations) is in train.csv
+    aucs = [r["alignment/auc"] for r in read_train(tmp_path / "train.csv")
+            if r["alignment/auc"] == r["alignment/auc"]]
+    assert len(aucs) == 1 and 0.0 <= aucs[0] <= 1.0
 
     # a resumed learner continues the counters and does not wait for the collection again
     again = _learner(tmp_path, agent_cfg, [], max_updates=4, resume=True)

@@ -32,7 +32,10 @@ its first `video_episodes` episodes and, with `tensorboard`, its events
 first env-step mark past the one it was started at; `evaluate()` starts one and waits for it
 (the final evaluation);
 every loss, averaged over `train_log_every` updates, goes to `train.csv` and `train.png` and,
-with `tensorboard`, to the run folder's TensorBoard events (`vtt.learning.events`). `observer` hears every update,
+with `tensorboard`, to the run folder's TensorBoard events (`vtt.learning.events`); every
+`ALIGNMENT_AUC_EVERY` iterations, with an alignment loss, so does `alignment/auc`: the
+alignment head's ROC AUC on that iteration's model batch against its misaligned batch, after
+the iteration's steps (`SlacAgent.alignment_auc`; 0.5: the head tells nothing apart). `observer` hears every update,
 loss, phase, version, step count and evaluation (the service's Prometheus metrics; default:
 nobody).
 
@@ -73,6 +76,7 @@ log = logging.getLogger(__name__)
 
 PHASES = ("collect", "pretrain", "slac", "done")
 UPDATE_KINDS = ("model", "sac", "alignment")
+ALIGNMENT_AUC_EVERY = 50  # iterations; one no-grad encoder pass over two batches (~1% of them)
 
 
 class Observer:
@@ -249,6 +253,10 @@ class SlacLearner:
         if any(b is None for b in batches.values()):
             return False
         out = self.agent.iteration(batches["model"], batches["sac"], batches.get("misaligned"))
+        if "misaligned" in batches and self.counters["iterations"] % ALIGNMENT_AUC_EVERY == 0:
+            auc = self.agent.alignment_auc(batches["model"], batches["misaligned"])
+            if auc is not None:
+                out["alignment/auc"] = auc
         self._record_iteration(out)
         cfg, it = self.cfg, self.counters["iterations"]
         if it % cfg.publish_every == 0:

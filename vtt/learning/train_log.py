@@ -24,7 +24,7 @@ from pathlib import Path
 COUNTERS = ("env_steps", "learner_step", "iterations", "phase", "wall_s")
 COLUMNS = ("model/total", "model/kld", "model/image", "model/reward", "model/contact",
            "model/align", "sac/critic", "sac/q", "sac/actor", "sac/alpha", "sac/entropy",
-           "alignment/align", "sac/intrinsic", "sac/touch")
+           "alignment/align", "sac/intrinsic", "sac/touch", "alignment/auc")
 # the figure's panels: a title, the columns drawn in it, and whether its y axis is symlog
 # (the model's terms fall by orders of magnitude in pre-training and go negative)
 PANELS = (("model loss (total)", ("model/total",), True),
@@ -33,8 +33,10 @@ PANELS = (("model loss (total)", ("model/total",), True),
           ("Q (mean over the batch)", ("sac/q",), False),
           ("actor loss", ("sac/actor",), False),
           ("temperature and entropy", ("sac/alpha", "sac/entropy"), False))
-# drawn only when the run logged it (curiosity.scale > 0)
+# drawn only when the run logged it (curiosity.scale > 0; an alignment loss)
 CURIOSITY_PANEL = ("touch curiosity", ("sac/intrinsic", "sac/touch"), True)
+ALIGNMENT_PANEL = ("alignment head (BCE; AUC on a batch)", ("alignment/align", "alignment/auc"),
+                   False)
 
 
 class TrainLog:
@@ -120,8 +122,10 @@ def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
     from vtt.learning.curves import save_figure
 
     panels = list(PANELS)
-    if any(not math.isnan(r.get("sac/intrinsic", math.nan)) for r in rows):
-        panels.append(CURIOSITY_PANEL)
+    for optional, column in ((CURIOSITY_PANEL, "sac/intrinsic"),
+                             (ALIGNMENT_PANEL, "alignment/auc")):
+        if any(not math.isnan(r.get(column, math.nan)) for r in rows):
+            panels.append(optional)
     cols = (len(panels) + 1) // 2
     fig, axes = plt.subplots(2, cols, figsize=(4 * cols, 6))
     steps = [r["env_steps"] for r in rows]
@@ -129,8 +133,10 @@ def plot_train(rows: list[dict], path: str | Path, title: str = "") -> None:
     for ax in axes.flat[len(panels):]:
         ax.axis("off")
     for ax, (label, keys, symlog) in zip(axes.flat, panels, strict=False):
-        for key in keys:
-            ax.plot(steps, [r.get(key, math.nan) for r in rows], lw=1,
+        for key in keys:  # a column logged in some rows only is drawn through its points
+            points = [(x, r[key]) for x, r in zip(steps, rows, strict=True)
+                      if not math.isnan(r.get(key, math.nan))]
+            ax.plot([x for x, _ in points], [y for _, y in points], lw=1,
                     label=key.split("/")[-1])
         if symlog:
             ax.set_yscale("symlog", linthresh=1.0)
