@@ -63,3 +63,14 @@ def test_command_modules_load_without_torch():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          timeout=60)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_readme_lists_every_bench():
+    """README's `vtt bench a|b|... --help` line names every bench there is."""
+    from pathlib import Path
+
+    readme = (Path(cli.__file__).resolve().parents[1] / "README.md").read_text()
+    line = next(ln for ln in readme.splitlines() if ln.startswith("vtt bench "))
+    listed = set(line.split()[2].split("|"))
+    benches = {m.COMMAND[1] for m in cli.discover() if m.COMMAND[0] == "bench"}
+    assert benches == listed
