@@ -99,8 +99,9 @@ def test_a_ctrl_c_at_the_terminal_reaches_the_parent_and_not_its_env_workers():
         "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from vtt.envs.worker import ProcessEnv\n"
         "e = ProcessEnv('reach', seed=0); e.reset()\n"
-        "print('ready', flush=True)\n"
+        # 'ready' inside the try: the SIGINT it lets the test send may land before print returns
         "try:\n"
+        "    print('ready', flush=True)\n"
         "    time.sleep(60)\n"
         "except KeyboardInterrupt:\n"
         "    e.step(np.zeros(3, np.float32)); print('stepped after ctrl-c', flush=True)\n"
