@@ -63,6 +63,12 @@ def run(args: argparse.Namespace) -> int:
         task = args.task or meta["task"]
         if not task:
             raise ValueError(f"checkpoint {meta['checkpoint']} names no task; pass --task")
+        if cfg.alignment_step == "shared":
+            print(f"guard calibrate: warning: {meta['checkpoint']} trained its alignment head "
+                  "with the shared step (alignment_step=shared), which left it at chance in "
+                  "every run measured; a guard on it sees little. Train the checkpoint to "
+                  "guard with --set alignment_step=own; `vtt bench alignment` says whether "
+                  "a head learned (docs/RESULTS.md)", file=sys.stderr, flush=True)
         overrides = {**meta["env_overrides"], **parse_env_sets(task, args.env_sets)}
         if overrides.get("fault"):
             raise ValueError("calibration runs clean episodes: drop fault= from --env-set")

@@ -206,3 +206,25 @@ def test_a_two_sided_band_counts_scores_below_low_too(tmp_path):
     assert [g.update(np.array([surest]))[1][0] for _ in range(3)][-1]
     with pytest.raises(GuardError, match="low must be below the threshold"):
         GuardConfig(threshold=0.4, low=0.5)
+
+
+@pytest.mark.parametrize("step, warned", [("shared", True), ("own", False)])
+def test_calibrating_a_head_trained_the_shared_way_warns(step, warned, tmp_path, capsys):
+    """`vtt guard calibrate` says when the checkpoint's alignment head was trained with the
+    shared step (at chance on every run measured), and still calibrates it."""
+    from services.cli import main
+    from vtt.agent import SlacAgent
+    from vtt.config import to_dict
+    from vtt.learning.checkpoint import save_checkpoint
+
+    cfg = tiny_config()
+    cfg.action_dim, cfg.alignment_step = 3, step
+    save_checkpoint(tmp_path / "checkpoints", {
+        "agent": SlacAgent(cfg).state_dict(), "config": to_dict(cfg),
+        "learner": {"task": "reach", "env_overrides": {}}, "counters": {"learner_step": 1}})
+    assert main(["guard", "calibrate", "--checkpoint", str(tmp_path), "--episodes", "1",
+                 "--max-steps", "6", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert ("alignment_step=shared" in captured.err) == warned
+    assert json.loads(captured.out.strip().splitlines()[-1])["steps"] > 0
+    assert (tmp_path / "guard.json").exists()
