@@ -47,6 +47,10 @@ def test_a_chunk_that_breaks_numpy_costs_no_other_chunk(make_replay, probe):
         ack = probe.wait_ack(c.chunk_seq, timeout=10.0)
         assert ack is not None and ack.status == "stored", (c.chunk_seq, ack)
     assert srv.store.num_steps == 40
+    # the last hostile chunk went out after the last valid one: its rejection may come later
+    deadline = time.monotonic() + 10.0
+    while counter(srv, "rejected_total", reason="bad_shape") < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert counter(srv, "rejected_total", reason="bad_shape") == 5
     # nothing was left half-done: each valid chunk got exactly one ack
     assert all(len(probe.acks_for(c.chunk_seq)) == 1 for c in good[1:])
