@@ -479,11 +479,15 @@ class SlacAgent:
         diagnostic: no gradient, no step."""
         if not self.cfg.alignment_loss:
             return None
-        logits = []
-        for batch in (aligned, misaligned):
-            rgb = torch.from_numpy(np.ascontiguousarray(batch["rgb"])).to(self.device)
-            wrench = torch.from_numpy(np.ascontiguousarray(batch["wrench"])).to(self.device)
-            logits.append(self.encode(rgb, wrench).align_logit.float().cpu().numpy())
+        logits, training = [], self.encoder.training
+        self.encoder.eval()  # no dropout in a measurement (and no draw from torch's RNG)
+        try:
+            for batch in (aligned, misaligned):
+                rgb = torch.from_numpy(np.ascontiguousarray(batch["rgb"])).to(self.device)
+                wrench = torch.from_numpy(np.ascontiguousarray(batch["wrench"])).to(self.device)
+                logits.append(self.encode(rgb, wrench).align_logit.float().cpu().numpy())
+        finally:
+            self.encoder.train(training)
         return roc_auc(logits[0], logits[1])
 
     # -- one SLAC iteration -----------------------------------------------------------------

@@ -170,7 +170,7 @@ def test_alignment_auc_rises_from_chance_as_the_own_step_learns_a_separable_pair
     misaligned["wrench"][:] = -2.0
     before = snapshot(agent.encoder)
     first = agent.alignment_auc(aligned, misaligned)
-    assert unchanged(agent.encoder, before)
+    assert unchanged(agent.encoder, before) and agent.encoder.training  # eval only inside
     with torch.no_grad():
         logits = [agent.encode(torch.from_numpy(b["rgb"]), torch.from_numpy(b["wrench"]))
                   .align_logit.numpy() for b in (aligned, misaligned)]
