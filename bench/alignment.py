@@ -82,20 +82,6 @@ def draw_pairs(episodes: list, n: int, rng) -> dict:
             "episode": ep, "partner_episode": partner_ep}
 
 
-def align_probabilities(agent, rgb, wrench, chunk: int = 256):
-    """P(aligned) of each frame with its wrench, from the agent's encoder (numpy)."""
-    import numpy as np
-    import torch
-
-    out = []
-    with torch.no_grad():
-        for i in range(0, len(rgb), chunk):
-            enc = agent.encode(torch.from_numpy(np.ascontiguousarray(rgb[i:i + chunk])),
-                               torch.from_numpy(np.ascontiguousarray(wrench[i:i + chunk])))
-            out.append(torch.sigmoid(enc.align_logit.float()).numpy())
-    return np.concatenate(out)
-
-
 def figures(p_aligned, p_misaligned, disagree) -> dict:
     """The module docstring's figures from the two sides' P(aligned) and the misaligned
     pairs' contact disagreement."""
@@ -152,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     from services.errors import UserError
     from vtt.agent import SlacAgent
     from vtt.config import from_dict
-    from vtt.guard import has_alignment_head
+    from vtt.guard import has_alignment_head, sigmoid
     from vtt.learning.checkpoint import load_checkpoint, resolve
 
     set_torch_threads(args.threads)
@@ -168,15 +154,14 @@ def run(args: argparse.Namespace) -> int:
         agent = SlacAgent(cfg)
         if not args.untrained:
             agent.load_state_dict(state["agent"])
-        agent.encoder.eval()
         data = Path(args.data) if args.data else (
             Path(args.checkpoint) if Path(args.checkpoint).is_dir() else file.parent.parent)
         task, episodes, what = source_episodes(data)
         pairs = draw_pairs(episodes, args.pairs, np.random.default_rng(args.seed))
     except (ValueError, FileNotFoundError, DemoError) as e:
         raise UserError(str(e)) from e
-    p_al = align_probabilities(agent, pairs["rgb"], pairs["wrench"])
-    p_mis = align_probabilities(agent, pairs["rgb"], pairs["partner_wrench"])
+    p_al = sigmoid(agent.align_logits(pairs["rgb"], pairs["wrench"]))
+    p_mis = sigmoid(agent.align_logits(pairs["rgb"], pairs["partner_wrench"]))
     disagree = pairs["contact"] != pairs["partner_contact"]
     result = {
         "checkpoint": str(file), "untrained": bool(args.untrained), "task": task,

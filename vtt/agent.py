@@ -472,23 +472,26 @@ class SlacAgent:
         return self._floats({"align": loss})
 
     @torch.no_grad()
+    def align_logits(self, rgb: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+        """The alignment head's logit of each (image, wrench) pair (numpy, the leading shape),
+        with the encoder in eval mode (no dropout, no draw from torch's RNG) and its mode
+        restored after. A diagnostic: no gradient, no step."""
+        training = self.encoder.training
+        self.encoder.eval()
+        try:
+            out = self.encode(torch.from_numpy(np.ascontiguousarray(rgb)).to(self.device),
+                              torch.from_numpy(np.ascontiguousarray(wrench)).to(self.device))
+        finally:
+            self.encoder.train(training)
+        return out.align_logit.float().cpu().numpy()
+
     def alignment_auc(self, aligned: Mapping[str, np.ndarray],
                       misaligned: Mapping[str, np.ndarray]) -> float | None:
         """ROC AUC of the alignment head's logit, the frames of `aligned` (a model batch)
-        against those of `misaligned` (0.5: chance); None without an alignment loss. A
-        diagnostic: no gradient, no step."""
+        against those of `misaligned` (0.5: chance); None without an alignment loss."""
         if not self.cfg.alignment_loss:
             return None
-        logits, training = [], self.encoder.training
-        self.encoder.eval()  # no dropout in a measurement (and no draw from torch's RNG)
-        try:
-            for batch in (aligned, misaligned):
-                rgb = torch.from_numpy(np.ascontiguousarray(batch["rgb"])).to(self.device)
-                wrench = torch.from_numpy(np.ascontiguousarray(batch["wrench"])).to(self.device)
-                logits.append(self.encode(rgb, wrench).align_logit.float().cpu().numpy())
-        finally:
-            self.encoder.train(training)
-        return roc_auc(logits[0], logits[1])
+        return roc_auc(*(self.align_logits(b["rgb"], b["wrench"]) for b in (aligned, misaligned)))
 
     # -- one SLAC iteration -----------------------------------------------------------------
 

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.alignment import align_probabilities, draw_pairs, figures
+from bench.alignment import draw_pairs, figures
 from services.cli import main
 from services.data.demos import record_demos
 from services.data.export import source_episodes
@@ -17,6 +17,7 @@ from tests.agent.conftest import tiny_config
 from tests.conftest import user_error
 from vtt.agent import SlacAgent
 from vtt.config import to_dict
+from vtt.guard import sigmoid
 from vtt.learning.checkpoint import save_checkpoint
 
 
@@ -88,9 +89,8 @@ def test_the_command_scores_the_pairs_it_draws(demo_set, tmp_path, capsys):
 
     _, episodes, _ = source_episodes(demo_set)
     pairs = draw_pairs(episodes, 40, np.random.default_rng(3))
-    agent.encoder.eval()
-    p_al = align_probabilities(agent, pairs["rgb"], pairs["wrench"])
-    p_mis = align_probabilities(agent, pairs["rgb"], pairs["partner_wrench"])
+    p_al = sigmoid(agent.align_logits(pairs["rgb"], pairs["wrench"]))
+    p_mis = sigmoid(agent.align_logits(pairs["rgb"], pairs["partner_wrench"]))
     want = figures(p_al, p_mis, pairs["contact"] != pairs["partner_contact"])
     for key, value in want.items():
         assert got[key] == pytest.approx(value, abs=1e-6), key
