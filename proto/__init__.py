@@ -10,6 +10,7 @@ from proto.limits import DEFAULT_LIMITS, Limits
 from proto.messages import (
     ACK_STATUSES,
     BATCH_KEYS,
+    DEMO_WINDOWS,
     MESSAGES,
     SAMPLE_KINDS,
     Ack,
@@ -28,6 +29,7 @@ from proto.messages import (
 __all__ = [
     "ACK_STATUSES",
     "BATCH_KEYS",
+    "DEMO_WINDOWS",
     "DEFAULT_LIMITS",
     "MESSAGES",
     "REASONS",

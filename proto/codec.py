@@ -202,8 +202,10 @@ class Reader:
             raise ProtocolError("over_limit", f"{name} longer than {limit} characters")
         return v
 
-    def integer(self, name: str, lo: int, hi: int) -> int:
-        v = self._get(name, False)
+    def integer(self, name: str, lo: int, hi: int, optional: bool = False) -> int | None:
+        v = self._get(name, optional)
+        if v is None:
+            return None
         if type(v) is not int:
             raise ProtocolError("bad_field_type", f"{name} must be an int, got {type(v).__name__}")
         if not lo <= v <= hi:

@@ -43,6 +43,7 @@ SAMPLE_KINDS = ("model", "sac", "misaligned")
 ACK_STATUSES = ("stored", "duplicate", "rejected", "held")
 MAX_RETRY_AFTER_S = 3600.0
 BATCH_KEYS = ("rgb", "wrench", "contact", "action", "reward", "done")
+DEMO_WINDOWS = "demo_windows"  # a batch dict's int: its last this-many windows are demonstrations
 _BATCH_DTYPES = {"rgb": "uint8", **{k: "float32" for k in BATCH_KEYS[1:]}}
 _I63 = (1 << 63) - 1
 _TENSOR_NAME = re.compile(r"[A-Za-z0-9_.:/-]{1,256}")
@@ -241,15 +242,23 @@ class Batch(Message):
     action: np.ndarray  # float32 (B,S,A)
     reward: np.ndarray  # float32 (B,S)
     done: np.ndarray  # float32 (B,S)
+    # the last demo_windows of the B windows are demonstrations (0..B; absent on the wire: 0)
+    demo_windows: int = 0
 
     @classmethod
     def from_arrays(
         cls, run: str, kind: str, arrays: dict[str, np.ndarray], request_id: int = 0
     ) -> Batch:
-        return cls(run=run, kind=kind, request_id=request_id, **{k: arrays[k] for k in BATCH_KEYS})
+        return cls(run=run, kind=kind, request_id=request_id,
+                   demo_windows=int(arrays.get(DEMO_WINDOWS, 0)),
+                   **{k: arrays[k] for k in BATCH_KEYS})
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: getattr(self, k) for k in BATCH_KEYS}
+        """BATCH_KEYS' arrays, and DEMO_WINDOWS (an int) when the batch holds demonstrations."""
+        out: dict[str, Any] = {k: getattr(self, k) for k in BATCH_KEYS}
+        if self.demo_windows:
+            out[DEMO_WINDOWS] = self.demo_windows
+        return out
 
     @classmethod
     def layout(
@@ -258,6 +267,7 @@ class Batch(Message):
         kind: str,
         request_id: int,
         shapes: dict[str, tuple[tuple[int, ...], Any]],
+        demo_windows: int = 0,
     ) -> PackedLayout:
         """The encoded Batch with its arrays left to fill in place (see `PackedLayout`).
 
@@ -273,8 +283,10 @@ class Batch(Message):
                 raise ValueError(f"{k} must be {want}, got {np.dtype(shapes[k][1]).name}")
         head = {"schema": SCHEMA_VERSION, "type": cls.TYPE, "run": run, "kind": kind}
         head["request_id"] = int(request_id)
+        if not 0 <= demo_windows <= shapes["rgb"][0][0]:
+            raise ValueError(f"demo_windows={demo_windows} outside [0, B={shapes['rgb'][0][0]}]")
         slots = {k: ArraySlot(shapes[k][1], tuple(shapes[k][0])) for k in BATCH_KEYS}
-        return PackedLayout({**head, **slots})
+        return PackedLayout({**head, **slots, "demo_windows": int(demo_windows)})
 
     @classmethod
     def _read(cls, r: Reader) -> Batch:
@@ -289,7 +301,12 @@ class Batch(Message):
             action=r.array("action", "float32", ("B", "S", "A")),
             reward=r.array("reward", "float32", ("B", "S")),
             done=r.array("done", "float32", ("B", "S")),
+            demo_windows=r.integer("demo_windows", 0, _I63, optional=True) or 0,
         )
+        if msg.demo_windows > r.dims["B"]:
+            raise ProtocolError(
+                "bad_value", f"demo_windows={msg.demo_windows} over the batch's B={r.dims['B']}"
+            )
         if r.dims["T"] != r.dims["S"] + 1:
             raise ProtocolError(
                 "bad_shape", f"frames T={r.dims['T']} must be S+1={r.dims['S'] + 1}"

@@ -7,13 +7,14 @@ from __future__ import annotations
 import numpy as np
 
 from proto.limits import DEFAULT_LIMITS
-from proto.messages import _BATCH_DTYPES, BATCH_KEYS
+from proto.messages import _BATCH_DTYPES, BATCH_KEYS, DEMO_WINDOWS
 from vtt import spec
 from vtt.replay.store import SequenceStore
 
 
 def test_the_wire_carries_the_library_contract():
     assert BATCH_KEYS == spec.BATCH_KEYS
+    assert DEMO_WINDOWS == spec.DEMO_WINDOWS
     assert tuple(DEFAULT_LIMITS.image_shape) == spec.IMAGE_SHAPE
     assert DEFAULT_LIMITS.wrench_dim == spec.WRENCH_DIM
     shapes = spec.batch_shapes(2, 3, 4)

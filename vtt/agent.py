@@ -54,7 +54,7 @@ from vtt.guard import roc_auc
 from vtt.models.curiosity import TouchPredictor
 from vtt.models.latent import LatentModel
 from vtt.models.sac import TanhGaussianActor, TwinQ, actor_inputs_of_window, soft_update
-from vtt.spec import BATCH_KEYS, IMAGE_SHAPE, WRENCH_DIM, batch_shapes
+from vtt.spec import BATCH_KEYS, DEMO_WINDOWS, IMAGE_SHAPE, WRENCH_DIM, batch_shapes
 
 ALIGNMENT_STEPS = ("shared", "own")  # cfg.alignment_step: see AgentConfig and update_alignment
 
@@ -172,6 +172,8 @@ class SlacAgent:
             self.actor = TanhGaussianActor(s * f + (s - 1) * a, a, cfg.sac.hidden)
             self.critic = TwinQ(self.latent.z_dim, a, cfg.sac.hidden)
             self.critic_target = TwinQ(self.latent.z_dim, a, cfg.sac.hidden)
+            if not cfg.sac.bc_weight >= 0:
+                raise ValueError(f"sac.bc_weight must be >= 0, got {cfg.sac.bc_weight}")
             cur = cfg.curiosity
             if cur.scale < 0:
                 raise ValueError(f"curiosity.scale must be >= 0, got {cur.scale}")
@@ -380,8 +382,11 @@ class SlacAgent:
         self.optim_critic.step()
         return {"critic": loss, "q": q1.detach().mean()}
 
-    def update_actor(self, z: Tensor, x: Tensor) -> dict[str, Tensor]:
-        """Actor: min_pi E[alpha log pi - min Q]; then the temperature toward -|A| entropy."""
+    def update_actor(self, z: Tensor, x: Tensor, demo_action: Tensor | None = None
+                     ) -> dict[str, Tensor]:
+        """Actor: min_pi E[alpha log pi - min Q] (+ bc_weight x the squared error of its mean
+        action against `demo_action`, the last rows' demonstrated actions, when given); then
+        the temperature toward -|A| entropy."""
         action, log_pi = self.actor.sample(x, self.generator)
         self.critic.requires_grad_(False)  # the actor loss must not leave gradients on Q
         try:
@@ -389,6 +394,11 @@ class SlacAgent:
         finally:
             self.critic.requires_grad_(True)
         loss_actor = (self.alpha * log_pi - torch.min(q1, q2)).mean()
+        bc = {}
+        if demo_action is not None:
+            mse = (self.actor(x[-demo_action.shape[0]:]) - demo_action).pow(2).sum(-1).mean()
+            loss_actor = loss_actor + self.cfg.sac.bc_weight * mse
+            bc = {"bc": mse.detach()}
         self.optim_actor.zero_grad(set_to_none=True)
         loss_actor.backward()
         self.optim_actor.step()
@@ -399,7 +409,7 @@ class SlacAgent:
         loss_alpha.backward()
         self.optim_alpha.step()
         return {"actor": loss_actor, "alpha_loss": loss_alpha, "entropy": entropy,
-                "alpha": self.alpha[0]}
+                "alpha": self.alpha[0], **bc}
 
     def update_sac(self, batch: Mapping[str, np.ndarray]) -> dict[str, float]:
         """Critic, actor and temperature steps on one SAC batch, then the target update."""
@@ -424,7 +434,9 @@ class SlacAgent:
         losses = self.update_critic(z, next_z, action, next_x, reward, done)
         if self.cfg.sac.critic_grad_to_encoder:
             self.latent.zero_grad(set_to_none=True)  # posterior grads are not the critic's to use
-        losses |= self.update_actor(z, x)
+        n_demo = int(batch.get(DEMO_WINDOWS, 0))
+        demo_action = action[-n_demo:] if self.cfg.sac.bc_weight > 0 and n_demo else None
+        losses |= self.update_actor(z, x, demo_action)
         soft_update(self.critic_target, self.critic, self.cfg.sac.tau)
         self.steps["sac"] += 1
         return self._floats(losses | curious)

@@ -68,6 +68,10 @@ class SACConfig:
     gamma: float = 0.99
     tau: float = 0.005
     init_alpha: float = 0.1  # initial temperature (the reference starts at 1.0); learned
+    # > 0: the actor's loss adds bc_weight x the mean squared error between its deterministic
+    # action tanh(mu(x)) and the demonstrated action, on the SAC batch's demonstration
+    # windows (a batch's DEMO_WINDOWS; none without --demos), as TD3+BC / DDPGfD's BC term
+    bc_weight: float = 0.0
     # False (default, as the reference code): the SAC batch is encoded once under no_grad;
     # True (as the paper says): the critic loss also trains the fusion encoder.
     critic_grad_to_encoder: bool = False

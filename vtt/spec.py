@@ -10,8 +10,11 @@ torque in Nm, at the wrist). A batch of B windows of S steps holds S+1 frames ea
     reward  float32 (B, S)
     done    float32 (B, S)
 
+and may say, under DEMO_WINDOWS (an int), that its last this-many windows are demonstrations
+(`--demos`); absent, none are.
+
 The wire contract (`proto/`, which imports no library code) keeps its own copy of these
-names and sizes in `proto.messages.BATCH_KEYS` and `proto.limits.Limits`; a test holds the
+names and sizes in `proto.messages.BATCH_KEYS` (and DEMO_WINDOWS) and `proto.limits.Limits`; a test holds the
 two equal.
 """
 
@@ -23,6 +26,7 @@ IMAGE_SHAPE = (3, 84, 84)  # (C, H, W) of every rgb frame
 WRENCH_DIM = 6  # force xyz, torque xyz
 OBS_KEYS = ("rgb", "wrench")
 BATCH_KEYS = ("rgb", "wrench", "contact", "action", "reward", "done")
+DEMO_WINDOWS = "demo_windows"
 
 
 def batch_shapes(batch_size: int, seq_len: int, action_dim: int,

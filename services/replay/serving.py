@@ -29,7 +29,7 @@ import zenoh
 
 from proto import keys
 from proto.errors import ProtocolError
-from proto.messages import SAMPLE_KINDS, Batch, ErrorReply, SampleRequest
+from proto.messages import DEMO_WINDOWS, SAMPLE_KINDS, Batch, ErrorReply, SampleRequest
 from services.metrics import ServiceMetrics
 from services.replay.config import ReplayConfig
 from services.replay.demo_store import MODEL_KINDS
@@ -199,8 +199,8 @@ class BatchServer:
         timing: dict[str, float] = {}
         holder: dict[str, Any] = {}
 
-        def into(shapes: dict) -> dict[str, np.ndarray]:
-            layout = Batch.layout(self.run, req.kind, req.request_id, shapes)
+        def into(shapes: dict, n_demo: int) -> dict[str, np.ndarray]:
+            layout = Batch.layout(self.run, req.kind, req.request_id, shapes, n_demo)
             holder["buf"] = buf = self._buffers.take(layout.nbytes)
             return layout.fill(buf)
 
@@ -243,13 +243,14 @@ class BatchServer:
 
     def _gather(self, kind, batch_size, into, timing: dict) -> dict[str, np.ndarray] | ErrorReply:
         """Gather a batch the limiter has let through (`timing["gather"]`: seconds);
-        `into(shapes)` gives the arrays to fill (None: fresh arrays). When the store cannot
-        supply it, the recorded samples are taken back."""
+        `into(shapes, n_demo)` gives the arrays to fill (None: fresh arrays, with DEMO_WINDOWS
+        set when the batch holds demonstrations). When the store cannot supply it, the
+        recorded samples are taken back."""
         t1, c1 = time.perf_counter(), time.thread_time()
         try:
-            out = None if into is None else into(self.store.batch_shapes(batch_size))
             n_demo = (self.demos.windows(batch_size, self.cfg.demo_ratio)
                       if self.demos is not None and kind in MODEL_KINDS else 0)
+            out = None if into is None else into(self.store.batch_shapes(batch_size), n_demo)
             if kind == "misaligned":
                 arrays = self.sampler.sample_misaligned(batch_size, out=out)
             elif n_demo:
@@ -268,12 +269,14 @@ class BatchServer:
         return arrays
 
     def _mixed(self, batch_size: int, n_demo: int, out) -> dict[str, np.ndarray]:
-        """The first batch_size - n_demo windows online, the rest demonstrations."""
+        """The first batch_size - n_demo windows online, the rest demonstrations (fresh
+        arrays, `out` None, also say so under DEMO_WINDOWS; a layout's header holds it)."""
         n = batch_size - n_demo
         if out is None:
             online = self.sampler.sample(n)
             demo = self.demos.sampler.sample(n_demo)
-            return {k: np.concatenate([online[k], demo[k]]) for k in online}
+            return {k: np.concatenate([online[k], demo[k]]) for k in online} | {
+                DEMO_WINDOWS: n_demo}
         self.sampler.sample(n, out={k: v[:n] for k, v in out.items()})
         self.demos.sampler.sample(n_demo, out={k: v[n:] for k, v in out.items()})
         return out

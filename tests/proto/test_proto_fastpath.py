@@ -8,8 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from proto import Batch
+from proto import DEMO_WINDOWS, Batch
 from proto.codec import ArraySlot, PackedLayout, pack
+from proto.errors import ProtocolError
 
 
 def _batch_arrays(rng, b, s, a):
@@ -34,18 +35,22 @@ def _batch_arrays(rng, b, s, a):
 )
 def test_batch_layout_bytes_equal_encode(b, s, a, kind, request_id, run):
     arrays = _batch_arrays(np.random.default_rng(b * 100 + s), b, s, a)
-    layout = Batch.layout(run, kind, request_id, {k: (v.shape, v.dtype) for k, v in arrays.items()})
+    n_demo = (b * 7 + s) % (b + 1)  # 0..b
+    layout = Batch.layout(run, kind, request_id,
+                          {k: (v.shape, v.dtype) for k, v in arrays.items()}, n_demo)
     buf = bytearray(layout.nbytes)
     views = layout.fill(buf)
     for k, v in views.items():
         assert v.flags.writeable and v.flags.c_contiguous
         v[...] = arrays[k]
-    ref = Batch.from_arrays(run, kind, arrays, request_id).encode()
+    ref = Batch.from_arrays(run, kind, arrays | {DEMO_WINDOWS: n_demo}, request_id).encode()
     assert bytes(buf) == ref
     back = Batch.decode(bytes(buf), run=run)
     assert back.kind == kind and back.request_id == request_id
-    for k, v in back.arrays().items():
-        np.testing.assert_array_equal(v, arrays[k])
+    assert back.demo_windows == n_demo
+    assert back.arrays().get(DEMO_WINDOWS, 0) == n_demo
+    for k in arrays:
+        np.testing.assert_array_equal(back.arrays()[k], arrays[k])
 
 
 def test_filled_buffer_reused_for_another_batch():
@@ -109,8 +114,24 @@ def test_layout_rejects_bad_input():
         ArraySlot("uint8", (2, -1))
     with pytest.raises(ValueError, match="shape"):
         ArraySlot("uint8", (True,))
+    with pytest.raises(ValueError, match="demo_windows=3 outside"):
+        Batch.layout("r1", "sac", 0, shapes, demo_windows=3)
     layout = Batch.layout("r1", "sac", 0, shapes)
     with pytest.raises(ValueError, match="exactly"):
         layout.fill(bytearray(layout.nbytes + 1))
     with pytest.raises(ValueError, match="exactly"):
         layout.fill(bytes(layout.nbytes))
+
+
+def test_demo_windows_absent_is_none_and_over_the_batch_is_refused():
+    """A sender that predates the field says no window is a demonstration; a count over B
+    or below 0 is a protocol error, not a batch."""
+    arrays = _batch_arrays(np.random.default_rng(1), 2, 3, 2)
+    wire = Batch.from_arrays("r1", "sac", arrays).to_wire()
+    del wire["demo_windows"]
+    assert Batch.decode(pack(wire)).demo_windows == 0
+    assert DEMO_WINDOWS not in Batch.decode(pack(wire)).arrays()
+    for bad, reason in ((3, "over the batch's B=2"), (-1, "outside")):
+        wire["demo_windows"] = bad
+        with pytest.raises(ProtocolError, match=reason):
+            Batch.decode(pack(wire))

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from replay_probe import RUN
 
-from proto.messages import ErrorReply
+from proto.messages import DEMO_WINDOWS, ErrorReply
 from services.data.demos import DemoError, record_demos
+from services.replay.client import ReplayClient
 from services.replay.config import ReplayConfig
 from services.replay.server import ReplayServer
 from services.replay.synthetic import ChunkMaker
@@ -24,8 +25,10 @@ def demo_set(tmp_path_factory):
     return out
 
 
-def _actions(batch) -> list[tuple]:
-    return [tuple(np.round(row[0], 6)) for row in batch["action"]]
+def _marks(batch, demo_actions: set) -> list[bool]:
+    """Per window: does it hold a demonstrated action? (A window's first action can be the
+    zero before an episode's first step, which the online synthetic chunks also hold.)"""
+    return [any(tuple(np.round(a, 6)) in demo_actions for a in row) for row in batch["action"]]
 
 
 def test_batches_hold_the_demo_fraction(sessions, probe, demo_set):
@@ -47,11 +50,17 @@ def test_batches_hold_the_demo_fraction(sessions, probe, demo_set):
                 assert probe.send_until_acked(chunk).status == "stored"
         for kind in ("model", "sac"):
             batch = srv.sample_arrays(kind, 8, timeout=1.0)
-            marks = [a in demo_actions for a in _actions(batch)]
+            marks = _marks(batch, demo_actions)
             assert marks == [False] * 6 + [True] * 2, kind  # round(0.25 * 8) = 2, at the end
+            assert batch[DEMO_WINDOWS] == 2, kind  # the batch says so
             assert batch["rgb"].shape[:2] == (8, 5)
+            # over the wire too: the Batch's header carries the count to the learner
+            wired = ReplayClient(sessions[1], RUN).sample(kind, 8, timeout=5.0)
+            assert wired[DEMO_WINDOWS] == 2, kind
+            assert _marks(wired, demo_actions) == marks
         pairs = srv.sample_arrays("misaligned", 8, timeout=1.0)
-        assert not any(a in demo_actions for a in _actions(pairs))
+        assert not any(_marks(pairs, demo_actions))
+        assert DEMO_WINDOWS not in pairs
         assert srv.status_fields()["demo_windows"] == srv.demos.summary["windows"]
     finally:
         srv.close()
