@@ -115,7 +115,8 @@ def test_vtt_local_learns_beside_a_set_and_refuses_one_of_another_task(tmp_path)
         "recorded for task 'reach', this run has 'pushing'")
     proc = subprocess.run([*base, "--steps", "200", "--min-steps", "60", "--pretrain", "2",
                            "--eval-every", "0", "--updates-per-step", "0.5",
-                           "--demos", str(demos), "--demo-ratio", "0.5"],
+                           "--demos", str(demos), "--demo-ratio", "0.5",
+                           "--set", "sac.bc_weight=1.0"],
                           capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -125,3 +126,9 @@ def test_vtt_local_learns_beside_a_set_and_refuses_one_of_another_task(tmp_path)
 
     config = json.loads((Path(summary["run_dir"]) / "config.json").read_text())
     assert config["local"]["demos"] == str(demos) and config["local"]["demo_ratio"] == 0.5
+    # the replay's batches said which windows were demonstrations: the BC term ran and logged
+    import csv
+
+    with open(Path(summary["run_dir"]) / "train.csv") as f:
+        bc = [r["sac/bc"] for r in csv.DictReader(f) if r["sac/bc"]]
+    assert bc and all(float(v) >= 0 for v in bc)
