@@ -10,6 +10,7 @@ and a std band per fusion.
 from __future__ import annotations
 
 import csv
+import textwrap
 from pathlib import Path
 
 FIELDS = ("env_steps", "learner_step", "weights_version", "success_rate", "mean_return",
@@ -124,7 +125,7 @@ def plot_bands(panels: list[dict], path: str | Path, title: str = "") -> None:
                ylim=(-0.05, 1.05))
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)
-    if title:
-        fig.suptitle(title)
+    if title:  # wrapped to the figure's width (about 9 characters an inch at its size)
+        fig.suptitle(textwrap.fill(title, width=int(9 * 4.5 * len(panels))), fontsize=11)
     fig.tight_layout()
     save_figure(fig, path, dpi=90)
