@@ -21,8 +21,12 @@ Per fault:
   `--two-sided` also below `low`) trips at or after
   the fault's start; `delay_steps`: the median steps from the start to the trip (None if none
   tripped);
+- `frozen_detected` / `frozen_delay_steps`: the same for the frozen-image rule (`--frozen-k`
+  consecutive frames bit-identical to the one before; vtt/guard.py), and `detected_any` the
+  share in which either rule trips (what the armed guard does);
 - and for the clean episodes `false_alarm_rate`: the share of clean steps at which the rule
-  would fire (the calibration's measure) and `false_alarm_episodes`.
+  would fire (the calibration's measure) and `false_alarm_episodes`; `frozen_false_alarm_rate`
+  and `frozen_false_alarm_episodes` the frozen-image rule's.
 
 The last line of stdout is one JSON object (`--json`).
 """
@@ -58,6 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "scores below it too")
     p.add_argument("--k", type=positive_int, default=5)
     p.add_argument("--window", type=positive_int, default=5)
+    p.add_argument("--frozen-k", type=int, default=5,
+                   help="the frozen-image rule's consecutive repeated frames (0: not measured)")
     p.add_argument("--contact-weight", type=float, default=0.0,
                    help="w: the contact head's disagreement with the measured contact in the "
                         "step score, in [0, 1] (vtt/guard.py; `vtt guard calibrate "
@@ -77,11 +83,12 @@ def episode_scores(e: dict, weight: float = 0.0):
 
 
 def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: int,
-                  window: int, low: float | None = None, weight: float = 0.0) -> dict:
+                  window: int, low: float | None = None, weight: float = 0.0,
+                  frozen_k: int = 0) -> dict:
     """The per-fault figures of the module docstring from recorded episodes."""
     import numpy as np
 
-    from vtt.guard import first_trip, roc_auc, smooth
+    from vtt.guard import first_trip, roc_auc, same_frame_runs, smooth
 
     def tail(episodes, w=weight, smoothed=True, touching=None):
         out = []
@@ -94,13 +101,22 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
             out.append(s)
         return np.concatenate(out) if out else np.zeros(0)
 
-    delays, detected = [], 0
+    delays, detected, frozen_delays, frozen_detected, any_detected = [], 0, [], 0, 0
     for e in faulty:
         m = smooth(episode_scores(e, weight), window)
         trip = first_trip(m, threshold, k, start=start, low=low)
         if trip is not None:
             detected += 1
             delays.append(trip - start)
+        frozen = None
+        if frozen_k > 0 and "same_frame" in e:
+            runs = same_frame_runs(e["same_frame"])
+            hits = np.flatnonzero((runs >= frozen_k) & (np.arange(len(runs)) >= start))
+            frozen = int(hits[0]) if len(hits) else None
+            if frozen is not None:
+                frozen_detected += 1
+                frozen_delays.append(frozen - start)
+        any_detected += trip is not None or frozen is not None
     steps_after = sum(max(0, e["length"] - start) for e in faulty)
     return {
         "auc": roc_auc(tail(faulty), tail(clean)),
@@ -121,6 +137,9 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
             [np.asarray(e["contact"])[start:] > 0 for e in faulty]))) if steps_after else None),
         "detected": detected / len(faulty) if faulty else None,
         "delay_steps": float(np.median(delays)) if delays else None,
+        "frozen_detected": frozen_detected / len(faulty) if faulty and frozen_k > 0 else None,
+        "frozen_delay_steps": float(np.median(frozen_delays)) if frozen_delays else None,
+        "detected_any": any_detected / len(faulty) if faulty else None,
         "episodes": len(faulty), "steps_after_start": int(steps_after),
         "mean_score_after_start": float(tail(faulty).mean()) if steps_after else None,
     }
@@ -140,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         load_calibration,
         run_maximum,
         run_minimum,
+        same_frame_runs,
         smooth,
     )
     from vtt.learning.guard_runs import guard_episodes, load_actor
@@ -151,6 +171,8 @@ def run(args: argparse.Namespace) -> int:
         for f in faults:
             if f not in FAULTS:
                 raise ValueError(f"unknown fault {f!r}; known: {', '.join(FAULTS)}")
+        if args.frozen_k < 0:
+            raise ValueError(f"--frozen-k must be >= 0, got {args.frozen_k}")
         if not 0 <= args.fault_start < args.max_steps:
             raise ValueError(f"--fault-start must be in 0..{args.max_steps - 1}")
         GuardConfig(k=args.k, window=args.window, contact_weight=args.contact_weight)
@@ -191,16 +213,19 @@ def run(args: argparse.Namespace) -> int:
         for f in faults:
             faulty = episodes(args.seed, args.episodes, fault=f, fault_start=args.fault_start)
             per_fault[f] = fault_figures(clean, faulty, args.fault_start, threshold, k, window,
-                                         low, weight)
+                                         low, weight, args.frozen_k)
             r = per_fault[f]
             def fmt(v):
                 return "n/a" if v is None else f"{v:.3f}"
             auc = (f"{fmt(r['auc'])} (two-sided {fmt(r['auc_two_sided'])}; step: touching "
                    f"{fmt(r['auc_step_touching'])}, free "
                    f"{fmt(r['auc_step_free'])}, touching share {fmt(r['touching_share'])})")
+            frozen = ("" if r["frozen_detected"] is None else
+                      f"; frozen-image rule {r['frozen_detected']:.2f} delay "
+                      f"{r['frozen_delay_steps']}; either {r['detected_any']:.2f}")
             print(f"bench guard: {f:13s} auc {auc} detected {r['detected']:.2f} delay "
-                  f"{r['delay_steps']} steps ({time.monotonic() - t0:.0f}s)", file=sys.stderr,
-                  flush=True)
+                  f"{r['delay_steps']} steps{frozen} ({time.monotonic() - t0:.0f}s)",
+                  file=sys.stderr, flush=True)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from exc
     clean_scores = [episode_scores(e, weight) for e in clean]
@@ -210,6 +235,8 @@ def run(args: argparse.Namespace) -> int:
             for m in smoothed]  # whether the rule fires at each clean step
     clean_steps = sum(len(r) for r in runs)
     alarms = sum(int(r.sum()) for r in runs)
+    frozen_runs = [same_frame_runs(e["same_frame"]) >= args.frozen_k for e in clean] \
+        if args.frozen_k > 0 else []
     result = {
         "task": task, "checkpoint": meta["checkpoint"], "checkpoint_env_steps": meta["env_steps"],
         "fusion": cfg.fusion.name, "untrained": bool(args.untrained), "episodes": args.episodes, "seed": args.seed,
@@ -218,13 +245,20 @@ def run(args: argparse.Namespace) -> int:
         "calibration": cal_source,
         "false_alarm_rate": alarms / clean_steps if clean_steps else None,
         "false_alarm_episodes": sum(bool(r.any()) for r in runs),
-        "clean_steps": clean_steps,
+        "clean_steps": clean_steps, "frozen_k": args.frozen_k,
+        "frozen_false_alarm_rate": (sum(int(r.sum()) for r in frozen_runs) / clean_steps
+                                    if frozen_runs and clean_steps else None),
+        "frozen_false_alarm_episodes": (sum(bool(r.any()) for r in frozen_runs)
+                                        if frozen_runs else None),
         "clean_mean_score": float(np.mean(np.concatenate(clean_scores))),
         "faults": per_fault, "wall_s": round(time.monotonic() - t0, 1),
     }
+    frozen = ("" if result["frozen_false_alarm_rate"] is None else
+              f"; frozen-image rule {result['frozen_false_alarm_rate']:.4f} "
+              f"({result['frozen_false_alarm_episodes']}/{args.episodes} episodes)")
     print(f"bench guard: false alarms {result['false_alarm_rate']:.4f} per clean step "
-          f"({result['false_alarm_episodes']}/{args.episodes} episodes), {result['wall_s']}s",
-          file=sys.stderr)
+          f"({result['false_alarm_episodes']}/{args.episodes} episodes){frozen}, "
+          f"{result['wall_s']}s", file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     return 0

@@ -87,6 +87,8 @@ CASES = [
     (["fake-robot", "--fault", "blurry"], "unknown fault 'blurry'; known: frozen"),
     (["guard", "calibrate", "--checkpoint", "{junk}"], "cannot read the checkpoint {junk}"),
     (["guard", "calibrate", "--checkpoint", "{held}", "--k", "0"], "argument --k: must be > 0"),
+    (["guard", "calibrate", "--checkpoint", "{held}", "--frozen-k", "-1"],
+     "frozen_k must be an integer >= 0"),
     (["bench", "guard", "--checkpoint", "{junk}", "--faults", "blurry"], "unknown fault 'blurry'"),
     (["eval", "{junk}"], "cannot read the checkpoint {junk}"),
     (["eval", "{tmp}/missing.pt"], "no checkpoint file or run folder at {tmp}/missing.pt"),

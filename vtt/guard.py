@@ -20,6 +20,13 @@ and touch agree than it is on clean steps (an occluded camera, a wrench dropout 
 trained peg checkpoint: docs/RESULTS.md), and a band catches both directions. The fusions without an alignment token (concat, poe: their linear
 heads on the fused vector are not the paper's alignment token) report no score
 (`has_alignment_head`), and arming a guard on one is a one-line error (`check_fusion`).
+
+The frozen-image rule (`frozen_k`, off at 0) sits beside the score: an env whose frame is
+bit-identical to the one before for `frozen_k` consecutive steps is stopped for reason
+`frozen_image`. The head cannot see a frozen camera while the hand moves in free space (the
+stale image and the fresh wrench still agree), but a live camera never repeats a frame
+exactly (sensor noise), nor does the simulator while the arm moves; the clean episodes of
+`vtt guard calibrate` count how often it would fire (`frozen_alarm_rate`).
 """
 
 from __future__ import annotations
@@ -36,6 +43,8 @@ CALIBRATION_FORMAT = "vtt-guard/1"
 # the fusions whose encoder has VTT's alignment and contact tokens
 FUSIONS_WITH_ALIGNMENT = ("vtt", "mult")
 STOP_REASON = "misalignment"
+FROZEN_REASON = "frozen_image"
+STOP_REASONS = (STOP_REASON, FROZEN_REASON)
 
 
 class GuardError(ValueError):
@@ -53,6 +62,9 @@ class GuardConfig:
     window: int = 5  # steps averaged into the smoothed score
     contact_weight: float = 0.0  # w: share of the contact disagreement in the step score
     calibration: str | None = None  # a `vtt guard calibrate` file: threshold, window, weight
+    # consecutive steps with a frame bit-identical to the one before that stop it (0: off);
+    # None: the calibration's, else 0
+    frozen_k: int | None = None
 
     def __post_init__(self) -> None:
         if self.calibration is not None:
@@ -65,8 +77,16 @@ class GuardConfig:
             if self.k is None:
                 self.k = cal.get("k")
             self.contact_weight = float(cal.get("contact_weight", self.contact_weight))
+            if self.frozen_k is None:
+                self.frozen_k = cal.get("frozen_k")
         if self.k is None:
             self.k = 5
+        if self.frozen_k is None:
+            self.frozen_k = 0
+        if isinstance(self.frozen_k, bool) or not isinstance(self.frozen_k, int) or \
+                self.frozen_k < 0:
+            raise GuardError(f"guard frozen_k must be an integer >= 0 (0: off), got "
+                             f"{self.frozen_k!r}")
         check_threshold(self.threshold)
         check_threshold(self.low)
         if self.low is not None and (self.threshold is None or self.low >= self.threshold):
@@ -81,13 +101,19 @@ class GuardConfig:
 
     @property
     def armed(self) -> bool:
+        """The score's rule can stop an env (a threshold is set)."""
         return self.threshold is not None
+
+    @property
+    def active(self) -> bool:
+        """Some rule can stop an env: the score's or the frozen-image one."""
+        return self.armed or self.frozen_k > 0
 
     @classmethod
     def from_dict(cls, data: dict) -> GuardConfig:
         if not isinstance(data, dict):
             raise GuardError(f"guard config must be an object, got {type(data).__name__}")
-        known = {"threshold", "low", "k", "window", "contact_weight", "calibration"}
+        known = {"threshold", "low", "k", "window", "contact_weight", "calibration", "frozen_k"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise GuardError(f"unknown guard config key(s) {unknown}; allowed: {sorted(known)}")
@@ -197,13 +223,19 @@ class Guard:
         self._scores: list[list[float]] = [[] for _ in range(num_envs)]
         self.run = [0] * num_envs
         self.last = [float("nan")] * num_envs  # smoothed score of the latest step
+        self._frame: list[np.ndarray | None] = [None] * num_envs
+        self.same = [0] * num_envs  # consecutive frames equal to the one before
+        self.reason: list[str | None] = [None] * num_envs  # why the latest trip tripped
 
     def reset(self, env_index: int | None = None) -> None:
         for i in range(self.num_envs) if env_index is None else [env_index]:
             self._scores[i], self.run[i], self.last[i] = [], 0, float("nan")
+            self._frame[i], self.same[i], self.reason[i] = None, 0, None
 
-    def update(self, align_logit, contact_logit=None, contact=None) -> tuple[np.ndarray, list[bool]]:
-        """Step scores (E,) of this step and, per env, whether the rule trips now."""
+    def update(self, align_logit, contact_logit=None, contact=None,
+               frames=None) -> tuple[np.ndarray, list[bool]]:
+        """Step scores (E,) of this step and, per env, whether a rule trips now (its reason
+        in `reason`). `frames` (E images, or None) feed the frozen-image rule."""
         s = step_scores(align_logit, contact_logit, contact, self.cfg.contact_weight)
         trips = []
         for i in range(self.num_envs):
@@ -214,8 +246,29 @@ class Guard:
             self.last[i] = m = float(np.mean(window))
             over = self.cfg.armed and outside(m, self.cfg.threshold, self.cfg.low)
             self.run[i] = self.run[i] + 1 if over else 0
-            trips.append(bool(self.cfg.armed and self.run[i] >= self.cfg.k))
+            frozen = False
+            if self.cfg.frozen_k > 0 and frames is not None:
+                frame = np.asarray(frames[i])
+                previous = self._frame[i]
+                same = previous is not None and np.array_equal(frame, previous)
+                self.same[i] = self.same[i] + 1 if same else 0
+                self._frame[i] = frame.copy()
+                frozen = self.same[i] >= self.cfg.frozen_k
+            tripped = bool(self.cfg.armed and self.run[i] >= self.cfg.k)
+            self.reason[i] = FROZEN_REASON if frozen else STOP_REASON if tripped else None
+            trips.append(frozen or tripped)
         return s, trips
+
+
+def same_frame_runs(same: Sequence[bool]) -> np.ndarray:
+    """n_t = how many consecutive steps up to t had a frame equal to the one before (the
+    frozen-image rule trips at t iff n_t >= frozen_k)."""
+    out = np.zeros(len(same), np.int64)
+    run = 0
+    for t, flag in enumerate(same):
+        run = run + 1 if flag else 0
+        out[t] = run
+    return out
 
 
 def calibrate(episode_scores: Sequence[Sequence[float]], false_alarm_rate: float, k: int,

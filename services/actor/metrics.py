@@ -9,7 +9,7 @@ from proto.errors import REASONS
 from proto.messages import ACK_STATUSES
 from services.metrics import Bound, ServiceMetrics
 from vtt.acting import ActorObserver
-from vtt.guard import STOP_REASON
+from vtt.guard import STOP_REASONS
 
 SCORE_BUCKETS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 
@@ -60,7 +60,7 @@ class ActorMetrics(ActorObserver):
             buckets=SCORE_BUCKETS).labels(**a)
         self._guard_stops = Bound(m.counter(
             "guard_stops", "episodes the vision-touch guard ended (hold)", ["actor_id", "reason"],
-            known={"actor_id": [actor_id], "reason": [STOP_REASON]}), **a)
+            known={"actor_id": [actor_id], "reason": list(STOP_REASONS)}), **a)
 
     # ActorObserver: what the core reports
     def step(self) -> None:

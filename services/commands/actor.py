@@ -229,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         guard = guard_config(cfg)
-        if guard is not None and guard.armed:
+        if guard is not None and guard.active:
             check_fusion(agent_cfg.fusion.name)
     except ValueError as exc:
         raise UserError(str(exc)) from exc

@@ -6,6 +6,11 @@ at which the rule (smoothing `--window`, `--k` steps) fires on at most `--false-
 of those steps. Writes the calibration file the actors read (`vtt actor --guard FILE`, or
 the robot config's `guard.calibration`): default `<run>/guard.json`. The rate can only be
 resolved to about 1 / (the steps recorded): 1 in 1,000 steps needs a few thousand.
+
+The file also arms the frozen-image rule (`--frozen-k`, default 5: that many consecutive
+frames bit-identical to the one before stop an env). The same clean episodes count how often
+it would fire (`frozen_alarm_rate`); if it fires on any clean step (a scene that stands
+still, as a simulator's can), the file leaves it off (`frozen_k` 0) and says so.
 """
 
 from __future__ import annotations
@@ -37,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also a low bound: scores below it count too (half the false-alarm "
                         "rate for each side)")
     p.add_argument("--window", type=positive_int, default=5, help="steps in the smoothed score")
+    p.add_argument("--frozen-k", type=int, default=5,
+                   help="repeated frames that stop an env (the frozen-image rule; 0: off)")
     p.add_argument("--contact-weight", type=float, default=0.0,
                    help="share of the contact-head disagreement in the score, in [0, 1]")
     p.add_argument("--out", default=None, help="the calibration file (default <run>/guard.json)")
@@ -51,14 +58,17 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    import numpy as np
+
     from services.builder import set_torch_threads
     from vtt.envs import parse_env_sets
-    from vtt.guard import GuardConfig, calibrate, save_calibration, step_scores
+    from vtt.guard import GuardConfig, calibrate, same_frame_runs, save_calibration, step_scores
     from vtt.learning.guard_runs import guard_episodes, load_actor
 
     set_torch_threads(args.threads)
     try:
-        GuardConfig(k=args.k, window=args.window, contact_weight=args.contact_weight)
+        GuardConfig(k=args.k, window=args.window, contact_weight=args.contact_weight,
+                    frozen_k=args.frozen_k)
         cfg, weights, meta = load_actor(args.checkpoint, args.which)
         task = args.task or meta["task"]
         if not task:
@@ -83,6 +93,16 @@ def run(args: argparse.Namespace) -> int:
                            two_sided=args.two_sided)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from exc
+    frozen_k, frozen_rate = args.frozen_k, None
+    if frozen_k > 0:
+        fired = np.concatenate([same_frame_runs(e["same_frame"]) >= frozen_k for e in episodes])
+        frozen_rate = float(fired.mean()) if len(fired) else 0.0
+        if frozen_rate > 0:
+            print(f"guard calibrate: the frozen-image rule (k={frozen_k}) would fire on "
+                  f"{frozen_rate:.4f} of the clean steps (the scene repeated a frame "
+                  f"{frozen_k} times): left off (frozen_k 0)", file=sys.stderr, flush=True)
+            frozen_k = 0
+    record |= {"frozen_k": frozen_k, "frozen_alarm_rate": frozen_rate}
     folder = Path(args.checkpoint)
     out = Path(args.out) if args.out else (folder if folder.is_dir() else folder.parent) / "guard.json"
     record |= {"contact_weight": args.contact_weight, "task": task,
@@ -94,8 +114,9 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UserError(f"cannot write the calibration file {str(out)!r}: {exc}") from exc
     band = "" if record["low"] is None else f", low {record['low']:.4f}"
+    frozen = f", frozen-image rule k={frozen_k}" if frozen_k else ", frozen-image rule off"
     print(f"guard calibrate: threshold {record['threshold']:.4f}{band} (k={args.k}, window "
-          f"{args.window}) for {args.false_alarm_rate:g} false alarms per step over "
+          f"{args.window}{frozen}) for {args.false_alarm_rate:g} false alarms per step over "
           f"{record['steps']} clean steps of {args.episodes} episodes; wrote {out}",
           file=sys.stderr)
     if args.json:

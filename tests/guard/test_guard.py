@@ -12,6 +12,8 @@ from tests.guard.guard_support import constant_actor, fit_alignment, tiny_config
 from vtt.acting import ActorCore, ChunkList
 from vtt.envs.robot import RobotConfig
 from vtt.guard import (
+    FROZEN_REASON,
+    STOP_REASON,
     Guard,
     GuardConfig,
     GuardError,
@@ -19,6 +21,7 @@ from vtt.guard import (
     check_fusion,
     first_trip,
     load_calibration,
+    same_frame_runs,
     save_calibration,
     smooth,
     step_scores,
@@ -118,6 +121,10 @@ def test_calibration_file_round_trip_arms_a_guard(tmp_path):
     assert cfg.armed and (cfg.threshold, cfg.k, cfg.window, cfg.contact_weight) == (0.62, 4, 3,
                                                                                      0.25)
     assert GuardConfig(calibration=str(path), k=7).k == 7  # the robot config's K wins
+    assert cfg.frozen_k == 0  # a file without the frozen-image rule leaves it off
+    save_calibration(path, {"threshold": 0.62, "k": 4, "window": 3, "frozen_k": 6})
+    assert GuardConfig(calibration=str(path)).frozen_k == 6
+    assert GuardConfig(calibration=str(path), frozen_k=0).frozen_k == 0
     robot = RobotConfig.from_dict({"guard": {"calibration": str(path)}})
     assert robot.guard.threshold == 0.62
     assert not RobotConfig().guard.armed
@@ -132,6 +139,38 @@ def test_guard_trips_after_k_smoothed_steps_and_resets_per_env():
     assert g.update(np.array([high, low]))[1] == [False, False]
     unarmed = Guard(GuardConfig(), 1)
     assert not any(unarmed.update(np.array([high]))[1][0] for _ in range(10))
+    assert g.reason == [None, None]
+    g.update(np.array([high, low]))
+    assert g.update(np.array([high, low]))[1] == [True, False]
+    assert g.reason == [STOP_REASON, None]
+
+
+def test_the_frozen_image_rule_trips_after_k_repeated_frames_whatever_the_score():
+    """Env 0's camera repeats a frame, env 1's changes one pixel a step; the score says
+    aligned throughout and no threshold is set. Env 0 trips on its k-th repeat, for reason
+    frozen_image; a reset starts the count again; frozen_k 0 never trips."""
+    k, aligned = 3, np.array([6.0, 6.0])
+    rng = np.random.default_rng(0)
+    still = rng.integers(0, 255, (84, 84, 3), dtype=np.uint8)
+    g = Guard(GuardConfig(frozen_k=k), num_envs=2)
+    assert GuardConfig(frozen_k=k).active and not GuardConfig(frozen_k=k).armed
+    trips = []
+    for t in range(k + 1):
+        moving = still.copy()
+        moving[0, 0, 0] = t
+        trips.append(g.update(aligned, frames=[still, moving])[1])
+    assert trips == [[False, False]] * k + [[True, False]]
+    assert g.reason == [FROZEN_REASON, None] and g.same == [k, 0]
+    g.reset(0)
+    assert g.update(aligned, frames=[still, still])[1] == [False, False]
+    off = Guard(GuardConfig(), 1)
+    assert not any(off.update(aligned[:1], frames=[still])[1][0] for _ in range(10))
+    np.testing.assert_array_equal(same_frame_runs([False, True, True, False, True]),
+                                  [0, 1, 2, 0, 1])
+    for bad in (-1, True, 1.5):
+        with pytest.raises(GuardError, match="frozen_k must be an integer"):
+            GuardConfig(frozen_k=bad)
+    assert RobotConfig.from_dict({"guard": {"frozen_k": 4}}).guard.frozen_k == 4
 
 
 def test_bench_guard_splits_the_auc_by_whether_the_hand_touches():
@@ -158,6 +197,27 @@ def test_bench_guard_splits_the_auc_by_whether_the_hand_touches():
     assert r["auc_step_touching"] == 1.0
     assert 0.3 < r["auc_step_free"] < 0.7
     assert r["touching_share"] == 0.5
+
+
+def test_bench_guard_counts_the_frozen_image_rule_beside_the_score():
+    """Faulty episodes repeat their frame from step 10 on, clean ones never do; the score
+    sees nothing. The frozen rule detects every faulty episode k steps after the start, and
+    `detected_any` counts either rule."""
+    from bench.guard import fault_figures
+
+    rng = np.random.default_rng(3)
+
+    def episode(same):
+        return {"align": rng.normal(3.0, 0.3, 30), "contact_logit": np.zeros(30),
+                "contact": np.zeros(30), "same_frame": np.asarray(same, bool), "length": 30}
+
+    clean = [episode([False] * 30) for _ in range(4)]
+    faulty = [episode([False] * 10 + [True] * 20) for _ in range(4)]
+    r = fault_figures(clean, faulty, start=10, threshold=0.9, k=3, window=2, frozen_k=4)
+    assert r["detected"] == 0.0 and r["frozen_detected"] == 1.0 and r["detected_any"] == 1.0
+    assert r["frozen_delay_steps"] == 3.0  # step 13 holds the 4th repeat
+    off = fault_figures(clean, faulty, start=10, threshold=0.9, k=3, window=2)
+    assert off["frozen_detected"] is None and off["detected_any"] == 0.0
 
 
 def test_bench_guard_with_a_contact_weight_sees_what_only_the_contact_head_sees():
@@ -226,5 +286,9 @@ def test_calibrating_a_head_trained_the_shared_way_warns(step, warned, tmp_path,
                  "--max-steps", "6", "--json"]) == 0
     captured = capsys.readouterr()
     assert ("alignment_step=shared" in captured.err) == warned
-    assert json.loads(captured.out.strip().splitlines()[-1])["steps"] > 0
-    assert (tmp_path / "guard.json").exists()
+    record = json.loads(captured.out.strip().splitlines()[-1])
+    assert record["steps"] > 0
+    # the frozen-image rule's clean alarms were counted; any at all leave it off
+    assert record["frozen_k"] == (5 if record["frozen_alarm_rate"] == 0 else 0)
+    assert ("frozen-image rule (k=5) would fire" in captured.err) == (record["frozen_k"] == 0)
+    assert load_calibration(tmp_path / "guard.json")["frozen_k"] == record["frozen_k"]

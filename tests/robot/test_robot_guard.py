@@ -20,7 +20,8 @@ from tests.guard.guard_support import constant_actor, fit_alignment, tiny_config
 from tests.robot.test_robot_fake import Cell, FakeRobotProcess
 from vtt import envs
 from vtt.acting import ActorCore, ChunkList
-from vtt.guard import GuardConfig
+from vtt.acting.core import ActorObserver
+from vtt.guard import FROZEN_REASON, GuardConfig
 
 CELL = ("--image-size", "84", "--encoding", "rgb8", "--sim-set", "randomize=false",
         "--sim-set", "block_mass=45,55")
@@ -107,3 +108,45 @@ def test_the_rule_holds_the_fake_robot_within_k_steps_of_a_frozen_camera(fitted,
     # target runs 2 cm ahead of the hand (+y) and the hold's, the measured hand, falls back
     y = [p.position[1] for p in wire]
     assert len(y) > held and y[held] < y[held - 1] - 0.01, (held, np.round(y, 3))
+
+
+class _Stops(ActorObserver):
+    def __init__(self):
+        self.reasons = []
+
+    def guard_stop(self, reason: str) -> None:
+        self.reasons.append(reason)
+
+
+@pytest.mark.parametrize("fault", [None, "frozen"])
+def test_the_frozen_image_rule_holds_the_fake_robot_with_no_threshold(fitted, tmp_path, fault):
+    """The frozen-image rule alone (no score threshold): a camera frozen from step 3 stops the
+    cell after `frozen_k` repeated frames, for reason frozen_image; the clean cell's frames
+    never repeat (the hand moves, and presses the block with sensor-visible motion)."""
+    cfg, weights, _ = fitted
+    start, k = 3, 3
+    extra = CELL if fault is None else (*CELL, "--fault", fault, "--fault-start", str(start))
+    fake = FakeRobotProcess(tmp_path, *extra, seed=0)
+    cell = None
+    stops = _Stops()
+    try:
+        cell = _cell(fake)
+        chunks = ChunkList()
+        core = ActorCore([cell.env], cfg, chunks, chunk_steps=4, explore=False,
+                         guard=GuardConfig(frozen_k=k), observer=stops)
+        core.offer(1, {**weights, **constant_actor(cfg, PUSH)})
+        core.run(max_steps=STEPS)
+    finally:
+        if cell is not None:
+            cell.close()
+        fake.close()
+    truncated = np.concatenate([c["truncated"] for c, _ in chunks.chunks])
+    if fault is None:
+        assert stops.reasons == [] and core.guard_stops == 0
+        assert truncated.tolist() == [False] * (STEPS - 1) + [True]
+        return
+    # frames start-1..start-1+k are the same image (the fault repeats frame start-1): the
+    # k-th repeat is seen at the act on frame start-1+k, whose action is the hold that ends
+    # the episode; the next episode freezes at its own step `start` again
+    assert stops.reasons and set(stops.reasons) == {FROZEN_REASON}
+    assert int(np.argmax(truncated)) == start + k - 1, truncated

@@ -19,7 +19,9 @@ misalignment score per env, reported to the observer. With an armed `guard` (a t
 an env whose smoothed score stays above it for `k` steps is held: it gets a zero action
 (no displacement: the robot env commands its measured pose) for one last step, which ends the
 episode as truncated with `info["end_reason"] = "misalignment"`; the stop is logged and
-counted. Arming a guard on a fusion without an alignment head raises `GuardError`.
+counted. The guard's frozen-image rule (`frozen_k`) holds an env the same way when its frames
+repeat bit for bit for `frozen_k` steps (`end_reason` "frozen_image"). Arming a guard on a
+fusion without an alignment head raises `GuardError`.
 
 Episode ids start from the wall clock in microseconds, so a restarted actor continues above
 its old numbers, as the replay's dedupe requires. What the core tells the outside (steps,
@@ -39,7 +41,7 @@ import numpy as np
 
 from vtt.acting.chunker import EpisodeChunker
 from vtt.env_loop import EnvLoop
-from vtt.guard import STOP_REASON, Guard, GuardConfig, check_fusion
+from vtt.guard import FROZEN_REASON, Guard, GuardConfig, check_fusion
 from vtt.policy import Policy
 
 log = logging.getLogger(__name__)
@@ -114,13 +116,14 @@ class ActorCore:
         self.random_steps = int(random_steps)
         self.explore = explore
         self.observer = observer or ActorObserver()
-        if guard is not None and guard.armed:
+        if guard is not None and guard.active:
             check_fusion(agent_cfg.fusion.name)
         self.policy = Policy(agent_cfg, num_envs=self.num_envs, seed=seed)
         self.guard = (Guard(guard or GuardConfig(), self.num_envs)
                       if self.policy.has_alignment_head else None)
         self._contact = [False] * self.num_envs  # the measured contact of each env's obs
         self._hold = [False] * self.num_envs  # tripped: this step is the hold that ends it
+        self._hold_reason: list[str | None] = [None] * self.num_envs
         self.guard_stops = 0
         self.rng = np.random.default_rng(seed)
         self.action_dim = int(agent_cfg.action_dim)
@@ -199,7 +202,7 @@ class ActorCore:
                 truncated, ended = t.truncated, t.ended
                 if self._hold[i]:  # the guard's hold step ends the episode
                     truncated, ended = not t.terminated, True
-                    t.info["end_reason"] = STOP_REASON
+                    t.info["end_reason"] = self._hold_reason[i]
                 self._contact[i] = bool(t.info.get("contact", False))
                 self.touching_steps += self._contact[i]
                 chunk = chunkers[i].add(t.action, t.reward, t.terminated, truncated, t.obs,
@@ -224,25 +227,34 @@ class ActorCore:
         chunkers[i].reset(self._new_episode(), o, info.get("contact", False))
         self._contact[i] = bool(info.get("contact", False))
         self._hold[i] = False
+        self._hold_reason[i] = None
         if self.guard is not None:
             self.guard.reset(i)
 
-    def _watch(self, actions: np.ndarray) -> None:
-        """The guard on the last act's heads: scores to the observer, holds for trips."""
+    def _watch(self, actions: np.ndarray, obs: list[dict]) -> None:
+        """The guard on the last act's heads (and frames): scores to the observer, holds for
+        trips."""
         heads = self.policy.heads()
         if self.guard is None or heads is None:
             return
-        _, trips = self.guard.update(heads[0], heads[1], self._contact)
+        frames = [o["rgb"] for o in obs] if self.guard.cfg.frozen_k > 0 else None
+        _, trips = self.guard.update(heads[0], heads[1], self._contact, frames)
         self.observer.misalignment(list(self.guard.last))
         for i, trip in enumerate(trips):
             if trip and not self._hold[i]:
+                reason = self.guard.reason[i]
                 self._hold[i] = True
+                self._hold_reason[i] = reason
                 actions[i] = 0.0
                 self.guard_stops += 1
-                self.observer.guard_stop(STOP_REASON)
+                self.observer.guard_stop(reason)
+                if reason == FROZEN_REASON:
+                    log.warning("guard: env %d held, episode ended (%s): the same frame for "
+                                "%d steps", i, reason, self.guard.same[i])
+                    continue
                 low = self.guard.cfg.low
                 log.warning("guard: env %d held, episode ended (%s): smoothed score %.3f "
-                            "outside (%s, %.3f] for %d steps", i, STOP_REASON,
+                            "outside (%s, %.3f] for %d steps", i, reason,
                             self.guard.last[i], "-" if low is None else f"{low:.3f}",
                             self.guard.cfg.threshold, self.guard.cfg.k)
 
@@ -259,7 +271,7 @@ class ActorCore:
         if random_phase:
             actions = self.rng.uniform(-1.0, 1.0, (e, a)).astype(np.float32)
             version = 0
-        self._watch(actions)
+        self._watch(actions, obs)
         if random_phase or any(self._hold):
             self.policy.observe(actions)
         return actions, version

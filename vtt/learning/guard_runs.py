@@ -3,7 +3,8 @@
     cfg, weights, meta = load_actor("runs/<run>")          # a run folder or a checkpoint file
     episodes = guard_episodes(cfg, weights, "pushing", seeds=[40_000, 40_001],
                               env_overrides={"fault": "frozen"})
-    # each: {"seed", "length", "align", "contact_logit", "contact", "end", "success"}
+    # each: {"seed", "length", "align", "contact_logit", "contact", "same_frame", "end",
+    #        "success"}
 
 Each episode runs in one env in this process with the policy's mean action (as an
 evaluation does), seeds in order, so an env's episode k-1 is the `swapped` fault's donor of
@@ -60,7 +61,8 @@ def guard_episodes(cfg: AgentConfig, weights, task: str, seeds: Sequence[int],
         for n, seed in enumerate(seeds):
             obs, info = env.reset(seed=int(seed))
             policy.reset()
-            align, contact_logit, contact = [], [], []
+            align, contact_logit, contact, same = [], [], [], []
+            previous = None
             end, success = "time", False
             for _ in range(limit):
                 action = policy.act({"rgb": obs["rgb"][None], "wrench": obs["wrench"][None]},
@@ -69,6 +71,8 @@ def guard_episodes(cfg: AgentConfig, weights, task: str, seeds: Sequence[int],
                 align.append(float(a[0]))
                 contact_logit.append(float(c[0]))
                 contact.append(float(bool(info.get("contact", False))))
+                same.append(previous is not None and np.array_equal(obs["rgb"], previous))
+                previous = np.array(obs["rgb"], copy=True)
                 obs, _, terminated, truncated, info = env.step(action)
                 success = success or bool(info.get("success", False))
                 if terminated or truncated:
@@ -76,7 +80,7 @@ def guard_episodes(cfg: AgentConfig, weights, task: str, seeds: Sequence[int],
                     break
             out.append({"seed": int(seed), "length": len(align), "align": np.array(align),
                         "contact_logit": np.array(contact_logit), "contact": np.array(contact),
-                        "end": end, "success": success})
+                        "same_frame": np.array(same, bool), "end": end, "success": success})
             if progress is not None:
                 progress(n + 1, len(seeds))
     finally:
