@@ -109,7 +109,7 @@ def fault_figures(clean: list, faulty: list, start: int, threshold: float, k: in
             detected += 1
             delays.append(trip - start)
         frozen = None
-        if frozen_k > 0 and "same_frame" in e:
+        if frozen_k > 0:
             runs = same_frame_runs(e["same_frame"])
             hits = np.flatnonzero((runs >= frozen_k) & (np.arange(len(runs)) >= start))
             frozen = int(hits[0]) if len(hits) else None
