@@ -106,14 +106,16 @@ def test_the_shipped_specs_plan_their_grids():
     assert len({r.folder for r in runs}) == 4
 
 
-def test_every_shipped_spec_parses_and_the_step_budgeted_ones_name_their_recipe():
+def test_every_shipped_spec_parses_and_a_step_budget_names_all_its_pacing_or_none():
     specs = sorted((REPO / "experiments").glob("*.toml"))
     assert len(specs) >= 3
     for path in specs:
         spec = load_spec(path)
         assert plan(spec), path.name
-        if spec.steps is not None:  # vtt local --steps takes no recipe: the spec gives it
-            assert "--updates-per-step" in spec.args and "--min-steps" in spec.args, path.name
+        # a step budget takes the learning recipe's pacing unless the spec names its own,
+        # and then all of it: half a pacing would mix the recipe with another
+        pacing = {"--updates-per-step", "--min-steps", "--pretrain"}
+        assert spec.steps is None or pacing & set(spec.args) in (set(), pacing), path.name
     pilot = load_spec(REPO / "experiments" / "pilot_dense.toml")
     assert pilot.steps == 6000 and set(pilot.tasks) == {"door", "picking", "peg_insertion"}
 
