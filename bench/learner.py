@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from services.builder import parse_overrides
     from vtt.agent import SlacAgent, random_batch
     from vtt.config import preset
+    from vtt.hardware import bf16_units
 
     if args.iters < 1 or args.warmup < 0 or args.threads < 1 or args.profile_iters < 0:
         raise ValueError("--iters and --threads must be >= 1, --warmup and --profile-iters >= 0")
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     over = parse_overrides(args.overrides)
     over["fusion"] = {**over.get("fusion", {}), "name": args.fusion}
     over["sac"] = {**over.get("sac", {}), "critic_grad_to_encoder": args.critic_grad_to_encoder}
-    cfg = preset(args.preset, device=args.device, bf16=args.bf16, **over)
+    cfg = preset(args.preset, device=args.device, **{"bf16": args.bf16, **over})
     agent = SlacAgent(cfg)
     rng = np.random.default_rng(0)
     s, a = cfg.seq_len, cfg.action_dim
@@ -93,9 +94,10 @@ def run(args: argparse.Namespace) -> int:
     sac_batch = random_batch(cfg.sac.batch_size, s, a, rng, contact_rate=0.3, done_rate=0.0)
     misaligned = random_batch(cfg.latent.batch_size, s, a, rng, contact_rate=0.3, done_rate=0.0)
     device = agent.device
+    units = bf16_units(str(device))
     print(f"bench learner: preset={args.preset} fusion={args.fusion} device={device} "
-          f"bf16={args.bf16} threads={args.threads} batch model={cfg.latent.batch_size} "
-          f"sac={cfg.sac.batch_size}", file=sys.stderr)
+          f"bf16={cfg.bf16} (bf16 units: {'yes' if units else 'no'}) threads={args.threads} "
+          f"batch model={cfg.latent.batch_size} sac={cfg.sac.batch_size}", file=sys.stderr)
 
     def timed(fn, batch) -> tuple[float, float]:
         start, cpu_start = time.perf_counter(), time.process_time()
@@ -123,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "preset": args.preset, "fusion": args.fusion, "device": str(device),
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-        "bf16": args.bf16, "threads": args.threads, "iters": args.iters,
+        "bf16": cfg.bf16, "bf16_units": units, "threads": args.threads, "iters": args.iters,
         "critic_grad_to_encoder": args.critic_grad_to_encoder,
         "model_batch": cfg.latent.batch_size,
         "sac_batch": cfg.sac.batch_size,
@@ -168,7 +170,7 @@ def roofline(args: argparse.Namespace, parts: dict, batches: dict, timings: dict
     names = list(parts)
     out: dict = {}
     counts = {}
-    precision = "bf16" if args.bf16 else "fp32"
+    precision = "bf16" if timings["bf16"] else "fp32"
     for name in names:
         counts[name] = rl.count_step(parts[name], batches[name])
         print(f"counted {name}: {counts[name]['gflop']:.1f} GFLOP", file=sys.stderr, flush=True)

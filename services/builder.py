@@ -31,11 +31,17 @@ from vtt.config import PRESETS
 
 def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "reach",
                  device: str = "cpu", seed: int = 0, overrides: dict | None = None,
-                 bf16: bool = False):
+                 bf16: bool | str = "auto"):
     """The AgentConfig of a run: preset + fusion + the task's action size + `overrides`
-    (nested, as `vtt.config.preset` takes them, e.g. {"sac": {"batch_size": 16}})."""
+    (nested, as `vtt.config.preset` takes them, e.g. {"sac": {"batch_size": 16}}).
+
+    `bf16` (or `overrides["bf16"]`, which wins: `--set bf16=...`) is True / False or "auto",
+    the default: the bf16 autocast on where `device` computes bf16 in hardware
+    (`vtt.hardware.bf16_units`: a CPU with avx512_bf16 or AMX, a CUDA GPU with bf16), fp32
+    elsewhere. The config holds the answer, so config.json says which precision ran."""
     from vtt.config import preset
     from vtt.envs import ACTION_DIMS
+    from vtt.hardware import resolve_bf16
 
     if task not in ACTION_DIMS:
         raise UserError(f"unknown task {task!r}; known: {sorted(ACTION_DIMS)}")
@@ -43,10 +49,20 @@ def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "rea
     if isinstance(over.get("fusion", {}), dict):  # else `preset` refuses the section
         over["fusion"] = {**over.get("fusion", {}), "name": fusion}
     try:
+        over["bf16"] = resolve_bf16(over.get("bf16", bf16), _bf16_device(device))
         return preset(preset_name, **{"action_dim": ACTION_DIMS[task], "device": device,
-                                      "seed": seed, "bf16": bf16, **over})
+                                      "seed": seed, **over})
     except ValueError as exc:
         raise UserError(f"--set: {exc}") from exc
+
+
+def _bf16_device(device: str) -> str:
+    """The device whose bf16 units decide "auto": "auto" is CUDA when present, as the agent's."""
+    if device != "auto":
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def parse_overrides(items: list[str] | None) -> dict:

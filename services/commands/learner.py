@@ -30,7 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="task of the evaluation env (and the action size)")
     add_agent_arguments(p)
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
-    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast of the encoder")
+    p.add_argument("--bf16", action="store_const", const=True, default="auto",
+                   help="bfloat16 autocast of the encoder and decoder (default: on where the "
+                        "device has bf16 units, e.g. a CPU with avx512_bf16 or AMX; "
+                        "--set bf16=false for fp32)")
     p.add_argument("--run-dir", default=None, help="default: runs/<task>-<fusion>-<timestamp>")
     p.add_argument("--resume", action="store_true",
                    help="continue from --run-dir's checkpoint (an error if it holds none)")

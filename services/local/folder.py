@@ -32,6 +32,11 @@ RESUME_FREE = frozenset({
     "video_episodes"})
 
 
+# the agent's fields that are the host's, not the run's: where it computes and in which
+# precision ("auto" resolves per host), so a run resumes on another machine
+AGENT_RESOURCES = frozenset({"device", "bf16"})
+
+
 def _plain(value):
     """A config value as JSON reads it back (tuples become lists)."""
     return json.loads(json.dumps(value))
@@ -59,7 +64,7 @@ def check_resumable(cfg, agent_cfg, folder: Path) -> None:
 
     def walk(old: dict, new: dict, where: str) -> None:
         for k, v in new.items():
-            if k not in old or where + k == "device":
+            if k not in old or where + k in AGENT_RESOURCES:
                 continue
             if isinstance(v, dict) and isinstance(old[k], dict):
                 walk(old[k], v, f"{where}{k}.")
@@ -70,7 +75,7 @@ def check_resumable(cfg, agent_cfg, folder: Path) -> None:
     if diffs:
         raise RunFolderError(f"--resume: {folder} was started with " + ", ".join(diffs)
                          + "; repeat the run's own flags (only the budget, --checkpoint-every, "
-                           "--threads, --device, --metrics-port and the workers may change)")
+                           "--threads, --device, bf16, --metrics-port and the workers may change)")
 
 
 def holds_run(folder: Path) -> bool:

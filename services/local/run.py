@@ -80,7 +80,7 @@ def run_local(cfg: LocalConfig, stop: threading.Event | None = None,
     try:
         roles = build(session, RunSpec.local(cfg, agent_cfg, folder), registries, t0)
         print(f"vtt local: task={cfg.task} fusion={cfg.fusion} preset={cfg.preset} "
-              f"env_steps={cfg.env_steps}"
+              f"bf16={'on' if agent_cfg.bf16 else 'off'} env_steps={cfg.env_steps}"
               + (f" minutes={cfg.minutes:g}" if cfg.minutes is not None else "")
               + f" run_dir={folder}" + (f" metrics={http.url}" if http else ""),
               file=out, flush=True)

@@ -97,3 +97,6 @@ def test_bench_learner_reports_the_roofline_beside_its_old_fields(capsys):
         assert sum(share.values()) >= 0.99  # busy time + Python = the profiled wall
         assert share["matmul"] > 0 and share["optimiser"] > 0
     assert "roofline" in out and "where the time goes" in out
+    from vtt.hardware import cpu_bf16_units
+
+    assert r["bf16"] is False and r["bf16_units"] is cpu_bf16_units()  # fp32 unless --bf16

@@ -20,3 +20,16 @@ def test_agent_config_and_overrides():
         agent_config("cpu", "vtt", "reach", overrides=parse_overrides(["sac.batch_size=x"]))
     lr_as_int = agent_config("cpu", "vtt", "reach", overrides=parse_overrides(["sac.lr=1"]))
     assert lr_as_int.sac.lr == 1.0 and isinstance(lr_as_int.sac.lr, float)
+
+
+def test_bf16_is_on_where_the_cpu_has_bf16_units_unless_set():
+    from vtt.hardware import cpu_bf16_units
+
+    assert agent_config("tiny", "vtt", "reach").bf16 is cpu_bf16_units()
+    for value, want in (("false", False), ("true", True), ("off", False), ("on", True),
+                        ("auto", cpu_bf16_units())):
+        over = parse_overrides([f"bf16={value}"])
+        assert agent_config("tiny", "vtt", "reach", bf16=True, overrides=over).bf16 is want
+    assert agent_config("tiny", "vtt", "reach", bf16=False).bf16 is False
+    with pytest.raises(UserError, match="bf16 must be one of auto, on, off, got 'yes'"):
+        agent_config("tiny", "vtt", "reach", overrides=parse_overrides(["bf16=yes"]))
