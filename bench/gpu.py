@@ -57,9 +57,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--train-pretrain", type=int, default=20, help="model pre-training updates")
     p.add_argument("--train-bf16", action=argparse.BooleanOptionalAction, default=True,
                    help="bf16 autocast in the training's learner (default on)")
-    p.add_argument("--actor-bf16", action=argparse.BooleanOptionalAction, default=False,
-                   help="bf16 weights in the actors' CPU policy (default off: without AMX or "
-                        "avx512_bf16 a CPU runs bf16 matmuls slower than fp32)")
+    p.add_argument("--actor-bf16", action=argparse.BooleanOptionalAction, default=None,
+                   help="bf16 weights in the actors' CPU policy (default: the actors' own, on "
+                        "where their CPU has AMX or avx512_bf16; without them a CPU runs bf16 "
+                        "matmuls slower than fp32)")
     p.add_argument("--tiny", action="store_true",
                    help="a tiny network everywhere (tests of the script on the CPU)")
     p.add_argument("--json", action="store_true", help="end with the summary as one JSON line")
@@ -180,7 +181,8 @@ def train(cfg: dict) -> dict:
                               "--checkpoint-every", "1000000")
         for i, a in enumerate(actors):
             cluster.start_actor(a, "--seed", str(i), "--threads", "1", "--drain", "2",
-                                *(["--set", "bf16=true"] if cfg.get("actor_bf16") else []))
+                                *({True: ["--set", "bf16=true"], False: ["--set", "bf16=false"]}
+                                  .get(cfg.get("actor_bf16"), [])))
         cluster.wait_for(
             lambda: all(cluster.total(cluster.scrape(a), "vtt_actor_weights_received_total") >= 1
                         for a in actors),
@@ -209,7 +211,7 @@ def train(cfg: dict) -> dict:
     iterations = delta(start_l, end_l, "vtt_learner_updates_total", 'kind="sac"')
     return {
         "device": cfg["device"], "task": cfg["task"], "preset": cfg["preset"],
-        "bf16": cfg["bf16"], "actor_bf16": bool(cfg.get("actor_bf16")), "tiny": cfg["tiny"],
+        "bf16": cfg["bf16"], "actor_bf16": cfg.get("actor_bf16"), "tiny": cfg["tiny"],
         "actors": cfg["actors"],
         "learner_threads": cfg["learner_threads"], "seconds": round(dt, 1),
         "env_steps_per_s": round(steps / dt, 1),
