@@ -72,7 +72,9 @@ def test_the_replay_refuses_chunks_on_a_full_disk_serves_from_memory_and_recover
     for _ in range(12):  # ~340 KB a chunk: the 1 MiB left holds two or three
         for chunk in maker.episode_chunks():
             probe.send(chunk)
-            if probe.wait_ack(chunk.chunk_seq, 5.0) is None:  # not acked: a resend is due
+            # not acked: a resend is due (15 s: on a loaded 2-core host a first ack took
+            # over 5 s once; only the one refused chunk waits it out)
+            if probe.wait_ack(chunk.chunk_seq, 15.0) is None:
                 refused = chunk
                 break
             stored.append(chunk)
