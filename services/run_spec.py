@@ -84,7 +84,8 @@ RUN = "local"  # the run id of local mode's one in-process session
 # SAC lr 1e-3 and a model batch of 16 given there: measured on reach only, so not defaults).
 LEARN_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
                 "eval_every": 1000, "eval_episodes": 20, "final_eval_episodes": 100}
-LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16"]}
+LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16",
+                                  "sac.batch_size=32"]}
 
 FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
 DEFAULT_STEPS = 5000  # a local run's budget unless told: reach learns in ~15 min on 2 cores

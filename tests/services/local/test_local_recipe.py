@@ -23,7 +23,8 @@ def test_a_step_budget_takes_the_learning_recipe_like_a_timed_one():
     assert door.env_steps == 10000 and door.agent_overrides == {}
     reach = local()  # README's first command: reach, its measured overrides, 5,000 steps
     assert reach.task == "reach" and reach.env_steps == 5000
-    assert reach.agent_overrides == {"alignment_loss": False, "sac": {"lr": 1e-3},
+    assert reach.agent_overrides == {"alignment_loss": False,
+                                     "sac": {"lr": 1e-3, "batch_size": 32},
                                      "latent": {"batch_size": 16}}
 
 
@@ -72,7 +73,7 @@ def test_a_preset_from_python_is_the_command_lines_run(tmp_path):
         assert _role_configs(from_python, tmp_path) == _role_configs(from_cli, tmp_path)
     timed = pairs[0][0]
     assert timed.minutes == 30 and timed.env_steps == UNLIMITED_STEPS
-    assert timed.agent_overrides["sac"] == {"lr": 1e-3}  # reach's measured overrides
+    assert timed.agent_overrides["sac"] == {"lr": 1e-3, "batch_size": 32}  # reach's measured
     assert pairs[1][0].updates_per_step == 0.05 and pairs[1][0].final_eval_episodes == 0
 
 
