@@ -49,7 +49,11 @@ def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "rea
     if isinstance(over.get("fusion", {}), dict):  # else `preset` refuses the section
         over["fusion"] = {**over.get("fusion", {}), "name": fusion}
     try:
-        over["bf16"] = resolve_bf16(over.get("bf16", bf16), _bf16_device(device))
+        bf16_device = _bf16_device(device)
+    except ValueError as exc:
+        raise UserError(f"--device: {exc}") from exc
+    try:
+        over["bf16"] = resolve_bf16(over.get("bf16", bf16), bf16_device)
         return preset(preset_name, **{"action_dim": ACTION_DIMS[task], "device": device,
                                       "seed": seed, **over})
     except ValueError as exc:
@@ -57,12 +61,13 @@ def agent_config(preset_name: str = "cpu", fusion: str = "vtt", task: str = "rea
 
 
 def _bf16_device(device: str) -> str:
-    """The device whose bf16 units decide "auto": "auto" is CUDA when present, as the agent's."""
-    if device != "auto":
+    """The device type whose bf16 units decide "auto": the agent's own resolution of `device`
+    (`vtt.agent.resolve_device`, imported with torch only for a device other than the CPU)."""
+    if device == "cpu":
         return device
-    import torch
+    from vtt.agent import resolve_device
 
-    return "cuda" if torch.cuda.is_available() else "cpu"
+    return resolve_device(device).type
 
 
 def parse_overrides(items: list[str] | None) -> dict:

@@ -2,8 +2,9 @@
 
 On a CPU, PyTorch's bf16 matmuls and convolutions run on the avx512_bf16 or AMX units when
 the CPU has them, and are emulated otherwise: measured on this project's machines, the cpu
-preset's SLAC iteration took about 0.75x the CPU time of fp32 on an AMD EPYC with
-avx512_bf16, and a paper-size iteration 3.6x the time of fp32 on a Xeon without it
+preset's training ran 1.19-1.30x faster than fp32 on an AMD EPYC with avx512_bf16 (reach,
+5,000 env steps, three seeds), and a paper-size iteration took 3.6x fp32's time on a Xeon
+without the units
 (docs/RESULTS.md). `bf16_units(device)` answers for one device: CUDA from the driver, the CPU
 from the flags the kernel reports (Linux; elsewhere it answers False, the safe side), and
 `resolve_bf16("auto" | bool, device)` turns a bf16 setting into the bool a config takes.

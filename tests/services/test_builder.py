@@ -31,5 +31,10 @@ def test_bf16_is_on_where_the_cpu_has_bf16_units_unless_set():
         over = parse_overrides([f"bf16={value}"])
         assert agent_config("tiny", "vtt", "reach", bf16=True, overrides=over).bf16 is want
     assert agent_config("tiny", "vtt", "reach", bf16=False).bf16 is False
+    import torch
+
+    if not torch.cuda.is_available():  # the device is resolved as the agent resolves it
+        with pytest.raises(UserError, match="--device: device 'cuda' asked for, but CUDA"):
+            agent_config("tiny", "vtt", "reach", device="cuda")
     with pytest.raises(UserError, match="bf16 must be one of auto, on, off, got 'yes'"):
         agent_config("tiny", "vtt", "reach", overrides=parse_overrides(["bf16=yes"]))
