@@ -108,7 +108,10 @@ def serve(zc, stop, announce: bool = True) -> None:
         if announce:
             print(f"vtt router: up zid={session.info.zid()} {describe(zc)}", file=sys.stderr,
                   flush=True)
-        stop.wait()
+        # in slices: a SIGTERM the kernel hands to one of Zenoh's threads only marks the
+        # handler as due, and Python runs it once the main thread wakes
+        while not stop.wait(0.2):
+            pass
     finally:
         session.close()
 

@@ -6,7 +6,11 @@ the actor role is not delivered while an allowed one is). Certificates are made 
 
 from __future__ import annotations
 
+import ctypes
 import json
+import os
+import platform
+import signal
 import socket
 import subprocess
 import sys
@@ -23,6 +27,7 @@ REPO = Path(__file__).resolve().parents[2]
 CLIENT_TLS = str(REPO / "deploy" / "zenohd" / "client-tls.json5")
 ROUTER_TLS = str(REPO / "deploy" / "zenohd" / "router-tls.json5")
 ROUTER_TCP = str(REPO / "deploy" / "zenohd" / "router.json5")
+SYS_TGKILL = {"x86_64": 234, "aarch64": 131}.get(platform.machine(), 234)
 
 
 def _finish(zc: zenoh.Config, endpoint: str) -> zenoh.Config:
@@ -126,6 +131,19 @@ def test_router_routes_and_exits_0_on_sigterm(start_router):
         a.close()
         b.close()
     assert router.stop() == 0
+
+
+def test_router_stops_on_a_sigterm_that_lands_on_a_zenoh_thread(start_router):
+    """A process-wide SIGTERM (a supervisor's death, `kill`) may be handed to any thread; on
+    one of Zenoh's, Python only marks the handler due and runs it when the main thread wakes.
+    The router must still stop: here the signal goes to a non-main thread (tgkill)."""
+    router = start_router(["--listen", f"tcp/127.0.0.1:{free_port()}"])
+    pid = router.proc.pid
+    others = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid)
+    assert others, "the router has no thread besides the main one"
+    libc = ctypes.CDLL(None, use_errno=True)
+    assert libc.syscall(SYS_TGKILL, pid, others[-1], int(signal.SIGTERM)) == 0
+    assert router.proc.wait(timeout=15) == 0, router.text()
 
 
 @pytest.mark.parametrize("args, code, words", [
