@@ -39,9 +39,8 @@ def run(args: argparse.Namespace) -> int:
 
     from services.builder import agent_config
     from vtt.agent import SlacAgent
-    from vtt.learning.eval_media import EvalMedia
     from vtt.learning.evaluation import Evaluator
-    from vtt.learning.events import RunEvents
+    from vtt.learning.events import EvalMedia, RunEvents
 
     if min(args.episodes, args.video_episodes, args.repeats, args.eval_workers) < 1:
         raise ValueError("--episodes, --video-episodes, --repeats and --eval-workers must be >= 1")

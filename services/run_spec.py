@@ -32,8 +32,7 @@ from services.actor.config import ActorConfig
 from services.builder import CHUNK_STEPS, parse_overrides
 from services.learner.config import LearnerConfig
 from services.replay.config import ReplayConfig
-from vtt.config import iteration_batches
-from vtt.learning.schedule import ScheduleConfig
+from vtt.config import ScheduleConfig, iteration_batches
 
 EVAL_SEED_BASE = 10_000
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 
 from proto import keys
-from vtt.learning.schedule import ScheduleConfig
+from vtt.config import ScheduleConfig
 
 
 @dataclass

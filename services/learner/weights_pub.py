@@ -149,8 +149,9 @@ class WeightsPublisher:
             payload = self._latest
         if payload is None:
             return  # nothing yet: the asker times out and retries
-        query.reply(keys.weights(self.run), payload,
-                    congestion_control=zenoh.CongestionControl.BLOCK)
+        # the reply takes the query's congestion control (the asker's `get` asks for BLOCK);
+        # zenoh ignores one given here
+        query.reply(keys.weights(self.run), payload)
         self.served += 1
 
     def close(self) -> None:

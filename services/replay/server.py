@@ -14,7 +14,7 @@ its timeout, is answered "rate_limited" with the reason); the gather holds the s
 
 The ingest path is services/replay/ingest.py (`ChunkIngest`, a base of this class). The
 batch path is services/replay/serving.py (`BatchServer`): the windows are gathered straight
-into a pooled buffer laid out as the encoded Batch (services/replay/payload.py), that buffer
+into a pooled buffer laid out as the encoded Batch (services/replay/serving.py), that buffer
 is sent as the reply (copied into Zenoh shared memory only when `shm_pool_bytes` > 0, off by
 default) and goes back to the pool for the next request. The configuration is
 services/replay/config.py.
@@ -48,8 +48,7 @@ from proto.messages import ErrorReply, Status
 from services.metrics import ServiceMetrics
 from services.progress import PeerLog
 from services.replay.config import ReplayConfig
-from services.replay.ingest import ChunkIngest
-from services.replay.ingest_queue import IngestQueue
+from services.replay.ingest import ChunkIngest, IngestQueue
 from services.replay.serving import BatchServer
 from vtt.replay import RateLimiter, SegmentLog, SequenceStore, WindowSampler
 from vtt.replay.table import ReplayTable

@@ -10,14 +10,22 @@ first one the limiter allows (`try_sample(n, 0)`: check and record in one step),
 limiter in short slices while none can go. A request that can never be served (more windows
 than the limiter can ever allow at once) fails at once with "rate_limited" and says why; one
 that waits past its timeout too. The batch is gathered straight into a pooled buffer laid out
-as the encoded Batch (services/replay/payload.py), copied once into Zenoh shared memory when
-Zenoh allows it, and the buffer goes back to the pool.
+as the encoded Batch, copied once into Zenoh shared memory when Zenoh allows it, and the
+buffer goes back to the pool.
+
+Turning that buffer into what Zenoh sends takes as few passes over 47 MB as we can:
+`BufferPool` keeps the bytearrays batches are gathered into (a fresh 47 MB bytearray costs
+its page faults on every request); `PayloadMaker` copies one into a shared-memory buffer of
+Zenoh's when it can, and a receiver on the same host then maps the buffer instead of reading
+47 MB off a socket (Zenoh sends the bytes as usual to one that cannot). Either way the
+bytearray is copied, so it can be reused as soon as `zbytes()` returns.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import queue
 import threading
 import time
@@ -33,12 +41,12 @@ from proto.messages import DEMO_WINDOWS, SAMPLE_KINDS, Batch, ErrorReply, Sample
 from services.metrics import ServiceMetrics
 from services.replay.config import ReplayConfig
 from services.replay.demo_store import MODEL_KINDS
-from services.replay.payload import BufferPool, PayloadMaker
 from vtt.replay import NotEnoughData, RateLimiter, SequenceStore, WindowSampler
 
 log = logging.getLogger(__name__)
 
 _SAMPLE_POLL_S = 0.02  # a worker re-checks the waiting requests at least this often
+SHM_MIN_BYTES = 64 * 1024  # smaller payloads go the ordinary way
 
 
 class BatchServer:
@@ -53,6 +61,8 @@ class BatchServer:
         self._reject = reject
         self._stop = stop
         self.m_limiter_wait = limiter_wait  # the replay's histogram, op="sample" here
+        self._buffers = BufferPool(keep=cfg.sample_threads + 1)
+        self._payload = PayloadMaker(cfg.shm_pool_bytes)
         m = metrics
         self.m_samples = m.counter("samples_served", "batches served, by kind", ["kind"],
                                    known={"kind": SAMPLE_KINDS})
@@ -68,8 +78,6 @@ class BatchServer:
         self._sample_q: queue.Queue = queue.Queue(maxsize=cfg.sample_queue)
         self._waiting: list[tuple] = []  # (query, t0, request, deadline) waiting on the limiter
         self._wait_lock = threading.Lock()
-        self._buffers = BufferPool(keep=cfg.sample_threads + 1)
-        self._payload = PayloadMaker(cfg.shm_pool_bytes)
         # wall seconds per stage of serving batches (and thread CPU seconds), summed
         self.stage_seconds = dict.fromkeys(
             ("gather", "payload", "reply", "gather_cpu", "payload_cpu", "batches"), 0.0
@@ -280,3 +288,91 @@ class BatchServer:
         self.sampler.sample(n, out={k: v[:n] for k, v in out.items()})
         self.demos.sampler.sample(n_demo, out={k: v[n:] for k, v in out.items()})
         return out
+
+class BufferPool:
+    """Bytearrays of exact sizes, reused; at most `keep` idle ones are kept."""
+
+    def __init__(self, keep: int = 3):
+        self.keep = keep
+        self._free: list[bytearray] = []
+        self._lock = threading.Lock()
+
+    def take(self, nbytes: int) -> bytearray:
+        with self._lock:
+            for i, b in enumerate(self._free):
+                if len(b) == nbytes:
+                    return self._free.pop(i)
+        return bytearray(nbytes)
+
+    def give(self, buf: bytearray) -> None:
+        with self._lock:
+            self._free.append(buf)
+            if len(self._free) > self.keep:
+                self._free.pop(0)
+
+
+class PayloadMaker:
+    """`zbytes(buf)`: the zenoh.ZBytes of `buf`, from shared memory when it fits the pool.
+
+    The pool (`pool_bytes`, 0 = never) is created on first use; if Zenoh cannot create it,
+    everything goes the ordinary way. A buffer returns to the pool once every receiver has
+    dropped it; when the pool is full (receivers holding many batches), the payload goes the
+    ordinary way too. `counts` says how many went which way.
+    """
+
+    def __init__(self, pool_bytes: int, min_bytes: int = SHM_MIN_BYTES):
+        self.pool_bytes = int(pool_bytes)
+        self.min_bytes = int(min_bytes)
+        self.counts = {"shm": 0, "plain": 0, "shm_full": 0}
+        self._provider = None
+        self._unavailable = self.pool_bytes <= 0
+        self._lock = threading.Lock()
+
+    def zbytes(self, buf: bytearray) -> zenoh.ZBytes:
+        n = len(buf)
+        if self.min_bytes <= n <= self.pool_bytes and not self._unavailable:
+            shm_buf = self._alloc(n)
+            if shm_buf is not None:
+                shm_buf[:] = buf
+                self.counts["shm"] += 1
+                return zenoh.ZBytes(shm_buf)  # takes the shared buffer over, no copy
+        self.counts["plain"] += 1
+        return zenoh.ZBytes(buf)
+
+    def _alloc(self, n: int):
+        with self._lock:
+            try:
+                from zenoh import shm
+
+                if self._provider is None:
+                    _check_room(self.pool_bytes)
+                    self._provider = shm.ShmProvider.default_backend(self.pool_bytes)
+                    log.info("batches go through a %d MiB shared-memory pool", self.pool_bytes >> 20)
+            except Exception as e:  # no shared memory here (build, platform, /dev/shm)
+                log.warning("no shared-memory pool (%s); batches go the ordinary way", e)
+                self._unavailable = True
+                return None
+            try:
+                return self._provider.alloc(n, shm.GarbageCollect())
+            except zenoh.ZError:
+                self.counts["shm_full"] += 1
+                return None
+
+    def close(self) -> None:
+        with self._lock:
+            self._provider = None
+
+
+def _check_room(pool_bytes: int, shm_dir: str = "/dev/shm") -> None:
+    """Refuse a pool larger than the free space of the shared-memory filesystem: writing past
+    a full tmpfs (Docker's default /dev/shm is 64 MiB) kills the process with SIGBUS."""
+    try:
+        st = os.statvfs(shm_dir)
+    except (OSError, AttributeError):
+        return  # no such filesystem here: Zenoh uses what the platform offers
+    free = st.f_bavail * st.f_frsize
+    if pool_bytes > free:
+        raise OSError(
+            f"{shm_dir} has {free >> 20} MiB free, less than the {pool_bytes >> 20} MiB pool "
+            "(lower ReplayConfig.shm_pool_bytes or enlarge it, e.g. docker --shm-size)"
+        )

@@ -9,8 +9,8 @@ import numpy as np
 
 from services.builder import agent_config
 from vtt.agent import random_batch
+from vtt.learning.curves import read_train
 from vtt.learning.learner import LatestWeights, ScheduleConfig, SlacLearner
-from vtt.learning.train_log import read as read_train
 
 
 def _source(agent_cfg, seen: list):

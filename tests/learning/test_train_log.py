@@ -7,7 +7,9 @@ import math
 
 import pytest
 
-from vtt.learning.train_log import COLUMNS, TrainLog, read
+from vtt.learning.curves import TRAIN_COLUMNS as COLUMNS
+from vtt.learning.curves import TrainLog
+from vtt.learning.curves import read_train as read
 
 
 def counters(step: int, phase: str = "slac") -> dict:

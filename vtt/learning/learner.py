@@ -28,7 +28,7 @@ comes in, it is a row of `eval.csv` and `eval.png` under the env steps, learner 
 weights version it was started at, and the best one so far is written to `best.pt` beside
 `latest.pt` (the learner's state as it was when that evaluation started), with the videos of
 its first `video_episodes` episodes and, with `tensorboard`, its events
-(`vtt.learning.eval_media`); one evaluation runs at a time, and the next falls due at the
+(`vtt.learning.events.EvalMedia`); one evaluation runs at a time, and the next falls due at the
 first env-step mark past the one it was started at; `evaluate()` starts one and waits for it
 (the final evaluation);
 every loss, averaged over `train_log_every` updates, goes to `train.csv` and `train.png` and,
@@ -56,7 +56,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from vtt.agent import SlacAgent
-from vtt.config import iteration_batches, to_dict
+from vtt.config import ScheduleConfig, iteration_batches, to_dict
 from vtt.learning.checkpoint import (
     better_eval,
     find_latest,
@@ -65,11 +65,9 @@ from vtt.learning.checkpoint import (
     save_checkpoint,
     write_json,
 )
-from vtt.learning.curves import CurveLog
-from vtt.learning.eval_media import EvalMedia
+from vtt.learning.curves import CurveLog, TrainLog
 from vtt.learning.eval_worker import EvalWorker, EvalWorkerError
-from vtt.learning.schedule import ScheduleConfig
-from vtt.learning.train_log import TrainLog
+from vtt.learning.events import EvalMedia, RunEvents
 from vtt.weights import to_numpy
 
 log = logging.getLogger(__name__)
@@ -121,15 +119,11 @@ class SlacLearner:
         self.kinds = tuple(iteration_batches(agent_cfg))
         self.run_dir = Path(cfg.run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
+        self.events = RunEvents(self.run_dir) if cfg.tensorboard else None
+        self.media = EvalMedia(self.run_dir, cfg.task, self.events, cfg.video_episodes)
         self.curve = CurveLog(self.run_dir)
-        self.events = None
-        if cfg.tensorboard:
-            from vtt.learning.events import RunEvents
-
-            self.events = RunEvents(self.run_dir)
         self.train_log = TrainLog(self.run_dir, cfg.train_log_every,
                                   on_row=self.events.train_row if self.events else None)
-        self.media = EvalMedia(self.run_dir, cfg.task, self.events, cfg.video_episodes)
         self.agent = SlacAgent(agent_cfg)
         self.counters = {"learner_step": 0, "iterations": 0, "pretrain_done": 0,
                          "weights_version": 0, "next_eval_steps": cfg.eval_every_steps}

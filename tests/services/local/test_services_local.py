@@ -39,7 +39,7 @@ def test_vtt_local_short_budget_completes_with_checkpoint_csv_and_plot(tmp_path)
     assert 0.0 <= baseline["success_rate"] <= 1.0 and baseline["mean_return"] < 25.0
     config = json.loads((run_dir / "config.json").read_text())
     assert config["agent"]["fusion"]["embed_dim"] == 32
-    from vtt.learning.train_log import read
+    from vtt.learning.curves import read_train as read
 
     train = read(run_dir / "train.csv")  # every update's losses, a row per 20 of them
     assert {r["phase"] for r in train} == {"pretrain", "slac"}

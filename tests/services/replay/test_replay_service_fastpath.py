@@ -14,7 +14,7 @@ from replay_probe import RUN
 
 from proto import StepChunk
 from services.replay.client import ReplayClient, keep_large_allocations
-from services.replay.payload import BufferPool, PayloadMaker
+from services.replay.serving import BufferPool, PayloadMaker
 from vtt.replay import SequenceStore, WindowSampler
 
 S, A, T = 8, 3, 20  # window steps, action dim, steps per episode
