@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parents[2]
 CLIENT_TLS = str(REPO / "deploy" / "zenohd" / "client-tls.json5")
 ROUTER_TLS = str(REPO / "deploy" / "zenohd" / "router-tls.json5")
 ROUTER_TCP = str(REPO / "deploy" / "zenohd" / "router.json5")
-SYS_TGKILL = {"x86_64": 234, "aarch64": 131}.get(platform.machine(), 234)
+SYS_TGKILL = {"x86_64": 234, "aarch64": 131}.get(platform.machine())  # Linux syscall numbers
 
 
 def _finish(zc: zenoh.Config, endpoint: str) -> zenoh.Config:
@@ -137,6 +137,8 @@ def test_router_stops_on_a_sigterm_that_lands_on_a_zenoh_thread(start_router):
     """A process-wide SIGTERM (a supervisor's death, `kill`) may be handed to any thread; on
     one of Zenoh's, Python only marks the handler due and runs it when the main thread wakes.
     The router must still stop: here the signal goes to a non-main thread (tgkill)."""
+    if SYS_TGKILL is None:
+        pytest.skip(f"tgkill's syscall number is not known here ({platform.machine()})")
     router = start_router(["--listen", f"tcp/127.0.0.1:{free_port()}"])
     pid = router.proc.pid
     others = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid)
