@@ -25,6 +25,7 @@ torch, Zenoh or PyBullet), so `vtt up`'s supervisor builds its spec without them
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,6 +87,17 @@ LEARN_RECIPE = {"updates_per_step": 0.5, "min_steps": 1000, "pretrain": 300,
 LEARN_TASK_OVERRIDES = {"reach": ["alignment_loss=false", "sac.lr=1e-3", "latent.batch_size=16",
                                   "sac.batch_size=32"]}
 
+def local_threads() -> int:
+    """`vtt local`'s torch threads: 2, or 1 on a host of 2 cores or fewer, where the second
+    core is the actor's envs' and the evaluation worker's (on the 2-core AMD EPYC a 30-minute
+    reach run made more SLAC iterations at 1 thread than at 2: docs/RESULTS.md, issue 32)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return 1 if cores <= 2 else 2
+
+
 FINAL_EVAL_SEED = 1_000_000  # the final evaluation's first reset seed, for every run seed
 DEFAULT_STEPS = 5000  # a local run's budget unless told: reach learns in ~15 min on 2 cores
 UNLIMITED_STEPS = 10**9  # a timed run without a step budget: the clock is the budget
@@ -121,7 +133,7 @@ class LocalConfig:
     run_dir: str | None = None  # default: a new runs/<task>-<fusion>-<timestamp>
     resume: bool = False  # continue the checkpoint in run_dir (or the newest matching run)
     metrics_port: int | None = None  # None: 9100 or the next free port; -1: none; 0: any
-    threads: int = 2  # torch intra-op threads (one setting per process)
+    threads: int = field(default_factory=local_threads)  # torch intra-op threads (per process)
     device: str = "cpu"
     seed: int = 0
     progress_every_s: float = 5.0

@@ -99,9 +99,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--metrics-port", type=metrics_port, default=None,
                    help="Prometheus /metrics port (default 9100, or the next free one above it; "
                         "0: any free; -1: none)")
-    p.add_argument("--threads", type=positive_int, default=2,
-                   help="torch intra-op threads of the process (1 where other work shares "
-                        "the cores: docs/RESULTS.md \"Local run\")")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch intra-op threads of the process (default: 1 on a host of 2 "
+                        "cores or fewer, else 2)")
     p.add_argument("--device", default="cpu", help="learner device: cpu, cuda, auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--progress-every", type=non_negative_float, default=5.0,
@@ -137,7 +137,7 @@ def config(args: argparse.Namespace):
     flags given on top (`args` is left as given: the run folder's command.toml holds the
     recipe's name, and a resume derives the same values again)."""
     from services.builder import parse_overrides
-    from services.run_spec import UNLIMITED_STEPS, LocalConfig
+    from services.run_spec import UNLIMITED_STEPS, LocalConfig, local_threads
     from vtt.envs import parse_env_sets
 
     given = {"env_steps": args.steps, "min_env_steps": args.min_steps,
@@ -154,7 +154,8 @@ def config(args: argparse.Namespace):
             num_envs=args.num_envs, env_workers=args.env_workers,
             eval_workers=args.eval_workers, max_updates=args.max_updates,
             checkpoint_every=args.checkpoint_every, run_dir=args.run_dir, run_root=args.runs,
-            resume=args.resume, metrics_port=args.metrics_port, threads=args.threads,
+            resume=args.resume, metrics_port=args.metrics_port,
+            threads=local_threads() if args.threads is None else args.threads,
             device=args.device, seed=args.seed, progress_every_s=args.progress_every,
             agent_overrides=parse_overrides(args.overrides),
             env_overrides=parse_env_sets(args.task, args.env_sets),

@@ -125,7 +125,8 @@ def plot_bands(panels: list[dict], path: str | Path, title: str = "") -> None:
     if not panels:
         raise ValueError("plot_bands needs at least one panel")
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.6), squeeze=False)
-    labels = sorted({line["label"] for p in panels for line in p["lines"]})
+    # the lines drawn take the colours: an arm with no finished run leaves no gap in them
+    labels = sorted({line["label"] for p in panels for line in p["lines"] if line["env_steps"]})
     colours = {label: f"C{i % 10}" for i, label in enumerate(labels)}
     for ax, panel in zip(axes[0], panels, strict=True):
         for line in panel["lines"]:

@@ -92,3 +92,14 @@ def test_a_plain_local_config_paces_as_the_recipe_and_a_given_override_wins():
 
     with pytest.raises(ValueError, match="unknown local preset 'fast'"):
         LocalConfig.named("fast")
+
+
+def test_the_threads_default_leaves_a_2_core_hosts_second_core_to_the_envs(monkeypatch):
+    from services import run_spec
+
+    for cores, threads in ((1, 1), (2, 1), (3, 2), (16, 2)):
+        monkeypatch.setattr(run_spec.os, "sched_getaffinity", lambda pid, n=cores: set(range(n)))
+        assert run_spec.local_threads() == threads
+        assert local().threads == threads
+        assert run_spec.LocalConfig().threads == threads
+    assert local("--threads", "3").threads == 3
