@@ -264,8 +264,10 @@ class ScheduleConfig:
         for name in ("publish_every", "checkpoint_every", "eval_episodes", "eval_workers",
                      "train_log_every"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"LearnerConfig.{name} must be >= 1, got {getattr(self, name)}")
+                raise ValueError(f"{type(self).__name__}.{name} must be >= 1, got "
+                                 f"{getattr(self, name)}")
         for name in ("min_env_steps", "pretrain_updates", "env_steps", "eval_every_steps",
                      "video_episodes"):
             if int(getattr(self, name)) < 0:
-                raise ValueError(f"LearnerConfig.{name} must be >= 0, got {getattr(self, name)}")
+                raise ValueError(f"{type(self).__name__}.{name} must be >= 0, got "
+                                 f"{getattr(self, name)}")

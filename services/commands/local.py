@@ -137,14 +137,15 @@ def config(args: argparse.Namespace):
     flags given on top (`args` is left as given: the run folder's command.toml holds the
     recipe's name, and a resume derives the same values again)."""
     from services.builder import parse_overrides
-    from services.run_spec import UNLIMITED_STEPS, LocalConfig, local_threads
+    from services.run_spec import UNLIMITED_STEPS, LocalConfig
     from vtt.envs import parse_env_sets
 
     given = {"env_steps": args.steps, "min_env_steps": args.min_steps,
              "pretrain_updates": args.pretrain, "updates_per_step": args.updates_per_step,
              "eval_every_steps": args.eval_every, "eval_episodes": args.eval_episodes,
              "final_eval_episodes": args.final_eval_episodes,
-             "final_eval_seed": args.final_eval_seed, "minutes": args.minutes}
+             "final_eval_seed": args.final_eval_seed, "minutes": args.minutes,
+             "threads": args.threads}
     knobs = {k: v for k, v in given.items() if v is not None}
     if args.minutes is not None and args.steps is None:
         knobs["env_steps"] = UNLIMITED_STEPS
@@ -154,9 +155,7 @@ def config(args: argparse.Namespace):
             num_envs=args.num_envs, env_workers=args.env_workers,
             eval_workers=args.eval_workers, max_updates=args.max_updates,
             checkpoint_every=args.checkpoint_every, run_dir=args.run_dir, run_root=args.runs,
-            resume=args.resume, metrics_port=args.metrics_port,
-            threads=local_threads() if args.threads is None else args.threads,
-            device=args.device, seed=args.seed, progress_every_s=args.progress_every,
+            resume=args.resume, metrics_port=args.metrics_port, device=args.device, seed=args.seed, progress_every_s=args.progress_every,
             agent_overrides=parse_overrides(args.overrides),
             env_overrides=parse_env_sets(args.task, args.env_sets),
             demos=args.demos, demo_ratio=args.demo_ratio,

@@ -150,18 +150,19 @@ def plot_bands(panels: list[dict], path: str | Path, title: str = "") -> None:
     fig.tight_layout()
     save_figure(fig, path, dpi=90)
 
+
 TRAIN_COUNTERS = ("env_steps", "learner_step", "iterations", "phase", "wall_s")
 TRAIN_COLUMNS = ("model/total", "model/kld", "model/image", "model/reward", "model/contact",
-           "model/align", "sac/critic", "sac/q", "sac/actor", "sac/alpha", "sac/entropy",
-           "alignment/align", "sac/intrinsic", "sac/touch", "alignment/auc", "sac/bc")
+                 "model/align", "sac/critic", "sac/q", "sac/actor", "sac/alpha", "sac/entropy",
+                 "alignment/align", "sac/intrinsic", "sac/touch", "alignment/auc", "sac/bc")
 # the figure's panels: a title, the columns drawn in it, and whether its y axis is symlog
 # (the model's terms fall by orders of magnitude in pre-training and go negative)
 TRAIN_PANELS = (("model loss (total)", ("model/total",), True),
-          ("model terms", ("model/kld", "model/image", "model/reward"), True),
-          ("critic loss", ("sac/critic",), True),
-          ("Q (mean over the batch)", ("sac/q",), False),
-          ("actor loss (and its BC term)", ("sac/actor", "sac/bc"), False),
-          ("temperature and entropy", ("sac/alpha", "sac/entropy"), False))
+                ("model terms", ("model/kld", "model/image", "model/reward"), True),
+                ("critic loss", ("sac/critic",), True),
+                ("Q (mean over the batch)", ("sac/q",), False),
+                ("actor loss (and its BC term)", ("sac/actor", "sac/bc"), False),
+                ("temperature and entropy", ("sac/alpha", "sac/entropy"), False))
 # drawn only when the run logged it (curiosity.scale > 0; an alignment loss)
 CURIOSITY_PANEL = ("touch curiosity", ("sac/intrinsic", "sac/touch"), True)
 ALIGNMENT_PANEL = ("alignment head (BCE; AUC on a batch)", ("alignment/align", "alignment/auc"),
